@@ -1,0 +1,11 @@
+"""sdfnet: shape reconstruction from partial point clouds with a learned signed-distance prior.
+
+Stages, in data-flow order (each module imports only those before it):
+``shapes`` → ``sampling`` → ``scan`` → ``data`` → ``model`` → ``train`` → ``infer`` →
+``extract`` → ``metrics`` → ``viz`` → ``cli``.
+
+A *field* is any callable mapping ``points : (n, 3) float`` to ``sdf : (n,) float``
+(negative inside). Analytic shapes, meshes and a decoder bound to a latent code all are fields.
+"""
+
+__version__ = "0.1.0"

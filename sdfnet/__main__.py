@@ -1,0 +1,3 @@
+from sdfnet.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,195 @@
+"""File helpers shared by all stages: atomic writes, provenance, checked mesh and cloud loading."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import platform
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from sdfnet.errors import SdfnetError
+
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb")
+CLOUD_SUFFIXES = (".ply", ".xyz", ".npy", ".npz", ".txt")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds.
+
+    Readers never see a half-written file and a failed write leaves nothing behind.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix + ".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+    """Write ``obj`` as indented JSON, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """Read a JSON file, with a one-line error if it is missing or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise SdfnetError(f"{path}: no such file")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise SdfnetError(f"{path}: not valid JSON ({e})") from None
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python, sdfnet and the field's libraries that are importable (for provenance)."""
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in ("sdfnet", "numpy", "torch", "trimesh", "libigl", "scikit-image", "manifold3d",
+                 "pymeshlab", "pyvista"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def load_mesh(path: str | os.PathLike):
+    """Load a triangle mesh file (PLY/OBJ/STL/OFF) as a ``trimesh.Trimesh``.
+
+    Raises SdfnetError (one line naming the file) if it is missing, unreadable, not a mesh,
+    has no faces, or holds non-finite vertices.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise SdfnetError(f"{path}: no such file")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise SdfnetError(f"{path}: unsupported mesh format '{path.suffix}' "
+                          f"(use one of {', '.join(MESH_SUFFIXES)})")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as e:  # trimesh raises many types for corrupt files
+        raise SdfnetError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise SdfnetError(f"{path}: no triangles in file")
+    if not np.isfinite(mesh.vertices).all():
+        raise SdfnetError(f"{path}: mesh has NaN or Inf vertex coordinates")
+    return mesh
+
+
+def load_cloud(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
+    """Load a point cloud: ``points : (n, 3) float64`` and optional ``normals : (n, 3)``.
+
+    Accepts PLY (vertices; faces ignored), XYZ/TXT (whitespace columns x y z [nx ny nz]),
+    NPY ((n, 3) or (n, 6)) and NPZ (``points`` [+ ``normals``]). Empty or non-finite clouds are
+    user errors.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SdfnetError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    normals = None
+    try:
+        if suffix == ".ply":
+            import trimesh
+
+            geom = trimesh.load(path, process=False)
+            pts = np.asarray(getattr(geom, "vertices", np.zeros((0, 3))), dtype=np.float64)
+            vn = getattr(geom, "metadata", {}).get("_ply_raw", {}).get("vertex", {}).get("data")
+            if vn is not None and vn.dtype.names and {"nx", "ny", "nz"} <= set(vn.dtype.names):
+                normals = np.stack([vn["nx"], vn["ny"], vn["nz"]], axis=1).astype(np.float64)
+        elif suffix in (".xyz", ".txt"):
+            arr = np.loadtxt(path, ndmin=2) if path.stat().st_size else np.zeros((0, 3))
+            pts, normals = arr[:, :3], (arr[:, 3:6] if arr.shape[1] >= 6 else None)
+        elif suffix == ".npy":
+            arr = np.load(path, allow_pickle=False)
+            arr = arr.reshape(-1, arr.shape[-1]) if arr.ndim >= 1 and arr.size else np.zeros((0, 3))
+            pts, normals = arr[:, :3], (arr[:, 3:6] if arr.shape[1] >= 6 else None)
+        elif suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                pts = z["points"]
+                normals = z["normals"] if "normals" in z else None
+        else:
+            raise SdfnetError(f"{path}: unsupported point-cloud format '{path.suffix}' "
+                              f"(use one of {', '.join(CLOUD_SUFFIXES)})")
+    except SdfnetError:
+        raise
+    except Exception as e:
+        raise SdfnetError(f"{path}: cannot read point cloud ({type(e).__name__}: {e})") from None
+    pts = np.asarray(pts, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise SdfnetError(f"{path}: expected points of shape (n, 3), got {pts.shape}")
+    if len(pts) == 0:
+        raise SdfnetError(f"{path}: point cloud is empty")
+    if not np.isfinite(pts).all():
+        bad = int((~np.isfinite(pts).all(axis=1)).sum())
+        raise SdfnetError(f"{path}: point cloud has {bad} point(s) with NaN or Inf coordinates")
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64)
+        if normals.shape != pts.shape or not np.isfinite(normals).all():
+            normals = None
+    return pts, normals
+
+
+def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Write a triangle mesh atomically; the format follows the extension."""
+    import trimesh
+
+    path = Path(path)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise SdfnetError(f"{path}: unsupported mesh format '{path.suffix}' "
+                          f"(use one of {', '.join(MESH_SUFFIXES)})")
+    mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
+    with atomic_path(path) as tmp:
+        mesh.export(tmp, file_type=path.suffix.lower().lstrip("."))
+
+
+def write_cloud(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray | None = None) -> None:
+    """Write a point cloud (PLY, XYZ or NPY by extension) atomically."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    data = points if normals is None else np.hstack([points, normals])
+    with atomic_path(path) as tmp:
+        if suffix == ".ply":
+            import trimesh
+
+            pc = trimesh.PointCloud(points)
+            if normals is not None:
+                pc.metadata["vertex_normals"] = normals
+            tmp.write_bytes(trimesh.exchange.ply.export_ply(pc, encoding="binary"))
+        elif suffix in (".xyz", ".txt"):
+            np.savetxt(tmp, data, fmt="%.7g")
+        elif suffix == ".npy":
+            with open(tmp, "wb") as f:
+                np.save(f, data.astype(np.float32))
+        else:
+            raise SdfnetError(f"{path}: unsupported point-cloud format '{path.suffix}' (use .ply, .xyz, .npy)")

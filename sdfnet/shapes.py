@@ -1,0 +1,296 @@
+"""Shapes: the field protocol, analytic SDFs, and procedural CSG shape families (manifold3d).
+
+Frame (the *dataset frame*, shared by every family): right-handed, **+y up**, the floor at
+``y = FLOOR_Y``, shapes centred on the y axis, everything inside the cube ``[-1, 1]^3``.
+Units are frame units (1 = half the cube's side). No per-shape normalisation is ever applied.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from sdfnet.errors import SdfnetError
+
+FLOOR_Y = -0.75
+FRAME_BOUNDS = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+_FIT = 0.92  # every shape must lie within this half-extent so samples have room around it
+
+
+class Field(Protocol):
+    """Anything that maps ``points : (n, 3) float`` to ``sdf : (n,) float`` (negative inside)."""
+
+    def __call__(self, points: np.ndarray) -> np.ndarray: ...
+
+
+# ---------------------------------------------------------------------------------------------
+# Analytic fields (exact SDFs), used as ground truth in tests
+# ---------------------------------------------------------------------------------------------
+
+def sphere_sdf(radius: float = 0.5, center: Sequence[float] = (0, 0, 0)) -> Field:
+    """Exact SDF of a sphere."""
+    c = np.asarray(center, dtype=np.float64)
+    return lambda p: np.linalg.norm(np.asarray(p) - c, axis=-1) - radius
+
+
+def box_sdf(half_extents: Sequence[float] = (0.5, 0.3, 0.4), center: Sequence[float] = (0, 0, 0)) -> Field:
+    """Exact SDF of an axis-aligned box with the given half extents."""
+    h = np.asarray(half_extents, dtype=np.float64)
+    c = np.asarray(center, dtype=np.float64)
+
+    def f(p: np.ndarray) -> np.ndarray:
+        q = np.abs(np.asarray(p) - c) - h
+        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+    return f
+
+
+def torus_sdf(major: float = 0.5, minor: float = 0.2) -> Field:
+    """Exact SDF of a torus around the y axis."""
+    def f(p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p)
+        ring = np.hypot(p[:, 0], p[:, 2]) - major
+        return np.hypot(ring, p[:, 1]) - minor
+
+    return f
+
+
+# ---------------------------------------------------------------------------------------------
+# Procedural families
+# ---------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """A continuous parameter drawn uniformly from [lo, hi] (frame units unless stated)."""
+    lo: float
+    hi: float
+    doc: str = ""
+
+    def draw(self, rng: np.random.Generator) -> float:
+        return float(rng.uniform(self.lo, self.hi))
+
+    def describe(self) -> str:
+        return f"[{self.lo:g}, {self.hi:g}]"
+
+
+@dataclasses.dataclass(frozen=True)
+class Choice:
+    """A discrete structural parameter drawn uniformly from ``options``."""
+    options: tuple
+    doc: str = ""
+
+    def draw(self, rng: np.random.Generator):
+        return self.options[int(rng.integers(len(self.options)))]
+
+    def describe(self) -> str:
+        return "{" + ", ".join(str(o) for o in self.options) + "}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """A parametric shape family: ``build(params, segments)`` returns a manifold3d solid, z up,
+    standing on z = 0 and centred on the z axis (converted to the dataset frame by ``make_shape``)."""
+    name: str
+    doc: str
+    params: dict
+    build: Callable
+
+
+def _m():
+    try:
+        import manifold3d
+    except ImportError as e:  # pragma: no cover - a hard dependency, but say what to do
+        raise SdfnetError("manifold3d is required for shape generation: pip install manifold3d") from e
+    return manifold3d
+
+
+def _box(size, center):
+    M = _m().Manifold
+    return M.cube(tuple(size), center=True).translate(tuple(center))
+
+
+def _cyl(h, r, z0=0.0, seg=48, r_top=None, x=0.0, y=0.0):
+    M = _m().Manifold
+    return M.cylinder(h, r, -1.0 if r_top is None else r_top, seg).translate((x, y, z0))
+
+
+def _union(parts):
+    m = _m()
+    return m.Manifold.batch_boolean(list(parts), m.OpType.Add)
+
+
+def _legs(kind, half_w, half_d, z_top, r, seg, inset):
+    """Leg set under a top whose underside is at ``z_top``."""
+    if kind == "pedestal":
+        return [_cyl(z_top, r * 2.2, 0.0, seg),
+                _cyl(0.04, min(half_w, half_d) * 0.85, 0.0, seg)]
+    if kind == 3:
+        rad = min(half_w, half_d) - inset
+        return [_cyl(z_top, r, 0.0, seg, x=rad * np.cos(a), y=rad * np.sin(a))
+                for a in np.deg2rad([90, 210, 330])]
+    xs, ys = half_w - inset, half_d - inset
+    return [_cyl(z_top, r, 0.0, seg, x=sx * xs, y=sy * ys) for sx in (-1, 1) for sy in (-1, 1)]
+
+
+def _chair(p, seg):
+    w, d, hs, t = p["seat_width"] / 2, p["seat_depth"] / 2, p["seat_height"], p["seat_thickness"]
+    parts = [_box((2 * w, 2 * d, t), (0, 0, hs - t / 2))]
+    parts += _legs(p["legs"], w, d, hs - t / 2, p["leg_radius"], seg, p["leg_radius"] * 1.5)
+    bt = p["back_thickness"]
+    parts.append(_box((2 * w, bt, p["back_height"] + t), (0, -d + bt / 2, hs + p["back_height"] / 2)))
+    if p["arms"]:
+        ah = 0.22
+        for sx in (-1, 1):
+            parts.append(_box((0.06, 2 * d * 0.85, 0.05), (sx * (w - 0.03), -0.075 * d, hs + ah)))
+            parts.append(_box((0.05, 0.05, ah), (sx * (w - 0.03), d * 0.6, hs + ah / 2)))
+    return _union(parts)
+
+
+def _table(p, seg):
+    w, d, h, t = p["top_width"] / 2, p["top_depth"] / 2, p["height"], p["top_thickness"]
+    if p["top"] == "round":
+        r = min(w, d)
+        top = _cyl(t, r, h - t, seg)
+        w = d = r / np.sqrt(2) + 0.02 if p["legs"] == 4 else r
+    else:
+        top = _box((2 * w, 2 * d, t), (0, 0, h - t / 2))
+    parts = [top] + _legs(p["legs"], w, d, h - t / 2, p["leg_radius"], seg, p["leg_radius"] * 2)
+    return _union(parts)
+
+
+def _mug(p, seg):
+    m = _m()
+    r, h, wall = p["radius"], p["height"], p["wall"]
+    body = _cyl(h, r, 0.0, seg, r_top=r * p["taper"])
+    cavity = _cyl(h, r - wall, p["bottom"], seg, r_top=r * p["taper"] - wall)
+    parts = [body]
+    if p["handle"]:
+        R, rr = h * 0.28, p["handle_thickness"]
+        ring = m.Manifold.revolve(m.CrossSection.circle(rr, 24).translate((R, 0)), seg)
+        parts.append(ring.rotate((90, 0, 0)).translate((r * 0.95, 0, h * 0.5)))
+    return _union(parts) - cavity
+
+
+def _lamp(p, seg):
+    hb, rb = 0.05, p["base_radius"]
+    base = _cyl(hb, rb, 0.0, seg) if p["base"] == "round" else _box((2 * rb, 2 * rb, hb), (0, 0, hb / 2))
+    ph = p["pole_height"]
+    sh, r0, r1 = p["shade_height"], p["shade_bottom"], p["shade_top"]
+    z0 = hb + ph - sh * 0.6
+    pole = _cyl(z0 + sh - 0.01 - (hb - 0.01), p["pole_radius"], hb - 0.01, seg)  # reaches the shade's cap
+    outer = _cyl(sh, r0, z0, seg, r_top=r1)
+    inner = _cyl(sh - 0.03, r0 - 0.025, z0 - 0.001, seg, r_top=max(r1 - 0.025, 0.02))
+    shade = outer - inner
+    return _union([base, pole, shade, _cyl(0.05, p["pole_radius"] * 1.5, z0 + sh - 0.05, seg)])
+
+
+def _bottle(p, seg):
+    m = _m()
+    r, hb, rn, hn = p["radius"], p["body_height"], p["neck_radius"], p["neck_height"]
+    hs = p["shoulder"]
+    if p["body"] == "square":
+        body = _box((2 * r * 0.85, 2 * r * 0.85, hb), (0, 0, hb / 2))
+        prof = [(0, hb - 0.01), (r * 0.85, hb - 0.01), (rn, hb + hs), (0, hb + hs)]
+        parts = [body, m.Manifold.revolve(m.CrossSection([prof]), seg)]
+    else:
+        prof = [(0, 0), (r, 0), (r, hb), (rn, hb + hs), (0, hb + hs)]
+        parts = [m.Manifold.revolve(m.CrossSection([prof]), seg)]
+    parts.append(_cyl(hn + 0.01, rn, hb + hs - 0.01, seg))
+    if p["lip"]:
+        parts.append(_cyl(0.035, rn * 1.25, hb + hs + hn - 0.035, seg))
+    return _union(parts)
+
+
+def _shelf(p, seg):
+    w, d, h, t = p["width"] / 2, p["depth"] / 2, p["height"], p["board"]
+    parts = [_box((t, 2 * d, h), (sx * (w - t / 2), 0, h / 2)) for sx in (-1, 1)]
+    n = p["shelves"]
+    for z in np.linspace(t / 2 + 0.04, h - t / 2, n):
+        parts.append(_box((2 * w, 2 * d, t), (0, 0, z)))
+    if p["back"]:
+        parts.append(_box((2 * w, t * 0.6, h), (0, -d + t * 0.3, h / 2)))
+    return _union(parts)
+
+
+FAMILIES: dict[str, Family] = {f.name: f for f in [
+    Family("chair", "seat, back, four legs or a pedestal, optional arms", {
+        "seat_width": Range(0.7, 1.1), "seat_depth": Range(0.6, 1.0),
+        "seat_height": Range(0.5, 0.75), "seat_thickness": Range(0.05, 0.12),
+        "back_height": Range(0.4, 0.75), "back_thickness": Range(0.05, 0.1),
+        "leg_radius": Range(0.03, 0.06), "legs": Choice((4, "pedestal")), "arms": Choice((False, True)),
+    }, _chair),
+    Family("table", "rectangular or round top on four legs, three legs or a pedestal", {
+        "top_width": Range(1.0, 1.7), "top_depth": Range(0.7, 1.2), "height": Range(0.6, 1.0),
+        "top_thickness": Range(0.04, 0.1), "leg_radius": Range(0.03, 0.07),
+        "top": Choice(("rect", "round")), "legs": Choice((4, 3, "pedestal")),
+    }, _table),
+    Family("mug", "hollow (optionally tapered) cup with or without a ring handle", {
+        "radius": Range(0.25, 0.45), "height": Range(0.5, 1.0), "wall": Range(0.03, 0.07),
+        "bottom": Range(0.04, 0.1), "taper": Range(0.85, 1.15), "handle_thickness": Range(0.03, 0.06),
+        "handle": Choice((True, False)),
+    }, _mug),
+    Family("lamp", "round or square base, pole, hollow conical shade", {
+        "base_radius": Range(0.2, 0.4), "pole_radius": Range(0.02, 0.05), "pole_height": Range(0.7, 1.1),
+        "shade_height": Range(0.25, 0.45), "shade_bottom": Range(0.25, 0.45), "shade_top": Range(0.1, 0.25),
+        "base": Choice(("round", "square")),
+    }, _lamp),
+    Family("bottle", "round or square body, shoulder, neck, optional lip", {
+        "radius": Range(0.2, 0.4), "body_height": Range(0.5, 0.9), "shoulder": Range(0.1, 0.3),
+        "neck_radius": Range(0.06, 0.12), "neck_height": Range(0.1, 0.3),
+        "body": Choice(("round", "square")), "lip": Choice((True, False)),
+    }, _bottle),
+    Family("shelf", "two side panels, 2-5 boards, optional back panel", {
+        "width": Range(0.8, 1.6), "depth": Range(0.3, 0.6), "height": Range(0.8, 1.6),
+        "board": Range(0.03, 0.07), "shelves": Choice((2, 3, 4, 5)), "back": Choice((True, False)),
+    }, _shelf),
+]}
+
+
+def family(name: str) -> Family:
+    """Look up a family by name, with a one-line error listing the known ones."""
+    if name not in FAMILIES:
+        raise SdfnetError(f"unknown family '{name}' (known: {', '.join(FAMILIES)})")
+    return FAMILIES[name]
+
+
+def shape_seed(dataset_seed: int, family_name: str, index: int) -> int:
+    """The per-shape seed: a stable function of (dataset seed, family, index)."""
+    return (int(dataset_seed) * 1_000_003 + zlib.crc32(family_name.encode()) + int(index)) % 2**31
+
+
+@dataclasses.dataclass
+class Shape:
+    """A generated shape in the dataset frame: ``vertices : (v, 3) float64``, ``faces : (f, 3) int64``."""
+    family: str
+    params: dict
+    seed: int
+    draws: int
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
+def make_shape(family_name: str, seed: int, segments: int = 48, max_draws: int = 50) -> Shape:
+    """Draw parameters from ``seed`` and build one watertight, connected solid in the dataset frame.
+
+    Invalid draws (empty, disconnected, or too large for the frame) are rejected and redrawn from
+    the same generator, so the result depends only on (family, seed, segments).
+    """
+    fam = family(family_name)
+    rng = np.random.default_rng(seed)
+    for draw in range(1, max_draws + 1):
+        params = {k: spec.draw(rng) for k, spec in fam.params.items()}
+        solid = fam.build(params, segments).rotate((-90.0, 0.0, 0.0))  # z up -> y up
+        if solid.is_empty() or solid.status().name != "NoError" or len(solid.decompose()) != 1:
+            continue
+        mesh = solid.to_mesh()
+        v = np.asarray(mesh.vert_properties[:, :3], dtype=np.float64)
+        f = np.asarray(mesh.tri_verts, dtype=np.int64)
+        v[:, 1] += FLOOR_Y - v[:, 1].min()
+        if np.abs(v).max() > _FIT:
+            continue
+        # Round through float32 so the file and the in-memory shape are identical.
+        return Shape(family_name, params, int(seed), draw, v.astype(np.float32).astype(np.float64), f)
+    raise SdfnetError(f"family '{family_name}': no valid shape in {max_draws} draws from seed {seed}")
