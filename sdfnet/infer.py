@@ -1,0 +1,165 @@
+"""Inference: freeze the decoder and optimise a fresh latent code to fit a (partial) point cloud.
+
+Constraints follow the DeepSDF paper's shape-completion recipe:
+surface points (sdf = 0); points at +-eta along normals oriented toward the viewpoint
+(sdf = +-eta); free-space points on the camera rays in front of each observed point, where the
+sdf must lie in [0, distance to the nearest observed point] (a one-sided loss, both bounds exact).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from sdfnet.errors import SdfnetError
+from sdfnet.model import Decoder
+
+
+@dataclasses.dataclass
+class InferConfig:
+    """Test-time latent optimisation (DeepSDF's protocol in brackets)."""
+    iters: int = 300
+    """Adam iterations [800]."""
+    lr: float = 1e-2
+    """Adam learning rate [5e-3]; divided by 10 at 75 % of the iterations."""
+    batch: int = 4096
+    """Constraints evaluated per iteration [8000]."""
+    code_reg: float = 1e-4
+    """Weight of the code prior mean(z^2) [1e-4]."""
+    eta: float = 0.01
+    """Offset along normals for the +-eta constraints (frame units)."""
+    free_space: int = 1
+    """Free-space samples per observed point, on its camera ray."""
+    free_weight: float = 1.0
+    """Weight of the free-space loss."""
+    max_points: int = 20_000
+    """Clouds with more points are subsampled (at random, seeded) to this many."""
+    normals_k: int = 10
+    """Neighbours for normal estimation (pymeshlab)."""
+    init: str = "mean"
+    """Initial code: mean (of the training codes) | zero."""
+    clamp: float = 0.1
+    """Clamp of the L1 loss; use the training value."""
+    patience: int = 60
+    """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
+    seed: int = 0
+
+
+def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, k: int = 10) -> np.ndarray:
+    """Unit normals ``(n, 3)`` of a cloud, oriented toward ``viewpoint`` (pymeshlab's PCA fit)."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(points, dtype=np.float64)))
+    ms.compute_normal_for_point_clouds(k=k, flipflag=True, viewpos=np.asarray(viewpoint, dtype=np.float64))
+    n = ms.current_mesh().vertex_normal_matrix().copy()
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return n
+
+
+@dataclasses.dataclass
+class Constraints:
+    """Observations turned into supervision: points ``(m, 3)``, target sdf ``(m,)``, and for
+    free-space points an upper bound (``inf`` where the target is an equality)."""
+    points: np.ndarray
+    target: np.ndarray
+    upper: np.ndarray
+    free: np.ndarray  # bool mask: one-sided rows
+
+
+def build_constraints(cloud: np.ndarray, viewpoint: np.ndarray | None, cfg: InferConfig,
+                      normals: np.ndarray | None = None) -> Constraints:
+    """Surface, +-eta and free-space constraints from a cloud (see the module docstring)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(cfg.seed)
+    pts = [cloud]
+    tgt = [np.zeros(len(cloud))]
+    if viewpoint is not None:
+        if normals is None:
+            normals = estimate_normals(cloud, viewpoint, cfg.normals_k)
+        else:
+            flip = np.einsum("ij,ij->i", normals, viewpoint - cloud) < 0
+            normals = np.where(flip[:, None], -normals, normals)
+        pts += [cloud + cfg.eta * normals, cloud - cfg.eta * normals]
+        tgt += [np.full(len(cloud), cfg.eta), np.full(len(cloud), -cfg.eta)]
+    eq_pts, eq_tgt = np.concatenate(pts), np.concatenate(tgt)
+    free_pts = np.zeros((0, 3))
+    if viewpoint is not None and cfg.free_space > 0:
+        rep = np.repeat(cloud, cfg.free_space, axis=0)
+        ray = viewpoint - rep
+        dist = np.linalg.norm(ray, axis=1, keepdims=True)
+        t = rng.uniform(2 * cfg.eta, np.minimum(4 * cfg.clamp, 0.9 * dist[:, 0]))[:, None]
+        free_pts = rep + ray / dist * t
+    upper = np.full(len(eq_pts), np.inf)
+    free_upper = cKDTree(cloud).query(free_pts)[0] if len(free_pts) else np.zeros(0)
+    return Constraints(np.concatenate([eq_pts, free_pts]), np.concatenate([eq_tgt, np.zeros(len(free_pts))]),
+                       np.concatenate([upper, free_upper]),
+                       np.concatenate([np.zeros(len(eq_pts), bool), np.ones(len(free_pts), bool)]))
+
+
+def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tensor,
+               cfg: InferConfig = InferConfig()) -> tuple[torch.Tensor, dict]:
+    """Optimise one code ``(latent_dim,)`` with the decoder frozen. Returns ``(code, stats)``."""
+    device = next(decoder.parameters()).device
+    decoder.eval()
+    for p in decoder.parameters():
+        p.requires_grad_(False)
+    g = torch.Generator().manual_seed(cfg.seed)
+    P = torch.as_tensor(constraints.points, dtype=torch.float32, device=device)
+    T = torch.as_tensor(constraints.target, dtype=torch.float32, device=device)
+    U = torch.as_tensor(np.minimum(constraints.upper, 1e6), dtype=torch.float32, device=device)
+    F = torch.as_tensor(constraints.free, device=device)
+    code = init_code.detach().clone().to(device).reshape(1, -1).requires_grad_(True)
+    opt = torch.optim.Adam([code], lr=cfg.lr)
+    c = cfg.clamp
+    best, since, losses = np.inf, 0, []
+    t0 = time.perf_counter()
+    it = 0
+    for it in range(cfg.iters):
+        if it == int(cfg.iters * 0.75):
+            for grp in opt.param_groups:
+                grp["lr"] = cfg.lr / 10
+        idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
+        pred = decoder(code.expand(len(idx), -1), P[idx])
+        free = F[idx]
+        pc = pred.clamp(-c, c)
+        eq = (pc - T[idx].clamp(-c, c)).abs()
+        one_sided = torch.relu(-pred) + torch.relu(pc - U[idx].clamp(max=c))
+        loss = torch.where(free, cfg.free_weight * one_sided, eq).mean() + cfg.code_reg * code.pow(2).mean()
+        if not torch.isfinite(loss):
+            raise SdfnetError(f"latent optimisation diverged at iteration {it + 1} (non-finite loss)")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        lv = loss.item()
+        losses.append(lv)
+        if lv < best * 0.999:
+            best, since = lv, 0
+        else:
+            since += 1
+            if cfg.patience and since >= cfg.patience and it > cfg.iters // 4:
+                break
+    for p in decoder.parameters():
+        p.requires_grad_(True)
+    return code.detach().reshape(-1), {"iters": it + 1, "final_loss": float(np.mean(losses[-10:])),
+                                       "seconds": time.perf_counter() - t0, "constraints": len(P)}
+
+
+def prepare_cloud(cloud: np.ndarray, cfg: InferConfig, name: str = "cloud") -> np.ndarray:
+    """Check a cloud (finite, non-empty), drop duplicate points, subsample to ``cfg.max_points``."""
+    cloud = np.asarray(cloud, dtype=np.float64)
+    if cloud.ndim != 2 or cloud.shape[1] != 3 or len(cloud) == 0:
+        raise SdfnetError(f"{name}: expected a non-empty (n, 3) point cloud, got shape {cloud.shape}")
+    if not np.isfinite(cloud).all():
+        raise SdfnetError(f"{name}: point cloud has NaN or Inf coordinates")
+    cloud = np.unique(cloud, axis=0)
+    if len(cloud) < 3:
+        raise SdfnetError(f"{name}: need at least 3 distinct points, got {len(cloud)}")
+    if len(cloud) > cfg.max_points:
+        keep = np.random.default_rng(cfg.seed).choice(len(cloud), cfg.max_points, replace=False)
+        cloud = cloud[np.sort(keep)]
+    return cloud

@@ -1,0 +1,142 @@
+"""Model: the conditional SDF decoder f(z, x) -> sdf, its presets, and a decoder bound to a
+latent code as a field."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from sdfnet.errors import SdfnetError
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    """Decoder architecture (DeepSDF-style MLP on [latent, xyz])."""
+    latent_dim: int = 64
+    """Size of each shape's latent code."""
+    hidden: int = 256
+    """Width of every hidden layer."""
+    layers: int = 6
+    """Number of hidden layers."""
+    skip: tuple[int, ...] = (3,)
+    """Hidden layers whose input is concatenated again with [latent, xyz] (DeepSDF: layer 4)."""
+    fourier: int = 0
+    """Fourier-feature frequencies per axis for xyz (0 = raw xyz); sin/cos of 2^k * pi * x."""
+    weight_norm: bool = False
+    """Weight normalisation on every linear layer (DeepSDF)."""
+    dropout: float = 0.0
+    """Dropout after every hidden layer (DeepSDF: 0.2)."""
+    activation: str = "relu"
+    """relu | softplus (IGR uses Softplus beta=100)."""
+    output: str = "none"
+    """Output activation: none | tanh. (DeepSDF's release always applies tanh, whatever its
+    use_tanh flag says; here it is an explicit choice.)"""
+
+
+PRESETS: dict[str, ModelConfig] = {
+    "small": ModelConfig(),
+    "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), weight_norm=True,
+                           dropout=0.2, output="tanh"),
+}
+
+
+def model_config_from_dict(d: dict) -> ModelConfig:
+    d = dict(d)
+    if "skip" in d:
+        d["skip"] = tuple(d["skip"])
+    try:
+        return ModelConfig(**d)
+    except TypeError as e:
+        raise SdfnetError(f"bad model config: {e}") from None
+
+
+class Decoder(nn.Module):
+    """MLP mapping ``latent (b, latent_dim)`` and ``xyz (b, 3)`` to ``sdf (b,)``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        if cfg.activation not in ("relu", "softplus") or cfg.output not in ("none", "tanh"):
+            raise SdfnetError(f"bad model config: activation={cfg.activation!r}, output={cfg.output!r}")
+        self.cfg = cfg
+        xyz_dim = 3 + 6 * cfg.fourier
+        self.in_dim = cfg.latent_dim + xyz_dim
+        self.register_buffer("freqs", (2.0 ** torch.arange(cfg.fourier)) * math.pi, persistent=False)
+        self.linears = nn.ModuleList()
+        d_in = self.in_dim
+        for i in range(cfg.layers):
+            # the layer before a skip narrows so the width after concatenation stays `hidden`
+            d_out = cfg.hidden - self.in_dim if (i + 1) in cfg.skip else cfg.hidden
+            if d_out <= 0:
+                raise SdfnetError(f"bad model config: hidden={cfg.hidden} must exceed the input size {self.in_dim}")
+            lin = nn.Linear(d_in + (self.in_dim if (i in cfg.skip and i > 0) else 0), d_out)
+            self.linears.append(nn.utils.parametrizations.weight_norm(lin) if cfg.weight_norm else lin)
+            d_in = d_out
+        last = nn.Linear(cfg.hidden, 1)
+        self.out = nn.utils.parametrizations.weight_norm(last) if cfg.weight_norm else last
+        self.act = nn.ReLU() if cfg.activation == "relu" else nn.Softplus(beta=100)
+        self.drop = nn.Dropout(cfg.dropout) if cfg.dropout > 0 else nn.Identity()
+
+    def encode_xyz(self, xyz: torch.Tensor) -> torch.Tensor:
+        if self.cfg.fourier == 0:
+            return xyz
+        a = xyz[..., None] * self.freqs  # (b, 3, k)
+        return torch.cat([xyz, torch.sin(a).flatten(-2), torch.cos(a).flatten(-2)], dim=-1)
+
+    def forward(self, latent: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        inp = torch.cat([latent, self.encode_xyz(xyz)], dim=-1)
+        h = inp
+        for i, lin in enumerate(self.linears):
+            if i in self.cfg.skip and i > 0:
+                h = torch.cat([h, inp], dim=-1)
+            h = self.drop(self.act(lin(h)))
+        y = self.out(h).squeeze(-1)
+        return torch.tanh(y) if self.cfg.output == "tanh" else y
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    """auto | cpu | cuda | mps -> a torch device that exists here (one-line error otherwise)."""
+    if name == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        if getattr(torch.backends, "mps", None) and torch.backends.mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    if name not in ("cpu", "cuda", "mps"):
+        raise SdfnetError(f"unknown device '{name}' (use auto, cpu, cuda or mps)")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise SdfnetError("device 'cuda' requested but torch sees no CUDA GPU")
+    if name == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise SdfnetError("device 'mps' requested but MPS is not available")
+    return torch.device(name)
+
+
+class LatentField:
+    """A field: the decoder bound to one latent code. ``points (n, 3)`` -> ``sdf (n,)`` numpy.
+
+    Queries run in batches of ``batch`` points under ``torch.no_grad``; ``queries`` counts them.
+    """
+
+    def __init__(self, decoder: Decoder, code: torch.Tensor, batch: int = 1 << 16):
+        self.decoder = decoder.eval()
+        p = next(decoder.parameters())
+        self.device, self.dtype = p.device, p.dtype
+        self.code = code.detach().to(self.device, self.dtype).reshape(1, -1)
+        self.batch = batch
+        self.queries = 0
+
+    @torch.no_grad()
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        pts = torch.as_tensor(np.asarray(points, dtype=np.float32), device=self.device).reshape(-1, 3)
+        out = torch.empty(len(pts), device=self.device)
+        for s in range(0, len(pts), self.batch):
+            q = pts[s:s + self.batch]
+            out[s:s + len(q)] = self.decoder(self.code.expand(len(q), -1), q)
+        self.queries += len(pts)
+        res = out.cpu().numpy().astype(np.float64)
+        if not np.isfinite(res).all():
+            raise FloatingPointError("decoder produced non-finite SDF values")
+        return res
