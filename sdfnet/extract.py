@@ -8,27 +8,11 @@ import time
 
 import numpy as np
 
+from sdfnet.config import ExtractConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.shapes import Field
 
 
-@dataclasses.dataclass
-class ExtractConfig:
-    """Grid and clean-up settings."""
-    resolution: int = 128
-    """Grid points per axis (the grid includes both bounds exactly)."""
-    method: str = "sparse"
-    """dense | sparse. sparse refines blocks from a coarse grid and gives the same mesh."""
-    coarse_stride: int = 8
-    """Fine-grid steps per block of the coarsest sparse level (a power of two)."""
-    safety: float = 1.5
-    """A block without a sign change is pruned when some corner has |sdf| > safety * block
-    diagonal: exact for any field whose gradient norm is below ``safety`` (a trained SDF's stays
-    near 1)."""
-    batch: int = 1 << 16
-    """Field queries per call (memory budget)."""
-    largest_only: bool = False
-    """Keep only the largest connected component (removes floaters)."""
 
 
 @dataclasses.dataclass
@@ -148,9 +132,9 @@ def extract_mesh(field: Field, bounds: np.ndarray, cfg: ExtractConfig = ExtractC
         raise SdfnetError(f"resolution must be at least 4, got {cfg.resolution}")
     t0 = time.perf_counter()
     if cfg.method == "dense":
-        vol, q = dense_volume(field, bounds, cfg.resolution, cfg.batch)
+        vol, q = dense_volume(field, bounds, cfg.resolution, cfg.query_batch)
     elif cfg.method == "sparse":
-        vol, q = sparse_volume(field, bounds, cfg.resolution, cfg.coarse_stride, cfg.safety, cfg.batch)
+        vol, q = sparse_volume(field, bounds, cfg.resolution, cfg.coarse_stride, cfg.safety, cfg.query_batch)
     else:
         raise SdfnetError(f"unknown extraction method '{cfg.method}' (use dense or sparse)")
     v, f = marching_cubes(vol, bounds)

@@ -14,38 +14,11 @@ import time
 import numpy as np
 import torch
 
+from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.model import Decoder
 
 
-@dataclasses.dataclass
-class InferConfig:
-    """Test-time latent optimisation (DeepSDF's protocol in brackets)."""
-    iters: int = 300
-    """Adam iterations [800]."""
-    lr: float = 1e-2
-    """Adam learning rate [5e-3]; divided by 10 at 75 % of the iterations."""
-    batch: int = 4096
-    """Constraints evaluated per iteration [8000]."""
-    code_reg: float = 1e-4
-    """Weight of the code prior mean(z^2) [1e-4]."""
-    eta: float = 0.01
-    """Offset along normals for the +-eta constraints (frame units)."""
-    free_space: int = 1
-    """Free-space samples per observed point, on its camera ray."""
-    free_weight: float = 1.0
-    """Weight of the free-space loss."""
-    max_points: int = 20_000
-    """Clouds with more points are subsampled (at random, seeded) to this many."""
-    normals_k: int = 10
-    """Neighbours for normal estimation (pymeshlab)."""
-    init: str = "mean"
-    """Initial code: mean (of the training codes) | zero."""
-    clamp: float = 0.1
-    """Clamp of the L1 loss; use the training value."""
-    patience: int = 60
-    """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
-    seed: int = 0
 
 
 def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, k: int = 10) -> np.ndarray:

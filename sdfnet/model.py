@@ -10,31 +10,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from sdfnet.config import ModelConfig
 from sdfnet.errors import SdfnetError
 
 
-@dataclasses.dataclass
-class ModelConfig:
-    """Decoder architecture (DeepSDF-style MLP on [latent, xyz])."""
-    latent_dim: int = 64
-    """Size of each shape's latent code."""
-    hidden: int = 256
-    """Width of every hidden layer."""
-    layers: int = 6
-    """Number of hidden layers."""
-    skip: tuple[int, ...] = (3,)
-    """Hidden layers whose input is concatenated again with [latent, xyz] (DeepSDF: layer 4)."""
-    fourier: int = 0
-    """Fourier-feature frequencies per axis for xyz (0 = raw xyz); sin/cos of 2^k * pi * x."""
-    weight_norm: bool = False
-    """Weight normalisation on every linear layer (DeepSDF)."""
-    dropout: float = 0.0
-    """Dropout after every hidden layer (DeepSDF: 0.2)."""
-    activation: str = "relu"
-    """relu | softplus (IGR uses Softplus beta=100)."""
-    output: str = "none"
-    """Output activation: none | tanh. (DeepSDF's release always applies tanh, whatever its
-    use_tanh flag says; here it is an explicit choice.)"""
 
 
 PRESETS: dict[str, ModelConfig] = {

@@ -11,31 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
+from sdfnet.config import SampleConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, load_mesh
 
 SIGN_MODES = ("auto", "pseudonormal", "winding")
 
 
-@dataclasses.dataclass
-class SampleConfig:
-    """How point/SDF pairs are drawn from one mesh (lengths in units of half the sampling box)."""
-    points: int = 40_000
-    """Total (point, sdf) pairs per shape."""
-    near_fraction: float = 0.9
-    """Fraction drawn near the surface (split evenly over the two Gaussian scales); the rest is
-    uniform in the box. The clamped loss only sees |sdf| < delta, so the budget goes there."""
-    sigma_coarse: float = 0.05
-    """Std of the coarse Gaussian offset from surface points; about the clamp delta (0.1)."""
-    sigma_fine: float = 0.008
-    """Std of the fine offset; resolves detail at about 1/100 of the frame."""
-    surface_points: int = 20_000
-    """Dense surface points with normals stored for evaluation and scans."""
-    sign: str = "auto"
-    """auto | pseudonormal | winding. auto = pseudonormal on clean watertight meshes (exact and
-    fastest), else exact distance with a generalized-winding-number sign (robust on soups)."""
-    padding: float = 0.1
-    """For a single mesh file: the box is the mesh's bounding cube grown by this fraction."""
 
 
 @dataclasses.dataclass

@@ -7,18 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
+from sdfnet.config import ScanConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, write_cloud, write_json
 
 
-@dataclasses.dataclass
-class ScanConfig:
-    """A pinhole depth camera looking at the mesh's bounding-box centre."""
-    points: int = 3000
-    """Points kept (a random subset of the hit pixels)."""
-    noise: float = 0.0
-    """Std of Gaussian depth noise along each ray, in mesh units."""
-    seed: int = 0
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from sdfnet.data import SampleSet
+from sdfnet.config import TrainConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
 from sdfnet.model import Decoder, ModelConfig, model_config_from_dict, resolve_device
@@ -23,38 +24,6 @@ from sdfnet.model import Decoder, ModelConfig, model_config_from_dict, resolve_d
 CKPT_FORMAT = "sdfnet-checkpoint/1"
 
 
-@dataclasses.dataclass
-class TrainConfig:
-    """Optimisation settings (DeepSDF's values in brackets)."""
-    epochs: int = 300
-    """Passes over all training shapes [2000]."""
-    scenes_per_batch: int = 8
-    """Shapes per batch [64]."""
-    samples_per_scene: int = 2048
-    """Samples drawn per shape per batch [16384]."""
-    clamp: float = 0.1
-    """Clamp delta of the L1 loss [0.1]."""
-    lr_decoder: float = 1e-3
-    """Adam lr of the decoder [5e-4]."""
-    lr_codes: float = 5e-3
-    """Adam lr of the codes [1e-3]."""
-    lr_milestones: tuple[float, ...] = (0.5, 0.75, 0.9)
-    """Fractions of the run at which both lrs are halved [every 500 of 2000 epochs]."""
-    code_reg: float = 1e-4
-    """Weight of the code prior mean ||z||^2 [1e-4]."""
-    code_reg_warmup: int = 20
-    """Epochs over which the prior ramps up linearly [100]."""
-    code_init_std: float = 0.01
-    """Std of the initial codes [1/sqrt(latent)]."""
-    grad_clip: float = 1.0
-    """Max global grad norm of the decoder (0 = off)."""
-    seed: int = 0
-    device: str = "auto"
-    """auto | cpu | cuda | mps."""
-    checkpoint_every: int = 25
-    """Epochs between checkpoints (and always at the end)."""
-    threads: int = 0
-    """torch intra-op threads on the CPU (0 = torch's default)."""
 
 
 def train_config_from_dict(d: dict) -> TrainConfig:

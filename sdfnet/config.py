@@ -1,0 +1,159 @@
+"""Configuration: every stage's settings as typed dataclasses, the single source of defaults.
+
+Kept free of heavy imports so the CLI (whose flags are generated from these) starts instantly.
+Each field's docstring is its documentation and its ``--help`` text.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+@dataclasses.dataclass
+class SampleConfig:
+    """How point/SDF pairs are drawn from one mesh (lengths in units of half the sampling box)."""
+    points: int = 40_000
+    """Total (point, sdf) pairs per shape."""
+    near_fraction: float = 0.9
+    """Fraction drawn near the surface (split evenly over the two Gaussian scales); the rest is
+    uniform in the box. The clamped loss only sees |sdf| < delta, so the budget goes there."""
+    sigma_coarse: float = 0.05
+    """Std of the coarse Gaussian offset from surface points; about the clamp delta (0.1)."""
+    sigma_fine: float = 0.008
+    """Std of the fine offset; resolves detail at about 1/100 of the frame."""
+    surface_points: int = 20_000
+    """Dense surface points with normals stored for evaluation and scans."""
+    sign: str = "auto"
+    """auto | pseudonormal | winding. auto = pseudonormal on clean watertight meshes (exact and
+    fastest), else exact distance with a generalized-winding-number sign (robust on soups)."""
+    padding: float = 0.1
+    """For a single mesh file: the box is the mesh's bounding cube grown by this fraction."""
+
+
+@dataclasses.dataclass
+class ScanConfig:
+    """A pinhole depth camera looking at the mesh's bounding-box centre."""
+    points: int = 3000
+    """Points kept (a random subset of the hit pixels)."""
+    noise: float = 0.0
+    """Std of Gaussian depth noise along each ray, in mesh units."""
+    seed: int = 0
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    """Decoder architecture (DeepSDF-style MLP on [latent, xyz])."""
+    latent_dim: int = 64
+    """Size of each shape's latent code."""
+    hidden: int = 256
+    """Width of every hidden layer."""
+    layers: int = 6
+    """Number of hidden layers."""
+    skip: tuple[int, ...] = (3,)
+    """Hidden layers whose input is concatenated again with [latent, xyz] (DeepSDF: layer 4)."""
+    fourier: int = 0
+    """Fourier-feature frequencies per axis for xyz (0 = raw xyz); sin/cos of 2^k * pi * x."""
+    weight_norm: bool = False
+    """Weight normalisation on every linear layer (DeepSDF)."""
+    dropout: float = 0.0
+    """Dropout after every hidden layer (DeepSDF: 0.2)."""
+    activation: str = "relu"
+    """relu | softplus (IGR uses Softplus beta=100)."""
+    output: str = "none"
+    """Output activation: none | tanh. (DeepSDF's release always applies tanh, whatever its
+    use_tanh flag says; here it is an explicit choice.)"""
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """Optimisation settings (DeepSDF's values in brackets)."""
+    epochs: int = 300
+    """Passes over all training shapes [2000]."""
+    scenes_per_batch: int = 8
+    """Shapes per batch [64]."""
+    samples_per_scene: int = 2048
+    """Samples drawn per shape per batch [16384]."""
+    clamp: float = 0.1
+    """Clamp delta of the L1 loss [0.1]."""
+    lr_decoder: float = 1e-3
+    """Adam lr of the decoder [5e-4]."""
+    lr_codes: float = 5e-3
+    """Adam lr of the codes [1e-3]."""
+    lr_milestones: tuple[float, ...] = (0.5, 0.75, 0.9)
+    """Fractions of the run at which both lrs are halved [every 500 of 2000 epochs]."""
+    code_reg: float = 1e-4
+    """Weight of the code prior mean ||z||^2 [1e-4]."""
+    code_reg_warmup: int = 20
+    """Epochs over which the prior ramps up linearly [100]."""
+    code_init_std: float = 0.01
+    """Std of the initial codes [1/sqrt(latent)]."""
+    grad_clip: float = 1.0
+    """Max global grad norm of the decoder (0 = off)."""
+    seed: int = 0
+    device: str = "auto"
+    """auto | cpu | cuda | mps."""
+    checkpoint_every: int = 25
+    """Epochs between checkpoints (and always at the end)."""
+    threads: int = 0
+    """torch intra-op threads on the CPU (0 = torch's default)."""
+
+
+@dataclasses.dataclass
+class InferConfig:
+    """Test-time latent optimisation (DeepSDF's protocol in brackets)."""
+    iters: int = 300
+    """Adam iterations [800]."""
+    lr: float = 1e-2
+    """Adam learning rate [5e-3]; divided by 10 at 75 % of the iterations."""
+    batch: int = 4096
+    """Constraints evaluated per iteration [8000]."""
+    code_reg: float = 1e-4
+    """Weight of the code prior mean(z^2) [1e-4]."""
+    eta: float = 0.01
+    """Offset along normals for the +-eta constraints (frame units)."""
+    free_space: int = 1
+    """Free-space samples per observed point, on its camera ray."""
+    free_weight: float = 1.0
+    """Weight of the free-space loss."""
+    max_points: int = 20_000
+    """Clouds with more points are subsampled (at random, seeded) to this many."""
+    normals_k: int = 10
+    """Neighbours for normal estimation (pymeshlab)."""
+    init: str = "mean"
+    """Initial code: mean (of the training codes) | zero."""
+    clamp: float = 0.1
+    """Clamp of the L1 loss; use the training value."""
+    patience: int = 60
+    """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
+    seed: int = 0
+
+
+@dataclasses.dataclass
+class ExtractConfig:
+    """Grid and clean-up settings."""
+    resolution: int = 128
+    """Grid points per axis (the grid includes both bounds exactly)."""
+    method: str = "sparse"
+    """dense | sparse. sparse refines blocks from a coarse grid and gives the same mesh."""
+    coarse_stride: int = 8
+    """Fine-grid steps per block of the coarsest sparse level (a power of two)."""
+    safety: float = 1.5
+    """A block without a sign change is pruned when some corner has |sdf| > safety * block
+    diagonal: exact for any field whose gradient norm is below ``safety`` (a trained SDF's stays
+    near 1)."""
+    query_batch: int = 1 << 16
+    """Field queries per call (memory budget)."""
+    largest_only: bool = True
+    """Keep only the largest connected component (removes floaters; every family is one solid)."""
+
+
+@dataclasses.dataclass
+class DemoConfig:
+    """The embedded demo: a tiny dataset, a small model, one held-out scan (≈ 5 min on 2 cores)."""
+    recipe: str = "demo"
+    """A recipe name in datasets/ (or a path to a TOML recipe)."""
+    epochs: int = 250
+    viewpoint: tuple[float, float, float] = (1.6, 1.2, 2.0)
+    scan_points: int = 3000
+    resolution: int = 128
+    seed: int = 0
+    device: str = "auto"
