@@ -1,0 +1,93 @@
+"""The CLI contract, through real subprocesses."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import assert_user_error, png_is_not_blank, run_cli
+
+VERBS = ["families", "generate", "sample", "train", "scan", "reconstruct", "evaluate", "view", "demo", "plot"]
+
+
+@pytest.mark.parametrize("verb", VERBS)
+def test_every_verb_has_help(verb):
+    p = run_cli(verb, "--help")
+    assert p.returncode == 0 and "usage: sdfnet " + verb in p.stdout
+
+
+def test_families_lists_parameters_and_ranges():
+    p = run_cli("families")
+    assert p.returncode == 0
+    for name in ("chair", "table", "mug", "lamp", "bottle", "shelf", "seat_height", "[0.5, 0.75]", "{4, pedestal}"):
+        assert name in p.stdout
+
+
+def test_whole_chain_through_the_cli(tmp_path):
+    d, run = tmp_path / "data", tmp_path / "run"
+    assert run_cli("generate", "--families", "chair,mug", "--count", "3", "--seed", "2", "--segments", "24",
+                   "--out", d).returncode == 0
+    man = json.loads((d / "dataset.json").read_text())
+    assert {s["split"] for s in man["shapes"]} == {"train", "test"} and man["frame"]["up"] == "+y"
+    assert run_cli("sample", d, "--points", "3000", "--surface-points", "1000", "--workers", "2").returncode == 0
+    cfg = tmp_path / "train.toml"
+    cfg.write_text("[model]\nlatent_dim = 8\nhidden = 48\nlayers = 3\nskip = [2]\n[train]\nscenes_per_batch = 4\n")
+    p = run_cli("train", d, "--out", run, "--config", cfg, "--epochs", "5", "--samples-per-scene", "256",
+                "--device", "cpu")
+    assert p.returncode == 0, p.stderr
+    assert (run / "log.csv").read_text().splitlines()[0] == "epoch,loss,seconds,samples_per_s"
+    conf = json.loads((run / "config.json").read_text())
+    assert conf["model"]["hidden"] == 48 and conf["train"]["epochs"] == 5 and "torch" in conf["versions"]
+    test_mesh = d / next(s["mesh"] for s in man["shapes"] if s["split"] == "test")
+    cloud = tmp_path / "scan.ply"
+    assert run_cli("scan", test_mesh, "--viewpoint", "1.5,1,2", "--out", cloud, "--points", "800").returncode == 0
+    assert json.loads((tmp_path / "scan.json").read_text())["viewpoint"] == [1.5, 1.0, 2.0]
+    rec = tmp_path / "rec.obj"
+    p = run_cli("reconstruct", run, cloud, "--out", rec, "--iters", "20", "--resolution", "24", "--json")
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(p.stdout)
+    assert rep["viewpoint"] == [1.5, 1.0, 2.0] and set(rep["seconds"]) >= {"optimise", "extract", "total"}
+    assert rec.is_file()
+    p = run_cli("evaluate", rec, test_mesh, "--json", "--samples", "3000")
+    scores = json.loads(p.stdout)
+    assert 0 <= scores["fscore@0.02"] <= 1 and np.isfinite(scores["chamfer_l1"])
+    assert run_cli("plot", run).returncode == 0 and png_is_not_blank(run / "loss.png")
+    single = tmp_path / "one.npz"
+    assert run_cli("sample", test_mesh, "--out", single, "--points", "500").returncode == 0
+    with np.load(single) as z:
+        assert z["points"].dtype == np.float32 and z["sdf"].shape == (500,)
+
+
+def test_view_screenshot_writes_a_non_blank_png(tmp_path):
+    import trimesh
+
+    mesh = tmp_path / "s.ply"
+    trimesh.creation.icosphere(3).export(mesh)
+    out = tmp_path / "v.png"
+    p = run_cli("view", mesh, "--screenshot", out)
+    assert p.returncode == 0, p.stderr
+    assert png_is_not_blank(out)
+
+
+def test_bad_inputs_are_one_line_errors(tmp_path, tiny_run):
+    missing = tmp_path / "nope.ply"
+    assert_user_error(run_cli("evaluate", missing, missing), "nope.ply", "no such file")
+    assert_user_error(run_cli("sample", missing, "--out", tmp_path / "x.npz"), "nope.ply")
+    broken = tmp_path / "broken.ply"
+    broken.write_text("ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    assert_user_error(run_cli("sample", broken, "--out", tmp_path / "x.npz"), "broken.ply")
+    assert not (tmp_path / "x.npz").exists()
+    empty = tmp_path / "empty.xyz"
+    empty.write_text("")
+    out = tmp_path / "r.ply"
+    assert_user_error(run_cli("reconstruct", tiny_run, empty, "--out", out), "empty.xyz", "empty")
+    nan = tmp_path / "nan.xyz"
+    nan.write_text("0 0 0\nnan 0 1\n0.1 0.2 0.3\n")
+    assert_user_error(run_cli("reconstruct", tiny_run, nan, "--out", out), "nan.xyz", "NaN")
+    assert not out.exists()
+    assert_user_error(run_cli("reconstruct", tmp_path, nan, "--out", out), "checkpoint")
+    assert_user_error(run_cli("scan", missing, "--viewpoint", "1,2", "--out", out), "X,Y,Z")
+    assert_user_error(run_cli("train", tmp_path, "--out", tmp_path / "run"), "dataset.json")
+    assert_user_error(run_cli("generate", "--families", "sofa", "--out", tmp_path / "d"), "sofa")
+    assert_user_error(run_cli("reconstruct", tiny_run, nan, "--out", out, "--device", "tpu"), "tpu")
+    assert list(tmp_path.glob("*.tmp*")) == [] and list(tmp_path.glob(".*tmp*")) == []

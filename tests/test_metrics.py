@@ -1,0 +1,38 @@
+import numpy as np
+import pytest
+import trimesh
+
+from sdfnet.metrics import evaluate_meshes, point_metrics
+
+
+def test_chamfer_of_concentric_spheres_is_the_radius_gap():
+    a = trimesh.creation.icosphere(5, radius=0.5)
+    b = trimesh.creation.icosphere(5, radius=0.55)
+    m = evaluate_meshes(a, b, n=20_000)
+    assert m["chamfer_l1"] == pytest.approx(0.05, abs=2e-3)
+    assert m["chamfer_l2"] == pytest.approx(2 * 0.05 ** 2, rel=0.1)
+    assert m["normal_consistency"] > 0.99
+    assert m["fscore@0.01"] == 0.0  # 0.05 > 1 % of the diagonal (0.019)
+    assert m["fscore@0.02"] == 0.0  # 0.05 > 2 % (0.038)
+
+
+def test_identical_meshes_score_perfectly():
+    a = trimesh.creation.box((1, 0.5, 0.3))
+    m = evaluate_meshes(a, a, n=20_000)
+    assert m["fscore@0.01"] > 0.99 and m["chamfer_l1"] < 5e-3 and m["normal_consistency"] > 0.97
+
+
+def test_empty_prediction_scores_the_defined_worst():
+    gt = trimesh.creation.box((1, 1, 1))
+    m = evaluate_meshes(trimesh.Trimesh(), gt)
+    assert m["fscore@0.01"] == 0.0 and m["normal_consistency"] == 0.0
+    assert m["chamfer_l1"] == pytest.approx(np.sqrt(3)) and all(np.isfinite(list(m.values())))
+
+
+def test_fscore_half_precision():
+    g = np.zeros((2, 3))
+    p = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    n = np.tile([0.0, 0, 1], (2, 1))
+    m = point_metrics(p, n, g, n, diagonal=10.0)
+    # precision 1/2, recall 1 -> F = 2/3 at 1 % of 10 = 0.1
+    assert m["fscore@0.01"] == pytest.approx(2 / 3)

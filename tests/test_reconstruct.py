@@ -1,0 +1,86 @@
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
+from sdfnet.data import read_manifest
+from sdfnet.errors import SdfnetError
+from sdfnet.files import load_mesh, write_cloud
+from sdfnet.infer import build_constraints
+from sdfnet.pipeline import reconstruct
+from sdfnet.scan import scan_file, scan_mesh
+
+
+def _test_shape(ds):
+    return ds / next(s["mesh"] for s in read_manifest(ds)["shapes"] if s["split"] == "test")
+
+
+def test_scan_keeps_only_what_the_camera_sees():
+    sphere = trimesh.creation.icosphere(4, radius=0.5)
+    vp = np.array([0.0, 0.0, 3.0])
+    pts = scan_mesh(sphere, vp, ScanConfig(points=2000))
+    assert len(pts) == 2000
+    assert np.abs(np.linalg.norm(pts, axis=1) - 0.5).max() < 2e-3
+    assert (pts @ vp / 3.0 > 0.5 / 3.0 - 1e-3).all()  # only the cap visible from z = 3
+
+
+def test_scan_from_inside_is_refused():
+    with pytest.raises(SdfnetError, match="inside"):
+        scan_mesh(trimesh.creation.box((1, 1, 1)), (0.1, 0.0, 0.0))
+
+
+def test_free_space_bounds_are_valid_for_a_sphere():
+    sphere = trimesh.creation.icosphere(4, radius=0.5)
+    vp = np.array([0.0, 0.0, 2.0])
+    pts = scan_mesh(sphere, vp, ScanConfig(points=2000))
+    c = build_constraints(pts, vp, InferConfig())
+    true = np.linalg.norm(c.points, axis=1) - 0.5
+    assert (true[c.free] >= -1e-3).all() and (true[c.free] <= c.upper[c.free] + 1e-3).all()
+    eq = ~c.free
+    assert np.abs(true[eq] - c.target[eq]).max() < 5e-3  # +-eta points on the right side
+
+
+def test_reconstruct_on_a_tiny_model_returns_a_mesh(tiny_run, tiny_dataset, tmp_path):
+    cloud = tmp_path / "scan.ply"
+    scan_file(_test_shape(tiny_dataset), (1.5, 1.0, 2.0), cloud, ScanConfig(points=500))
+    rep = reconstruct(tiny_run, cloud, tmp_path / "rec.ply", infer_cfg=InferConfig(iters=30),
+                      extract_cfg=ExtractConfig(resolution=32))
+    m = load_mesh(tmp_path / "rec.ply")
+    assert len(m.faces) > 0 and np.isfinite(m.vertices).all()
+    assert rep["viewpoint"] == [1.5, 1.0, 2.0] and rep["decoder_queries"] <= 32 ** 3
+    assert rep["warnings"] == []
+
+
+def test_missing_viewpoint_warns_and_still_works(tiny_run, tiny_dataset, tmp_path):
+    cloud = tmp_path / "c.xyz"
+    write_cloud(cloud, scan_mesh(load_mesh(_test_shape(tiny_dataset)), (1.5, 1.0, 2.0), ScanConfig(points=300)))
+    rep = reconstruct(tiny_run, cloud, tmp_path / "rec.ply", infer_cfg=InferConfig(iters=10),
+                      extract_cfg=ExtractConfig(resolution=24))
+    assert any("viewpoint" in w for w in rep["warnings"])
+
+
+def test_hard_clouds(tiny_run, tmp_path):
+    out = tmp_path / "rec.ply"
+    cfg, ext = InferConfig(iters=5), ExtractConfig(resolution=16)
+    one = tmp_path / "one.xyz"
+    one.write_text("0 0 0\n")
+    with pytest.raises(SdfnetError, match="at least 3 distinct"):
+        reconstruct(tiny_run, one, out, infer_cfg=cfg, extract_cfg=ext)
+    dup = tmp_path / "dup.npy"
+    np.save(dup, np.zeros((100, 3)))
+    with pytest.raises(SdfnetError, match="distinct"):
+        reconstruct(tiny_run, dup, out, infer_cfg=cfg, extract_cfg=ext)
+    far = tmp_path / "far.npy"
+    np.save(far, np.random.default_rng(0).normal(size=(100, 3)) + 50)
+    with pytest.raises(SdfnetError, match="outside the dataset frame"):
+        reconstruct(tiny_run, far, out, infer_cfg=cfg, extract_cfg=ext)
+    big = tmp_path / "big.npy"
+    np.save(big, np.random.default_rng(0).uniform(-0.5, 0.5, (1_000_000, 3)).astype(np.float32))
+    try:
+        rep = reconstruct(tiny_run, big, out, infer_cfg=cfg, extract_cfg=ext)
+        assert rep["points_used"] == cfg.max_points and rep["points_in"] == 1_000_000
+    except SdfnetError as e:  # a tiny model may see no surface in a random cloud: a clear message
+        assert "no surface" in str(e)
+    assert not any(p.name.startswith(".rec") for p in tmp_path.iterdir())
