@@ -18,8 +18,15 @@ def test_chamfer_of_concentric_spheres_is_the_radius_gap():
 
 def test_identical_meshes_score_perfectly():
     a = trimesh.creation.box((1, 0.5, 0.3))
-    m = evaluate_meshes(a, a, n=20_000)
-    assert m["fscore@0.01"] > 0.99 and m["chamfer_l1"] < 5e-3 and m["normal_consistency"] > 0.97
+    n = 20_000
+    m = evaluate_meshes(a, a, n=n)
+    # two independent uniform samplings: nearest-neighbour distances follow a 2-D Poisson process,
+    # P(d > t) = exp(-n pi t^2 / area), mean d = 0.5 sqrt(area / n)
+    t = 0.01 * np.linalg.norm([1, 0.5, 0.3])
+    miss = np.exp(-n * np.pi * t * t / a.area)
+    assert m["fscore@0.01"] > 1 - 2 * miss
+    assert m["chamfer_l1"] < 0.6 * np.sqrt(a.area / n)
+    assert m["normal_consistency"] > 0.97
 
 
 def test_empty_prediction_scores_the_defined_worst():

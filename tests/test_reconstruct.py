@@ -23,7 +23,9 @@ def test_scan_keeps_only_what_the_camera_sees():
     pts = scan_mesh(sphere, vp, ScanConfig(points=2000))
     assert len(pts) == 2000
     assert np.abs(np.linalg.norm(pts, axis=1) - 0.5).max() < 2e-3
-    assert (pts @ vp / 3.0 > 0.5 / 3.0 - 1e-3).all()  # only the cap visible from z = 3
+    # a camera at distance D sees the cap z >= r^2 / D of a sphere of radius r
+    assert (pts[:, 2] > 0.5 ** 2 / 3.0 - 2e-3).all()
+    assert pts[:, 2].min() < 0.5 ** 2 / 3.0 + 0.02  # and all of it, to the horizon
 
 
 def test_scan_from_inside_is_refused():

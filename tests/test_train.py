@@ -39,7 +39,9 @@ def test_checkpoint_reloads_to_identical_outputs(tiny_run, tiny_dataset):
 
 def test_resume_continues_where_it_stopped(tiny_dataset, tmp_path):
     samples = load_samples(tiny_dataset)
-    cfg = TrainConfig(epochs=6, scenes_per_batch=2, samples_per_scene=256, device="cpu", checkpoint_every=3)
+    # no lr milestones: a schedule relative to the run length would differ between 3 and 6 epochs
+    cfg = TrainConfig(epochs=6, scenes_per_batch=2, samples_per_scene=256, device="cpu", checkpoint_every=3,
+                      lr_milestones=())
     full = train(samples, tmp_path / "full", TINY, cfg, progress=False)
     train(samples, tmp_path / "part", TINY, dataclasses.replace(cfg, epochs=3), progress=False)
     resumed = train(samples, tmp_path / "part", TINY, cfg, resume=True, progress=False)
@@ -59,9 +61,10 @@ def test_poisoned_sample_stops_with_a_clear_message(tiny_dataset, tmp_path):
 
 def test_divergence_names_epoch_and_batch(tiny_dataset, tmp_path):
     s = load_samples(tiny_dataset)
-    s.points[:] = 1e38  # finite input that overflows inside the network
-    with pytest.raises(SdfnetError, match=r"epoch 1, batch 1"):
-        train(s, tmp_path, TINY, TrainConfig(epochs=1, device="cpu"), progress=False)
+    s.points[0, :] *= 1e36  # finite samples whose activations overflow float32 once weights grow
+    with pytest.raises(SdfnetError, match=r"non-finite loss at epoch \d+, batch \d+"):
+        train(s, tmp_path, TINY, TrainConfig(epochs=5, lr_decoder=10.0, lr_codes=10.0, grad_clip=0, device="cpu"),
+              progress=False)
 
 
 def test_foreign_and_truncated_checkpoints_are_user_errors(tmp_path, tiny_run):
