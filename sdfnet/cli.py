@@ -225,13 +225,19 @@ def cmd_reconstruct(args) -> int:
     from sdfnet.config import ExtractConfig, InferConfig
     from sdfnet.pipeline import reconstruct
 
-    infer_cfg = config_from_args(InferConfig, args)
-    extract_cfg = config_from_args(ExtractConfig, args, ExtractConfig())
+    from sdfnet.pipeline import deepsdf_protocol
+
+    if args.protocol == "deepsdf":
+        infer_base, extract_base = deepsdf_protocol()
+    else:
+        infer_base, extract_base = InferConfig(), ExtractConfig()
+    infer_cfg = config_from_args(InferConfig, args, infer_base)
+    extract_cfg = config_from_args(ExtractConfig, args, extract_base)
     if args.extract:
         extract_cfg = dataclasses.replace(extract_cfg, method=args.extract)
     log = None if args.json else (lambda s: print(s))
     rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
-                      device=args.device, log=log)
+                      device=args.device, log=log, budget=args.budget)
     if args.json:
         _print_json(rep)
     else:
@@ -349,6 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--extract", choices=("dense", "sparse"), default=None, help="extraction grid (default: sparse)")
     s.add_argument("--device", default="auto", help="auto | cpu | cuda | mps")
     s.add_argument("--json", action="store_true", help="print one JSON object with settings and per-stage seconds")
+    s.add_argument("--protocol", choices=("ours", "deepsdf"), default="ours",
+                   help="ours (default) or deepsdf: 800 iterations x 8000 samples, lr 5e-3, dense 256^3")
+    s.add_argument("--budget", type=float, default=None, metavar="SECONDS",
+                   help="choose iterations and resolution to finish within this wall time")
     add_config_args(s, InferConfig, skip=("clamp",))
     add_config_args(s, ExtractConfig, skip=("method",))
     s.set_defaults(func=cmd_reconstruct)

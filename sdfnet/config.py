@@ -103,7 +103,9 @@ class InferConfig:
     iters: int = 300
     """Adam iterations [800]."""
     lr: float = 1e-2
-    """Adam learning rate [5e-3]; divided by 10 at 75 % of the iterations."""
+    """Adam learning rate [5e-3]."""
+    lr_drop_at: float = 0.75
+    """Fraction of the iterations after which the lr is divided by 10 [0.5]."""
     batch: int = 4096
     """Constraints evaluated per iteration [8000]."""
     code_reg: float = 1e-4
@@ -119,7 +121,8 @@ class InferConfig:
     normals_k: int = 10
     """Neighbours for normal estimation (pymeshlab)."""
     init: str = "mean"
-    """Initial code: mean (of the training codes) | zero."""
+    """Initial code: mean (of the training codes) | best (the training code that fits the
+    cloud best at the start) | zero | random (DeepSDF's N(0, 0.01^2))."""
     clamp: float = 0.1
     """Clamp of the L1 loss; use the training value."""
     patience: int = 60

@@ -74,6 +74,47 @@ def build_constraints(cloud: np.ndarray, viewpoint: np.ndarray | None, cfg: Infe
                        np.concatenate([np.zeros(len(eq_pts), bool), np.ones(len(free_pts), bool)]))
 
 
+def _tensors(constraints: Constraints, device: torch.device):
+    P = torch.as_tensor(constraints.points, dtype=torch.float32, device=device)
+    T = torch.as_tensor(constraints.target, dtype=torch.float32, device=device)
+    U = torch.as_tensor(np.minimum(constraints.upper, 1e6), dtype=torch.float32, device=device)
+    F = torch.as_tensor(constraints.free, device=device)
+    return P, T, U, F
+
+
+def constraint_loss(pred: torch.Tensor, target: torch.Tensor, upper: torch.Tensor, free: torch.Tensor,
+                    cfg: InferConfig) -> torch.Tensor:
+    """Per-row loss: clamped L1 on equality rows; on free-space rows, the distance of the
+    prediction from the interval [0, upper] (zero inside it)."""
+    c = cfg.clamp
+    pc = pred.clamp(-c, c)
+    eq = (pc - target.clamp(-c, c)).abs()
+    one_sided = torch.relu(-pred) + torch.relu(pc - upper.clamp(max=c))
+    return torch.where(free, cfg.free_weight * one_sided, eq)
+
+
+@torch.no_grad()
+def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, cfg: InferConfig) -> torch.Tensor:
+    """The starting code ``(latent_dim,)``: ``mean`` of the training codes, ``zero``, ``random``
+    (DeepSDF: N(0, 0.01^2)), or ``best``: the training code (or the mean) with the lowest loss on
+    a fixed subset of the constraints."""
+    if cfg.init == "mean":
+        return codes.mean(0)
+    if cfg.init == "zero":
+        return torch.zeros(codes.shape[1], device=codes.device)
+    if cfg.init == "random":
+        return torch.randn(codes.shape[1], generator=torch.Generator().manual_seed(cfg.seed)).to(codes.device) * 0.01
+    if cfg.init != "best":
+        raise SdfnetError(f"unknown init '{cfg.init}' (use mean, zero, random or best)")
+    device = codes.device
+    P, T, U, F = _tensors(constraints, device)
+    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:1024].to(device)
+    cands = torch.cat([codes.mean(0, keepdim=True), codes])
+    losses = torch.stack([constraint_loss(decoder(z.expand(len(idx), -1), P[idx]), T[idx], U[idx], F[idx], cfg).mean()
+                          for z in cands])
+    return cands[int(losses.argmin())]
+
+
 def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tensor,
                cfg: InferConfig = InferConfig()) -> tuple[torch.Tensor, dict]:
     """Optimise one code ``(latent_dim,)`` with the decoder frozen. Returns ``(code, stats)``."""
@@ -82,42 +123,36 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     for p in decoder.parameters():
         p.requires_grad_(False)
     g = torch.Generator().manual_seed(cfg.seed)
-    P = torch.as_tensor(constraints.points, dtype=torch.float32, device=device)
-    T = torch.as_tensor(constraints.target, dtype=torch.float32, device=device)
-    U = torch.as_tensor(np.minimum(constraints.upper, 1e6), dtype=torch.float32, device=device)
-    F = torch.as_tensor(constraints.free, device=device)
+    P, T, U, F = _tensors(constraints, device)
     code = init_code.detach().clone().to(device).reshape(1, -1).requires_grad_(True)
     opt = torch.optim.Adam([code], lr=cfg.lr)
-    c = cfg.clamp
     best, since, losses = np.inf, 0, []
     t0 = time.perf_counter()
     it = 0
-    for it in range(cfg.iters):
-        if it == int(cfg.iters * 0.75):
-            for grp in opt.param_groups:
-                grp["lr"] = cfg.lr / 10
-        idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
-        pred = decoder(code.expand(len(idx), -1), P[idx])
-        free = F[idx]
-        pc = pred.clamp(-c, c)
-        eq = (pc - T[idx].clamp(-c, c)).abs()
-        one_sided = torch.relu(-pred) + torch.relu(pc - U[idx].clamp(max=c))
-        loss = torch.where(free, cfg.free_weight * one_sided, eq).mean() + cfg.code_reg * code.pow(2).mean()
-        if not torch.isfinite(loss):
-            raise SdfnetError(f"latent optimisation diverged at iteration {it + 1} (non-finite loss)")
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        lv = loss.item()
-        losses.append(lv)
-        if lv < best * 0.999:
-            best, since = lv, 0
-        else:
-            since += 1
-            if cfg.patience and since >= cfg.patience and it > cfg.iters // 4:
-                break
-    for p in decoder.parameters():
-        p.requires_grad_(True)
+    try:
+        for it in range(cfg.iters):
+            if it == int(cfg.iters * cfg.lr_drop_at):
+                for grp in opt.param_groups:
+                    grp["lr"] = cfg.lr / 10
+            idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
+            pred = decoder(code.expand(len(idx), -1), P[idx])
+            loss = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).mean() + cfg.code_reg * code.pow(2).mean()
+            if not torch.isfinite(loss):
+                raise SdfnetError(f"latent optimisation diverged at iteration {it + 1} (non-finite loss)")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            lv = loss.item()
+            losses.append(lv)
+            if lv < best * 0.999:
+                best, since = lv, 0
+            else:
+                since += 1
+                if cfg.patience and since >= cfg.patience and it > cfg.iters // 4:
+                    break
+    finally:
+        for p in decoder.parameters():
+            p.requires_grad_(True)
     return code.detach().reshape(-1), {"iters": it + 1, "final_loss": float(np.mean(losses[-10:])),
                                        "seconds": time.perf_counter() - t0, "constraints": len(P)}
 

@@ -9,9 +9,12 @@ d(x, Y) the distance from x to its nearest neighbour in Y.
 - **fscore@t** = 2 PR / (P + R), precision P = frac of P within t of G, recall R = frac of G
   within t of P; t = 1 % and 2 % of the ground truth's bounding-box diagonal
 - **normal_consistency** = mean over both directions of |n_p . n_nn| (1 = perfect)
+- **hausdorff_90** = max of the two directions' 90th-percentile nearest-neighbour distance
+- **iou** = |inside(pred) ∩ inside(gt)| / |union| on uniform points in the ground truth's
+  bounding box grown by 5 %; inside = generalized winding number > 0.5 (works on open meshes)
 
 Lengths are in the meshes' units. An empty prediction scores the worst defined values:
-chamfer = the ground truth's diagonal, fscore = 0, normal consistency = 0.
+chamfer and Hausdorff = the ground truth's diagonal, fscore = iou = normal consistency = 0.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ def point_metrics(pred_pts: np.ndarray, pred_nrm: np.ndarray, gt_pts: np.ndarray
 
     if len(pred_pts) == 0:
         out = {"chamfer_l1": diagonal, "chamfer_l2": diagonal ** 2, "normal_consistency": 0.0,
-               "accuracy": diagonal, "completeness": diagonal}
+               "accuracy": diagonal, "completeness": diagonal, "hausdorff_90": diagonal}
         out.update({f"fscore@{t:g}": 0.0 for t in thresholds})
         return out
     d_pg, i_pg = cKDTree(gt_pts).query(pred_pts)
@@ -45,14 +48,33 @@ def point_metrics(pred_pts: np.ndarray, pred_nrm: np.ndarray, gt_pts: np.ndarray
                 + np.abs(np.einsum("ij,ij->i", gt_nrm, pred_nrm[i_gp])).mean())
     out = {"chamfer_l1": 0.5 * (d_pg.mean() + d_gp.mean()),
            "chamfer_l2": (d_pg ** 2).mean() + (d_gp ** 2).mean(),
-           "normal_consistency": float(nc), "accuracy": d_pg.mean(), "completeness": d_gp.mean()}
+           "normal_consistency": float(nc), "accuracy": d_pg.mean(), "completeness": d_gp.mean(),
+           "hausdorff_90": max(np.percentile(d_pg, 90), np.percentile(d_gp, 90))}
     for t in thresholds:
         p, r = (d_pg < t * diagonal).mean(), (d_gp < t * diagonal).mean()
         out[f"fscore@{t:g}"] = 0.0 if p + r == 0 else 2 * p * r / (p + r)
     return {k: float(v) for k, v in out.items()}
 
 
-def evaluate_meshes(pred, gt, n: int = 30_000, seed: int = 0) -> dict[str, float]:
+def volume_iou(pred, gt, n: int = 100_000, seed: int = 0) -> float:
+    """Volumetric IoU of two meshes on ``n`` uniform points in gt's bounding box (+5 %)."""
+    import igl
+
+    if pred is None or len(pred.faces) == 0:
+        return 0.0
+    lo, hi = gt.bounds
+    pad = 0.05 * (hi - lo)
+    q = np.random.default_rng(seed).uniform(lo - pad, hi + pad, size=(n, 3))
+
+    def inside(m):
+        return igl.fast_winding_number(np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64), q) > 0.5
+
+    a, b = inside(pred), inside(gt)
+    union = (a | b).sum()
+    return float((a & b).sum() / union) if union else 0.0
+
+
+def evaluate_meshes(pred, gt, n: int = 30_000, seed: int = 0, iou: bool = True) -> dict[str, float]:
     """All metrics of mesh ``pred`` against mesh ``gt`` (trimesh objects), ``n`` samples each."""
     if gt is None or len(gt.faces) == 0 or gt.area <= 0:
         raise SdfnetError("ground-truth mesh has no surface")
@@ -63,6 +85,8 @@ def evaluate_meshes(pred, gt, n: int = 30_000, seed: int = 0) -> dict[str, float
     else:
         p_pts, p_nrm = sample_surface(pred, n, seed + 1)
     out = point_metrics(p_pts, p_nrm, g_pts, g_nrm, diagonal)
+    if iou:
+        out["iou"] = volume_iou(pred if len(p_pts) else None, gt, seed=seed)
     out["diagonal"] = diagonal
     return out
 

@@ -18,79 +18,145 @@ from sdfnet.config import DemoConfig, ExtractConfig, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import load_cloud, load_mesh, versions, write_json, write_mesh
-from sdfnet.infer import build_constraints, fit_latent, prepare_cloud
-from sdfnet.model import LatentField, resolve_device
+from sdfnet.infer import build_constraints, fit_latent, initial_code, prepare_cloud
+from sdfnet.model import Decoder, LatentField, resolve_device
 from sdfnet.scan import read_viewpoint
 from sdfnet.shapes import FRAME_BOUNDS
 from sdfnet.train import decoder_from_checkpoint, load_checkpoint
 
 
-def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
-                viewpoint: np.ndarray | None = None, infer_cfg: InferConfig = InferConfig(),
-                extract_cfg: ExtractConfig = ExtractConfig(), device: str = "auto",
-                log: Callable[[str], None] | None = None) -> dict:
-    """Fit a fresh latent code to the cloud at ``cloud_path`` (dataset frame) with the frozen
-    decoder of ``run_dir`` and write the extracted mesh to ``out``.
-
-    The viewpoint comes from ``viewpoint`` or, if None, from the scan's side-car file; without
-    one only the surface constraints are used (weaker: nothing says which side is empty).
-    Returns a report: settings, per-stage seconds, decoder queries, code and loss.
-    """
-    out = Path(out)
-    t = {"total": time.perf_counter()}
-    t0 = time.perf_counter()
+def load_model(run_dir: str | Path, device: str = "auto") -> tuple[Decoder, torch.Tensor, float]:
+    """``(decoder, training codes (s, latent), clamp)`` of a run directory or checkpoint file."""
     state = load_checkpoint(run_dir)
-    dev = resolve_device(device)
-    decoder, codes = decoder_from_checkpoint(state, dev)
-    train_cfg = json.loads(state["train_config"])
-    infer_cfg = dataclasses.replace(infer_cfg, clamp=train_cfg.get("clamp", infer_cfg.clamp))
-    cloud, normals = load_cloud(cloud_path)
+    decoder, codes = decoder_from_checkpoint(state, resolve_device(device))
+    return decoder, codes, float(json.loads(state["train_config"]).get("clamp", 0.1))
+
+
+def deepsdf_protocol() -> tuple[InferConfig, ExtractConfig]:
+    """DeepSDF's reconstruct.py: 800 Adam iterations x 8000 samples, lr 5e-3 dropped x0.1 at 400,
+    code init N(0, 0.01^2), no early stop; dense 256^3 grid."""
+    return (InferConfig(iters=800, lr=5e-3, lr_drop_at=0.5, batch=8000, init="random", patience=0),
+            ExtractConfig(resolution=256, method="dense"))
+
+
+def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extract_cfg: ExtractConfig,
+                n_constraints: int = 12_000) -> tuple[InferConfig, ExtractConfig, dict]:
+    """Choose iterations and resolution that fit ``budget_s`` seconds, from speeds measured now.
+
+    Measures one optimisation step (forward + backward of ``batch`` points) and one batch of
+    extraction queries, models the sparse extraction's queries as ``(R/8)^3 + 12 R^2`` (what
+    it costs on our families) plus marching cubes at 4e-8 s per grid point, and takes the
+    setting that scores best on ``min(iters/300, 1) + min(R/160, 1)`` (the knees of our
+    speed-vs-error curves) within 85 % of the budget.
+    """
+    device = next(decoder.parameters()).device
+    z = torch.zeros(1, decoder.cfg.latent_dim, device=device, requires_grad=True)
+    x = torch.rand(infer_cfg.batch, 3, device=device)
+    for _ in range(2):  # warm-up, then time
+        t0 = time.perf_counter()
+        decoder(z.expand(len(x), -1), x).sum().backward()
+        t_iter = time.perf_counter() - t0
+    with torch.no_grad():
+        xq = torch.rand(1 << 15, 3, device=device)
+        t0 = time.perf_counter()
+        decoder(z.detach().expand(len(xq), -1), xq)
+        t_query = (time.perf_counter() - t0) / len(xq)
+    fixed = 0.3 + n_constraints * 2e-5  # constraints, normals, init, I/O
+    best, choice = -1.0, (50, 64)
+    for iters in (50, 100, 150, 200, 300, 400, 600, 800):
+        for R in (48, 64, 96, 128, 160, 192, 256):
+            cost = fixed + iters * t_iter + ((R / 8) ** 3 + 12 * R * R) * t_query + 4e-8 * R ** 3
+            score = min(iters / 300, 1) + min(R / 160, 1) + 1e-3 * (iters + R)
+            if cost <= 0.85 * budget_s and score > best:
+                best, choice = score, (iters, R)
+    plan = {"budget_s": budget_s, "iters": choice[0], "resolution": choice[1],
+            "seconds_per_iter": t_iter, "seconds_per_query": t_query}
+    return (dataclasses.replace(infer_cfg, iters=choice[0]),
+            dataclasses.replace(extract_cfg, resolution=choice[1], method="sparse"), plan)
+
+
+def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np.ndarray | None,
+                      infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
+                      normals: np.ndarray | None = None, name: str = "cloud"):
+    """Fit a code to ``cloud (n, 3)`` (dataset frame) and extract its mesh.
+
+    Returns ``(ExtractResult, info)`` where info holds per-stage seconds, iterations, loss and
+    warnings. Raises SdfnetError for unusable clouds or an empty result.
+    """
     n_in = len(cloud)
     if normals is not None and len(np.unique(cloud, axis=0)) != len(cloud):
         normals = None
-    cloud = prepare_cloud(cloud, infer_cfg, str(cloud_path))
+    cloud = prepare_cloud(cloud, infer_cfg, name)
     if normals is not None and len(normals) != len(cloud):
         normals = None
     lo, hi = FRAME_BOUNDS
     outside = ((cloud < lo - 0.5) | (cloud > hi + 0.5)).any(1).mean()
     if outside > 0.5:
-        raise SdfnetError(f"{cloud_path}: {outside:.0%} of the points lie far outside the dataset frame "
+        raise SdfnetError(f"{name}: {outside:.0%} of the points lie far outside the dataset frame "
                           f"{FRAME_BOUNDS.tolist()}; reconstruct expects clouds in the frame the model was trained in")
-    if viewpoint is None:
-        viewpoint = read_viewpoint(cloud_path)
     warnings = []
     if viewpoint is None:
         warnings.append("no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)")
-    seconds = {"load": time.perf_counter() - t0}
+    seconds = {}
     t0 = time.perf_counter()
     cons = build_constraints(cloud, viewpoint, infer_cfg, normals)
+    init = initial_code(decoder, codes, cons, infer_cfg)
     seconds["constraints"] = time.perf_counter() - t0
-    init = codes.mean(0) if infer_cfg.init == "mean" else torch.zeros(codes.shape[1])
     code, fit = fit_latent(decoder, cons, init, infer_cfg)
     seconds["optimise"] = fit["seconds"]
-    field = LatentField(decoder, code)
-    res = extract_mesh(field, FRAME_BOUNDS, extract_cfg)
+    res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
+    info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"],
+            "final_loss": fit["final_loss"], "constraints": fit["constraints"], "seconds": seconds,
+            "warnings": warnings, "code": code.cpu().numpy()}
+    return res, info
+
+
+def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
+                viewpoint: np.ndarray | None = None, infer_cfg: InferConfig = InferConfig(),
+                extract_cfg: ExtractConfig = ExtractConfig(), device: str = "auto",
+                log: Callable[[str], None] | None = None, budget: float | None = None) -> dict:
+    """Fit a fresh latent code to the cloud at ``cloud_path`` (dataset frame) with the frozen
+    decoder of ``run_dir`` and write the extracted mesh to ``out`` (format from the extension).
+
+    The viewpoint comes from ``viewpoint`` or, if None, from the scan's side-car file; without
+    one only the surface constraints are used (weaker: nothing says which side is empty).
+    With ``budget`` (seconds) iterations and resolution are chosen by ``plan_budget``.
+    Returns a report: settings, per-stage seconds, decoder queries, iterations and loss.
+    """
+    t_total = time.perf_counter()
+    decoder, codes, clamp = load_model(run_dir, device)
+    infer_cfg = dataclasses.replace(infer_cfg, clamp=clamp)
+    plan = None
+    if budget is not None:
+        if not budget > 0:
+            raise SdfnetError(f"--budget must be a positive number of seconds, got {budget}")
+        infer_cfg, extract_cfg, plan = plan_budget(decoder, budget, infer_cfg, extract_cfg)
+        if log:
+            log(f"budget {budget:g} s: chose {plan['iters']} iterations, resolution {plan['resolution']}")
+    cloud, normals = load_cloud(cloud_path)
+    if viewpoint is None:
+        viewpoint = read_viewpoint(cloud_path)
+    load_s = time.perf_counter() - t_total
+    res, info = reconstruct_cloud(decoder, codes, cloud, viewpoint, infer_cfg, extract_cfg, normals, str(cloud_path))
     t0 = time.perf_counter()
     write_mesh(out, res.vertices, res.faces)
-    seconds["write"] = time.perf_counter() - t0
-    seconds["total"] = time.perf_counter() - t["total"]
+    seconds = {"load": load_s, **info["seconds"], "write": time.perf_counter() - t0}
+    seconds["total"] = time.perf_counter() - t_total
     report = {
-        "run": str(run_dir), "cloud": str(cloud_path), "out": str(out), "points_in": n_in,
-        "points_used": len(cloud), "viewpoint": None if viewpoint is None else [float(x) for x in viewpoint],
+        "run": str(run_dir), "cloud": str(cloud_path), "out": str(out),
+        "viewpoint": None if viewpoint is None else [float(x) for x in viewpoint],
         "infer": dataclasses.asdict(infer_cfg), "extract": dataclasses.asdict(extract_cfg),
-        "iters_run": fit["iters"], "final_loss": fit["final_loss"], "constraints": fit["constraints"],
+        **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints", "warnings")},
         "decoder_queries": res.queries, "dense_queries": res.dense_queries,
         "vertices": len(res.vertices), "faces": len(res.faces), "seconds": seconds,
-        "device": str(dev), "warnings": warnings, "versions": versions(),
+        "device": str(next(decoder.parameters()).device), "budget_plan": plan, "versions": versions(),
     }
     if log:
-        for w in warnings:
+        for w in info["warnings"]:
             log(f"warning: {w}")
         log("  ".join(f"{k} {v:.2f}s" for k, v in seconds.items()))
     return report
-
-
 
 
 def recipe_path(name_or_path: str) -> Path:

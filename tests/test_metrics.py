@@ -32,7 +32,7 @@ def test_identical_meshes_score_perfectly():
 def test_empty_prediction_scores_the_defined_worst():
     gt = trimesh.creation.box((1, 1, 1))
     m = evaluate_meshes(trimesh.Trimesh(), gt)
-    assert m["fscore@0.01"] == 0.0 and m["normal_consistency"] == 0.0
+    assert m["fscore@0.01"] == 0.0 and m["normal_consistency"] == 0.0 and m["iou"] == 0.0
     assert m["chamfer_l1"] == pytest.approx(np.sqrt(3)) and all(np.isfinite(list(m.values())))
 
 
@@ -43,3 +43,18 @@ def test_fscore_half_precision():
     m = point_metrics(p, n, g, n, diagonal=10.0)
     # precision 1/2, recall 1 -> F = 2/3 at 1 % of 10 = 0.1
     assert m["fscore@0.01"] == pytest.approx(2 / 3)
+
+
+def test_iou_of_nested_boxes_is_the_volume_ratio():
+    outer = trimesh.creation.box((1.0, 1.0, 1.0))
+    inner = trimesh.creation.box((0.5, 1.0, 1.0))
+    iou = evaluate_meshes(inner, outer, n=5000)["iou"]
+    # binomial estimate of 0.5 on ~100k * (1/1.1^3) points: std < 0.003
+    assert iou == pytest.approx(0.5, abs=0.015)
+    assert evaluate_meshes(outer, outer, n=5000)["iou"] == 1.0
+
+
+def test_hausdorff_90_of_concentric_spheres():
+    a = trimesh.creation.icosphere(5, radius=0.5)
+    b = trimesh.creation.icosphere(5, radius=0.6)
+    assert evaluate_meshes(a, b, n=20_000)["hausdorff_90"] == pytest.approx(0.1, abs=3e-3)

@@ -42,14 +42,14 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("dataset")
     ap.add_argument("--epochs", type=int, default=150)
-    ap.add_argument("--set", action="append", default=[""])
+    ap.add_argument("--set", action="append", default=None)
     ap.add_argument("--tests", type=int, default=4)
     ap.add_argument("--out", default="/tmp/tune")
     args = ap.parse_args()
     samples = load_samples(args.dataset)
     tests = [s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"][: args.tests]
     out = Path(args.out)
-    for k, s in enumerate(args.set):
+    for k, s in enumerate(args.set or [""]):
         model, tr = parse_set(s, ModelConfig(), TrainConfig(epochs=args.epochs))
         run = out / f"run{k}"
         t0 = time.perf_counter()
