@@ -208,7 +208,8 @@ def cmd_train(args) -> int:
     samples = load_samples(args.dataset, "train")
     r = train(samples, args.out, model_cfg, train_cfg, resume=args.resume,
               extra={"dataset": str(Path(args.dataset).resolve()), "preset": args.preset})
-    print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
+    if r.get("rank", 0) == 0:
+        print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
     return 0
 
 
@@ -275,6 +276,15 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from sdfnet.bench import bench
+    from sdfnet.config import BenchConfig
+
+    cfg = config_from_args(BenchConfig, args)
+    bench(args.out, cfg, run=args.run)
+    return 0
+
+
 def cmd_plot(args) -> int:
     import csv
 
@@ -301,8 +311,8 @@ def cmd_plot(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sdfnet.config import (DemoConfig, ExtractConfig, InferConfig, ModelConfig, SampleConfig,
-                               ScanConfig, TrainConfig)
+    from sdfnet.config import (BenchConfig, DemoConfig, ExtractConfig, InferConfig, ModelConfig,
+                               SampleConfig, ScanConfig, TrainConfig)
 
     p = _Parser(prog="sdfnet", description="Reconstruct 3D shapes from partial point clouds with a learned SDF prior.")
     p.add_argument("--version", action="version", version=f"sdfnet {__version__}")
@@ -381,6 +391,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="demo_out", help="output directory (default: demo_out)")
     add_config_args(s, DemoConfig)
     s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("bench", help="speed against error: sweep, baselines, report.md, pareto.png, gallery.png")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--run", help="reuse this trained run instead of training one")
+    add_config_args(s, BenchConfig)
+    s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("plot", help="plot a run's loss curve to PNG (matplotlib)")
     s.add_argument("run")

@@ -66,12 +66,13 @@ class ModelConfig:
 @dataclasses.dataclass
 class TrainConfig:
     """Optimisation settings (DeepSDF's values in brackets)."""
-    epochs: int = 300
+    epochs: int = 1000
     """Passes over all training shapes [2000]."""
     scenes_per_batch: int = 8
     """Shapes per batch [64]."""
-    samples_per_scene: int = 2048
-    """Samples drawn per shape per batch [16384]."""
+    samples_per_scene: int = 512
+    """Samples drawn per shape per batch [16384]. Small batches mean more optimiser steps per
+    second of CPU: at 2048 the same wall time gave 4x fewer steps and 4x the loss."""
     clamp: float = 0.1
     """Clamp delta of the L1 loss [0.1]."""
     lr_decoder: float = 1e-3
@@ -95,6 +96,9 @@ class TrainConfig:
     """Epochs between checkpoints (and always at the end)."""
     threads: int = 0
     """torch intra-op threads on the CPU (0 = torch's default)."""
+    precision: str = "auto"
+    """auto | bf16 | fp32 (autocast of the decoder's forward). auto = bf16 on CUDA and on CPUs
+    with AMX tiles (2-3x faster here at the same loss), fp32 elsewhere."""
 
 
 @dataclasses.dataclass
@@ -154,9 +158,36 @@ class DemoConfig:
     """The embedded demo: a tiny dataset, a small model, one held-out scan (≈ 5 min on 2 cores)."""
     recipe: str = "demo"
     """A recipe name in datasets/ (or a path to a TOML recipe)."""
-    epochs: int = 250
+    epochs: int = 800
     viewpoint: tuple[float, float, float] = (1.6, 1.2, 2.0)
     scan_points: int = 3000
     resolution: int = 128
     seed: int = 0
     device: str = "auto"
+
+
+@dataclasses.dataclass
+class BenchConfig:
+    """``sdfnet bench``: the speed-against-error sweep and its baselines."""
+    recipe: str = "standard"
+    """Recipe name in datasets/ or a TOML path (quick mode: demo)."""
+    quick: bool = False
+    """Small and fast (<= 10 min on 2 cores): demo recipe, short training, fewer shapes/settings."""
+    shapes: int = 12
+    """Held-out shapes used (spread over the families; quick: 3)."""
+    viewpoints: int = 2
+    """Scans per shape, from viewpoints spread around it (quick: 1)."""
+    scan_points: int = 3000
+    iters: tuple[int, ...] = (50, 150, 300)
+    """Inference iterations swept."""
+    resolutions: tuple[int, ...] = (64, 128, 192)
+    """Extraction resolutions swept (quick: 64, 128)."""
+    budget: float = 10.0
+    """Seconds given to the --budget mode."""
+    deepsdf_shapes: int = 1
+    """Shapes reconstructed with the full DeepSDF protocol (expensive: minutes each)."""
+    oracle_shapes: int = 4
+    """Training shapes meshed from their own training code (prior error, no inference error)."""
+    epochs: int = 0
+    """Training epochs when no --run is given (0 = the TrainConfig default; quick: 600)."""
+    seed: int = 0

@@ -7,12 +7,14 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from torch import nn
 
 from sdfnet.data import SampleSet
@@ -79,24 +81,43 @@ def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelCon
     (``epoch,loss,seconds,samples_per_s``) and ``out/checkpoints/latest.pt`` every
     ``cfg.checkpoint_every`` epochs and at the end. With ``resume`` it continues from
     ``latest.pt``. Returns a summary dict. Raises SdfnetError on a non-finite loss.
+
+    Under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) it trains data-parallel: every
+    rank draws the same batches from the shared seed and takes its share of each batch's
+    scenes; gradients of the decoder and the code table are summed over ranks, so every rank
+    takes identical Adam steps. Only rank 0 writes files and shows progress.
     """
-    out = Path(out)
+    if not (np.isfinite(samples.points).all() and np.isfinite(samples.sdf).all()):
+        bad = np.where(~(np.isfinite(samples.points).all(-1) & np.isfinite(samples.sdf)))
+        raise SdfnetError(f"non-finite training sample: shape {samples.ids[bad[0][0]]}, sample {bad[1][0]}")
+    device, rank, world, owned = _dist_setup(resolve_device(cfg.device))
+    try:
+        result = _train(samples, Path(out), model_cfg, cfg, resume, progress and rank == 0, extra,
+                        device, rank, world)
+        if world > 1:
+            dist.barrier()  # leave together: rank 0 may still be writing the last checkpoint
+        return result
+    finally:
+        if owned:
+            dist.destroy_process_group()
+
+
+def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConfig, resume: bool,
+           progress: bool, extra: dict | None, device: torch.device, rank: int, world: int) -> dict:
     ckpt_path = out / "checkpoints" / "latest.pt"
-    device = resolve_device(cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     n_scenes, n_per = samples.sdf.shape
-    if not (np.isfinite(samples.points).all() and np.isfinite(samples.sdf).all()):
-        bad = np.where(~(np.isfinite(samples.points).all(-1) & np.isfinite(samples.sdf)))
-        raise SdfnetError(f"non-finite training sample: shape {samples.ids[bad[0][0]]}, sample {bad[1][0]}")
-    points = torch.from_numpy(samples.points).to(device)
-    sdf = torch.from_numpy(samples.sdf).to(device)
+    # one (s * n, 4) table of [x, y, z, sdf]: a batch is a single index_select (see _gather)
+    table = torch.cat([torch.from_numpy(samples.points), torch.from_numpy(samples.sdf)[..., None]], -1)
+    table = table.reshape(-1, 4).to(device)
 
     decoder = Decoder(model_cfg).to(device)
     codes = nn.Embedding(n_scenes, model_cfg.latent_dim, max_norm=None).to(device)
     nn.init.normal_(codes.weight, 0.0, cfg.code_init_std)
+    params = [*decoder.parameters(), codes.weight]
     opt = torch.optim.Adam([{"params": decoder.parameters(), "lr": cfg.lr_decoder},
                             {"params": codes.parameters(), "lr": cfg.lr_codes}])
     start = 0
@@ -109,17 +130,23 @@ def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelCon
         opt.load_state_dict(state["optimizer"])
         gen.set_state(state["rng"])
         start = int(state["epoch"])
-    out.mkdir(parents=True, exist_ok=True)
+    _dist_broadcast(params, world)
+    if world > 1:
+        torch.manual_seed(cfg.seed + 1 + rank)  # distinct dropout masks per rank
     run_info = {"model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg),
                 "shapes": samples.ids, "samples_per_shape": n_per, "device": str(device),
-                "versions": versions(), **(extra or {})}
-    write_json(out / "config.json", run_info)
+                "world_size": world, "versions": versions(), **(extra or {})}
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "config.json", run_info)
     log_path = out / "log.csv"
     rows = []
     if start and log_path.is_file():
         rows = [r for r in csv.DictReader(log_path.open()) if int(r["epoch"]) <= start]
 
     def checkpoint(epoch: int) -> None:
+        if rank != 0:
+            return
         save_checkpoint(ckpt_path, {
             "format": CKPT_FORMAT, "epoch": epoch, "model_config": json.dumps(dataclasses.asdict(model_cfg)),
             "train_config": json.dumps(dataclasses.asdict(cfg)), "shape_ids": json.dumps(samples.ids),
@@ -132,7 +159,7 @@ def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelCon
                 w.writerows(rows)
 
     B, M = min(cfg.scenes_per_batch, n_scenes), cfg.samples_per_scene
-    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else torch.autocast("cpu", enabled=False)
+    autocast = _autocast(device, cfg.precision)
     bar = _progress(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
     loss_value = math.nan
     for epoch in bar:
@@ -144,24 +171,27 @@ def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelCon
         total, count = 0.0, 0
         decoder.train()
         for b, s in enumerate(range(0, n_scenes, B)):
-            scene = order[s:s + B].to(device)
-            idx = torch.randint(n_per, (len(scene), M), generator=gen).to(device)
-            xyz = points[scene[:, None], idx].reshape(-1, 3)
-            target = sdf[scene[:, None], idx].reshape(-1)
-            z = codes(scene)
+            scene = order[s:s + B]  # the global batch: the same draws on every rank
+            idx = torch.randint(n_per, (len(scene), M), generator=gen)
+            mine = _dist_share(len(scene), rank, world)
+            my_scene = scene[mine].to(device)
+            xyz, target = _gather(table, my_scene, idx[mine].to(device), n_per)
+            z = codes(my_scene)
             with autocast:
                 pred = decoder(z.repeat_interleave(M, dim=0), xyz).float()
-            data_loss = (pred.clamp(-cfg.clamp, cfg.clamp) - target.clamp(-cfg.clamp, cfg.clamp)).abs().mean()
-            loss = data_loss + reg_w * z.pow(2).sum(-1).mean()
-            if not torch.isfinite(loss):
-                raise SdfnetError(f"training diverged: non-finite loss at epoch {epoch + 1}, batch {b + 1} "
-                                  f"(check the samples and lower the learning rates)")
+            # sums over this rank's share, normalised by the global batch: rank losses add up
+            err = (pred.clamp(-cfg.clamp, cfg.clamp) - target.clamp(-cfg.clamp, cfg.clamp)).abs().sum()
+            loss = err / (len(scene) * M) + reg_w * z.pow(2).sum() / len(scene)
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            loss_sum, err_sum = _dist_sum_grads(params, torch.stack([loss, err]).detach(), world).tolist()
+            if not math.isfinite(loss_sum):
+                raise SdfnetError(f"training diverged: non-finite loss at epoch {epoch + 1}, batch {b + 1} "
+                                  f"(check the samples and lower the learning rates)")
             if cfg.grad_clip > 0:
                 nn.utils.clip_grad_norm_(decoder.parameters(), cfg.grad_clip)
             opt.step()
-            total += data_loss.item() * len(scene)
+            total += err_sum / M  # = batch mean data loss x scenes in the batch
             count += len(scene)
         dt = time.perf_counter() - t0
         loss_value = total / count
@@ -175,7 +205,88 @@ def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelCon
         checkpoint(start)
     secs = sum(float(r["seconds"]) for r in rows)
     return {"epochs": cfg.epochs, "final_loss": float(rows[-1]["loss"]) if rows else loss_value,
-            "seconds": secs, "checkpoint": str(ckpt_path)}
+            "seconds": secs, "checkpoint": str(ckpt_path), "rank": rank, "world_size": world}
+
+
+def cpu_has_fast_bf16() -> bool:
+    """Whether this CPU has AMX tiles (bf16 matmuls several times faster than fp32)."""
+    try:
+        return bool(torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # older torch: no probe, stay with fp32
+        return False
+
+
+def _autocast(device: torch.device, precision: str) -> torch.autocast:
+    """auto: bf16 autocast on CUDA and on CPUs with AMX, fp32 elsewhere | bf16: bf16 autocast on
+    any device (slow on CPUs without AMX or AVX512-BF16) | fp32: never."""
+    if precision not in ("auto", "bf16", "fp32"):
+        raise SdfnetError(f"unknown precision '{precision}' (use auto, bf16 or fp32)")
+    fast = device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16())
+    on = precision == "bf16" or (precision == "auto" and fast)
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on)
+
+
+def _gather(table: torch.Tensor, scene: torch.Tensor, idx: torch.Tensor, n_per: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``xyz (b*m, 3)`` and ``sdf (b*m,)`` of samples ``idx (b, m)`` of shapes ``scene (b,)``
+    from the ``(s * n_per, 4)`` table: one row gather (measured on the CPU: 1.2-2x cheaper
+    than advanced indexing of separate ``(s, n, 3)`` / ``(s, n)`` arrays on one thread, and
+    without its multi-threaded kernel's 100x stalls when the cores are busy)."""
+    rows = table.index_select(0, (scene[:, None] * n_per + idx).reshape(-1))
+    return rows[:, :3], rows[:, 3]
+
+
+# --- data parallel (torchrun) ------------------------------------------------------------------
+
+def _dist_setup(device: torch.device) -> tuple[torch.device, int, int, bool]:
+    """``(device, rank, world_size, owned)`` from torchrun's environment; joins the process group
+    (gloo on the CPU, nccl on CUDA) unless one exists. ``owned``: we created it and destroy it."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if dist.is_available() and dist.is_initialized():
+        world, owned = dist.get_world_size(), False
+    elif world > 1:
+        if not dist.is_available():
+            raise SdfnetError("WORLD_SIZE > 1 but this torch build has no torch.distributed")
+        owned = True
+    else:
+        return device, 0, 1, False
+    if device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")) % torch.cuda.device_count())
+        torch.cuda.set_device(device)
+    elif device.type != "cpu":
+        raise SdfnetError(f"data-parallel training needs device cpu or cuda, not {device.type}")
+    if owned:
+        # torch._dynamo (imported lazily by torch.optim) keeps references to a process group that
+        # exists when it is first imported: that group then outlives destroy_process_group and
+        # its gloo threads can abort the interpreter at exit. Import it before the group exists.
+        import torch._dynamo  # noqa: F401
+
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return device, dist.get_rank(), world, owned
+
+
+def _dist_share(n: int, rank: int, world: int) -> slice:
+    """This rank's contiguous share of ``n`` items (sizes differ by at most one; may be empty)."""
+    return slice(rank * n // world, (rank + 1) * n // world)
+
+
+def _dist_broadcast(params: list[torch.Tensor], world: int) -> None:
+    """Start every rank from rank 0's parameters."""
+    if world > 1:
+        for p in params:
+            dist.broadcast(p.data, 0)
+
+
+def _dist_sum_grads(params: list[torch.Tensor], stats: torch.Tensor, world: int) -> torch.Tensor:
+    """Sum the gradients of ``params`` and the vector ``stats`` over ranks in one all-reduce;
+    returns the summed ``stats``."""
+    if world == 1:
+        return stats
+    grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+    flat = torch.cat([g.reshape(-1) for g in grads] + [stats])
+    dist.all_reduce(flat)
+    for p, g in zip(params, flat[:-len(stats)].split([p.numel() for p in params])):
+        p.grad = g.view_as(p)
+    return flat[-len(stats):]
 
 
 def _progress(it, enabled: bool, **kw):
