@@ -263,7 +263,7 @@ def render_gallery(path: Path, items: list) -> None:
         return
     from scipy.spatial import cKDTree
 
-    from sdfnet.viz import _polydata, _pyvista
+    from sdfnet.viz import _polydata, _pyvista, set_frame_camera
 
     pv = _pyvista(off_screen=True)
     p = pv.Plotter(off_screen=True, shape=(len(items), 4), window_size=[1000, 250 * len(items)], border=False)
@@ -283,8 +283,7 @@ def render_gallery(path: Path, items: list) -> None:
                                scalar_bar_args={"title": "error", "color": "black"})
                 else:
                     p.add_mesh(pd, color="#d9c28f" if c == 2 else "#8fb3d9", smooth_shading=True)
-            p.camera_position = "iso"
-            p.reset_camera()
+            set_frame_camera(p)
     p.link_views()
     with atomic_path(path) as tmp:
         p.screenshot(str(tmp))

@@ -126,6 +126,18 @@ def marching_cubes(volume: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, 
     return v + b[0], f.astype(np.int64)
 
 
+def drop_small_components(vertices: np.ndarray, faces: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Remove connected components holding fewer than ``fraction`` of the faces."""
+    import trimesh
+
+    parts = trimesh.Trimesh(vertices, faces, process=False).split(only_watertight=False)
+    if len(parts) <= 1:
+        return vertices, faces
+    keep = [p for p in parts if len(p.faces) >= fraction * len(faces)] or [max(parts, key=lambda p: len(p.faces))]
+    m = trimesh.util.concatenate(keep)
+    return np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+
+
 def extract_mesh(field: Field, bounds: np.ndarray, cfg: ExtractConfig = ExtractConfig()) -> ExtractResult:
     """Mesh the zero level set of ``field`` inside ``bounds (2, 3)`` on a ``cfg.resolution^3`` grid."""
     if cfg.resolution < 4:
@@ -138,11 +150,6 @@ def extract_mesh(field: Field, bounds: np.ndarray, cfg: ExtractConfig = ExtractC
     else:
         raise SdfnetError(f"unknown extraction method '{cfg.method}' (use dense or sparse)")
     v, f = marching_cubes(vol, bounds)
-    if cfg.largest_only and len(f):
-        import trimesh
-
-        parts = trimesh.Trimesh(v, f, process=False).split(only_watertight=False)
-        if len(parts) > 1:
-            big = max(parts, key=lambda m: len(m.faces))
-            v, f = np.asarray(big.vertices), np.asarray(big.faces, dtype=np.int64)
+    if cfg.min_component > 0 and len(f):
+        v, f = drop_small_components(v, f, cfg.min_component)
     return ExtractResult(v, f, q, time.perf_counter() - t0, cfg.resolution ** 3)

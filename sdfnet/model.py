@@ -18,7 +18,7 @@ from sdfnet.errors import SdfnetError
 
 PRESETS: dict[str, ModelConfig] = {
     "small": ModelConfig(),
-    "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), weight_norm=True,
+    "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), fourier=0, weight_norm=True,
                            dropout=0.2, output="tanh"),
 }
 

@@ -31,6 +31,12 @@ def _polydata(pv, vertices: np.ndarray, faces: np.ndarray | None):
     return pv.PolyData(v, np.hstack([np.full((len(f), 1), 3), f]).ravel())
 
 
+def set_frame_camera(plotter) -> None:
+    """Look at the scene from the front-right, above, with +y (the dataset frame's up) up."""
+    plotter.camera_position = [(2.2, 1.5, 2.8), (0.0, -0.2, 0.0), (0.0, 1.0, 0.0)]
+    plotter.reset_camera()
+
+
 def render(meshes: Sequence[tuple[np.ndarray, np.ndarray]] = (), clouds: Sequence[np.ndarray] = (),
            screenshot: str | Path | None = None, scalars: Sequence[np.ndarray | None] | None = None,
            window_size=(800, 600), titles: Sequence[str] | None = None) -> None:
@@ -56,9 +62,7 @@ def render(meshes: Sequence[tuple[np.ndarray, np.ndarray]] = (), clouds: Sequenc
                            render_points_as_spheres=True)
     if titles:
         plotter.add_text(" | ".join(titles), font_size=10, color="black")
-    plotter.camera_position = "iso"
-    plotter.camera.azimuth = 30
-    plotter.reset_camera()
+    set_frame_camera(plotter)
     if screenshot is None:
         plotter.show()
         return

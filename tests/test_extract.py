@@ -27,13 +27,13 @@ def test_grid_corners_map_exactly_to_the_bounds():
             assert axes[a][0] == b[0, a] and axes[a][-1] == b[1, a]
     # a box that touches the far corner is meshed up to it exactly (DeepSDF's `/` vs `//` trap)
     res = extract_mesh(box_sdf((0.5, 0.5, 0.5)), np.array([[-0.5] * 3, [1.0] * 3]),
-                       ExtractConfig(resolution=16, method="dense", largest_only=False))
+                       ExtractConfig(resolution=16, method="dense", min_component=0))
     assert np.allclose(res.vertices.min(0), -0.5 + 1e-12, atol=1.5 / 15)
 
 
 @pytest.mark.parametrize("field", [torus_sdf(0.5, 0.2), box_sdf((0.3, 0.5, 0.2), (0.1, 0, 0))])
 def test_sparse_gives_the_dense_mesh(field):
-    cfg = dict(resolution=97, largest_only=False)
+    cfg = dict(resolution=97, min_component=0)
     d = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(method="dense", **cfg))
     s = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(method="sparse", **cfg))
     assert np.array_equal(d.faces, s.faces)
@@ -61,3 +61,12 @@ def test_no_zero_crossing_is_a_clear_error():
 def test_nan_from_a_field_is_refused():
     with pytest.raises(SdfnetError, match="NaN"):
         extract_mesh(lambda p: np.full(len(p), np.nan), FRAME_BOUNDS, ExtractConfig(resolution=8))
+
+
+def test_small_floaters_are_dropped_and_large_parts_kept():
+    big_a, big_b = box_sdf((0.3, 0.3, 0.3), (-0.5, 0, 0)), box_sdf((0.3, 0.3, 0.3), (0.5, 0, 0))
+    speck = sphere_sdf(0.05, (0, 0.7, 0))
+    field = lambda p: np.minimum(np.minimum(big_a(p), big_b(p)), speck(p))
+    res = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(resolution=64))
+    parts = trimesh.Trimesh(res.vertices, res.faces).split(only_watertight=False)
+    assert len(parts) == 2 and all(p.is_watertight for p in parts)
