@@ -127,8 +127,8 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
             t0 = time.perf_counter()
             bi, be, plan = plan_budget(decoder, cfg.budget, icfg0, ExtractConfig())
             res, info = reconstruct_cloud(decoder, codes, cloud, vp, bi, be, name=shape["id"])
-            add(shape, vi, "ours-budget", f"{cfg.budget:g}s:it{plan['iters']}-r{plan['resolution']}",
-                _trimesh(res.vertices, res.faces), time.perf_counter() - t0, {"queries": res.queries})
+            add(shape, vi, "ours-budget", f"{cfg.budget:g}s", _trimesh(res.vertices, res.faces),
+                time.perf_counter() - t0, {"queries": res.queries, "chosen": f"it{plan['iters']}-r{plan['resolution']}"})
             poisson = None
             for method in ("poisson", "ball_pivoting"):
                 try:
@@ -196,7 +196,7 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def write_results(out: Path, rows: list[dict], cfg: BenchConfig, run: Path) -> None:
     """results.csv, report.md and pareto.png."""
-    cols = ["shape", "family", "viewpoint", "method", "setting", *METRICS, "seconds", "queries"]
+    cols = ["shape", "family", "viewpoint", "method", "setting", *METRICS, "seconds", "queries", "chosen"]
     with atomic_path(out / "results.csv") as tmp:
         with tmp.open("w", newline="") as f:
             w = csv.DictWriter(f, cols, extrasaction="ignore")

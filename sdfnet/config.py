@@ -130,6 +130,9 @@ class InferConfig:
     cloud best at the start) | zero | random (DeepSDF's N(0, 0.01^2))."""
     clamp: float = 0.1
     """Clamp of the L1 loss; use the training value."""
+    precision: str = "auto"
+    """auto | bf16 | fp32 for the optimisation's forward pass (auto = bf16 on CUDA and on CPUs
+    with AMX: 3.3x faster per iteration here). Extraction always queries in fp32."""
     patience: int = 60
     """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
     seed: int = 0

@@ -16,7 +16,7 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.model import Decoder
+from sdfnet.model import Decoder, autocast_for
 
 
 
@@ -126,6 +126,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     P, T, U, F = _tensors(constraints, device)
     code = init_code.detach().clone().to(device).reshape(1, -1).requires_grad_(True)
     opt = torch.optim.Adam([code], lr=cfg.lr)
+    autocast = autocast_for(device, cfg.precision)
     best, since, losses = np.inf, 0, []
     t0 = time.perf_counter()
     it = 0
@@ -135,7 +136,8 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
                 for grp in opt.param_groups:
                     grp["lr"] = cfg.lr / 10
             idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
-            pred = decoder(code.expand(len(idx), -1), P[idx])
+            with autocast:
+                pred = decoder(code.expand(len(idx), -1), P[idx]).float()
             loss = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).mean() + cfg.code_reg * code.pow(2).mean()
             if not torch.isfinite(loss):
                 raise SdfnetError(f"latent optimisation diverged at iteration {it + 1} (non-finite loss)")

@@ -93,6 +93,24 @@ def resolve_device(name: str = "auto") -> torch.device:
     return torch.device(name)
 
 
+def cpu_has_fast_bf16() -> bool:
+    """Whether this CPU has AMX tiles (bf16 matmuls several times faster than fp32)."""
+    try:
+        return bool(torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # older torch: no probe, stay with fp32
+        return False
+
+
+def autocast_for(device: torch.device, precision: str) -> torch.autocast:
+    """auto: bf16 autocast on CUDA and on CPUs with AMX, fp32 elsewhere | bf16: bf16 autocast on
+    any device (slow on CPUs without AMX or AVX512-BF16) | fp32: never."""
+    if precision not in ("auto", "bf16", "fp32"):
+        raise SdfnetError(f"unknown precision '{precision}' (use auto, bf16 or fp32)")
+    fast = device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16())
+    on = precision == "bf16" or (precision == "auto" and fast)
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on)
+
+
 class LatentField:
     """A field: the decoder bound to one latent code. ``points (n, 3)`` -> ``sdf (n,)`` numpy.
 

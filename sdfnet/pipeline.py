@@ -19,7 +19,7 @@ from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import load_cloud, load_mesh, versions, write_json, write_mesh
 from sdfnet.infer import build_constraints, fit_latent, initial_code, prepare_cloud
-from sdfnet.model import Decoder, LatentField, resolve_device
+from sdfnet.model import Decoder, LatentField, autocast_for, resolve_device
 from sdfnet.scan import read_viewpoint
 from sdfnet.shapes import FRAME_BOUNDS
 from sdfnet.train import decoder_from_checkpoint, load_checkpoint
@@ -46,15 +46,19 @@ def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extra
     Measures one optimisation step (forward + backward of ``batch`` points) and one batch of
     extraction queries, models the sparse extraction's queries as ``(R/8)^3 + 12 R^2`` (what
     it costs on our families) plus marching cubes at 4e-8 s per grid point, and takes the
-    setting that scores best on ``min(iters/300, 1) + min(R/160, 1)`` (the knees of our
-    speed-vs-error curves) within 85 % of the budget.
+    setting that scores best on ``2 min(iters/300, 1) + min(R/128, 1)`` within 85 % of the
+    budget: in ``sdfnet bench`` error fell 2.4x from 50 to 300 iterations but barely moved from
+    resolution 64 to 128, so iterations come first.
     """
     device = next(decoder.parameters()).device
     z = torch.zeros(1, decoder.cfg.latent_dim, device=device, requires_grad=True)
     x = torch.rand(infer_cfg.batch, 3, device=device)
-    for _ in range(2):  # warm-up, then time
+    autocast = autocast_for(device, infer_cfg.precision)
+    for _ in range(3):  # warm-up, then time
         t0 = time.perf_counter()
-        decoder(z.expand(len(x), -1), x).sum().backward()
+        with autocast:
+            y = decoder(z.expand(len(x), -1), x).float()
+        y.sum().backward()
         t_iter = time.perf_counter() - t0
     with torch.no_grad():
         xq = torch.rand(1 << 15, 3, device=device)
@@ -66,7 +70,7 @@ def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extra
     for iters in (50, 100, 150, 200, 300, 400, 600, 800):
         for R in (48, 64, 96, 128, 160, 192, 256):
             cost = fixed + iters * t_iter + ((R / 8) ** 3 + 12 * R * R) * t_query + 4e-8 * R ** 3
-            score = min(iters / 300, 1) + min(R / 160, 1) + 1e-3 * (iters + R)
+            score = 2 * min(iters / 300, 1) + min(R / 128, 1) + 1e-4 * (iters + R)
             if cost <= 0.85 * budget_s and score > best:
                 best, choice = score, (iters, R)
     plan = {"budget_s": budget_s, "iters": choice[0], "resolution": choice[1],

@@ -21,7 +21,7 @@ from sdfnet.data import SampleSet
 from sdfnet.config import TrainConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
-from sdfnet.model import Decoder, ModelConfig, model_config_from_dict, resolve_device
+from sdfnet.model import Decoder, ModelConfig, autocast_for, model_config_from_dict, resolve_device
 
 CKPT_FORMAT = "sdfnet-checkpoint/1"
 
@@ -159,7 +159,7 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
                 w.writerows(rows)
 
     B, M = min(cfg.scenes_per_batch, n_scenes), cfg.samples_per_scene
-    autocast = _autocast(device, cfg.precision)
+    autocast = autocast_for(device, cfg.precision)
     bar = _progress(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
     loss_value = math.nan
     for epoch in bar:
@@ -206,24 +206,6 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
     secs = sum(float(r["seconds"]) for r in rows)
     return {"epochs": cfg.epochs, "final_loss": float(rows[-1]["loss"]) if rows else loss_value,
             "seconds": secs, "checkpoint": str(ckpt_path), "rank": rank, "world_size": world}
-
-
-def cpu_has_fast_bf16() -> bool:
-    """Whether this CPU has AMX tiles (bf16 matmuls several times faster than fp32)."""
-    try:
-        return bool(torch.cpu._is_amx_tile_supported())
-    except AttributeError:  # older torch: no probe, stay with fp32
-        return False
-
-
-def _autocast(device: torch.device, precision: str) -> torch.autocast:
-    """auto: bf16 autocast on CUDA and on CPUs with AMX, fp32 elsewhere | bf16: bf16 autocast on
-    any device (slow on CPUs without AMX or AVX512-BF16) | fp32: never."""
-    if precision not in ("auto", "bf16", "fp32"):
-        raise SdfnetError(f"unknown precision '{precision}' (use auto, bf16 or fp32)")
-    fast = device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16())
-    on = precision == "bf16" or (precision == "auto" and fast)
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on)
 
 
 def _gather(table: torch.Tensor, scene: torch.Tensor, idx: torch.Tensor, n_per: int) -> tuple[torch.Tensor, torch.Tensor]:
