@@ -280,7 +280,8 @@ def render_gallery(path: Path, items: list) -> None:
                 if c == 1:
                     pd["error"] = cKDTree(gt_pts).query(mesh.vertices)[0]
                     p.add_mesh(pd, scalars="error", cmap="viridis", clim=[0, 0.05], show_scalar_bar=r == 0,
-                               scalar_bar_args={"title": "error", "color": "black"})
+                               scalar_bar_args={"title": "error", "color": "black", "n_labels": 3, "fmt": "%.2f",
+                                                    "position_x": 0.55, "width": 0.4})
                 else:
                     p.add_mesh(pd, color="#d9c28f" if c == 2 else "#8fb3d9", smooth_shading=True)
             set_frame_camera(p)

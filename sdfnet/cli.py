@@ -155,15 +155,15 @@ def cmd_generate(args) -> int:
 
 
 def cmd_sample(args) -> int:
-    from sdfnet.config import SampleConfig
+    from sdfnet.config import SampleConfig, config_from_dict
 
     target = Path(args.target)
     if target.is_dir():
         from sdfnet.data import read_manifest, sample_dataset
 
-        base = SampleConfig(**read_manifest(target).get("recipe", {}).get("sampling", {}))
+        base = config_from_dict(SampleConfig, read_manifest(target).get("recipe", {}).get("sampling", {}))
         cfg = config_from_args(SampleConfig, args, base)
-        m = sample_dataset(target, cfg, workers=args.workers, shard=args.shard, progress=_bar("sample"))
+        sample_dataset(target, cfg, workers=args.workers, shard=args.shard, progress=_bar("sample"))
         print(f"sampled {target}: {cfg.points} points per shape into {target / 'samples'}")
         return 0
     if not args.out:
@@ -192,17 +192,17 @@ def _load_train_toml(path: str) -> dict:
 
 def cmd_train(args) -> int:
     from sdfnet.data import load_samples
-    from sdfnet.config import ModelConfig, TrainConfig
-    from sdfnet.model import PRESETS, model_config_from_dict
-    from sdfnet.train import train, train_config_from_dict
+    from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
+    from sdfnet.model import PRESETS
+    from sdfnet.train import train
 
     if args.preset not in PRESETS:
         raise SdfnetError(f"unknown preset '{args.preset}' (known: {', '.join(PRESETS)})")
     model_cfg, train_cfg = PRESETS[args.preset], TrainConfig()
     if args.config:
         raw = _load_train_toml(args.config)
-        model_cfg = model_config_from_dict({**dataclasses.asdict(model_cfg), **raw.get("model", {})})
-        train_cfg = train_config_from_dict({**dataclasses.asdict(train_cfg), **raw.get("train", {})})
+        model_cfg = config_from_dict(ModelConfig, {**dataclasses.asdict(model_cfg), **raw.get("model", {})})
+        train_cfg = config_from_dict(TrainConfig, {**dataclasses.asdict(train_cfg), **raw.get("train", {})})
     model_cfg = config_from_args(ModelConfig, args, model_cfg)
     train_cfg = config_from_args(TrainConfig, args, train_cfg)
     samples = load_samples(args.dataset, "train")

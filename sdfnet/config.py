@@ -7,6 +7,24 @@ Each field's docstring is its documentation and its ``--help`` text.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, TypeVar
+
+from sdfnet.errors import SdfnetError
+
+T = TypeVar("T")
+
+
+def config_from_dict(cls: type[T], d: dict[str, Any]) -> T:
+    """Build config ``cls`` from a JSON/TOML dict (lists become tuples where the field is a
+    tuple); an unknown key is a one-line user error."""
+    d = dict(d)
+    for f in dataclasses.fields(cls):
+        if f.name in d and isinstance(f.default, tuple):
+            d[f.name] = tuple(d[f.name])
+    try:
+        return cls(**d)
+    except TypeError as e:
+        raise SdfnetError(f"bad {cls.__name__}: {e}") from None
 
 @dataclasses.dataclass
 class SampleConfig:

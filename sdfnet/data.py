@@ -19,10 +19,11 @@ from typing import Callable
 
 import numpy as np
 
+from sdfnet.config import config_from_dict
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, versions, write_json, write_mesh
 from sdfnet.sampling import SampleConfig, sample_mesh, save_samples
-from sdfnet.shapes import FAMILIES, FLOOR_Y, FRAME_BOUNDS, family, make_shape, shape_seed
+from sdfnet.shapes import FLOOR_Y, FRAME_BOUNDS, family, make_shape, shape_seed
 
 MANIFEST = "dataset.json"
 
@@ -59,8 +60,8 @@ def load_recipe(path: str | Path) -> Recipe:
             raise SdfnetError(f"{path}: family '{name}' count must be a positive integer")
     samp = raw.pop("sampling", {})
     try:
-        return Recipe(families=fams, sampling=SampleConfig(**samp), name=raw.pop("name", path.stem), **raw)
-    except TypeError as e:
+        return Recipe(families=fams, sampling=config_from_dict(SampleConfig, samp), name=raw.pop("name", path.stem), **raw)
+    except (TypeError, SdfnetError) as e:
         raise SdfnetError(f"{path}: {e}") from None
 
 
@@ -135,7 +136,7 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
     dataset_dir = Path(dataset_dir)
     manifest = read_manifest(dataset_dir)
     if cfg is None:
-        cfg = SampleConfig(**manifest.get("recipe", {}).get("sampling", {}))
+        cfg = config_from_dict(SampleConfig, manifest.get("recipe", {}).get("sampling", {}))
     i, n = shard
     if not (n >= 1 and 0 <= i < n):
         raise SdfnetError(f"bad shard {i}/{n}: need 0 <= I < N")

@@ -3,7 +3,6 @@ latent code as a field."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -21,16 +20,6 @@ PRESETS: dict[str, ModelConfig] = {
     "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), fourier=0, weight_norm=True,
                            dropout=0.2, output="tanh"),
 }
-
-
-def model_config_from_dict(d: dict) -> ModelConfig:
-    d = dict(d)
-    if "skip" in d:
-        d["skip"] = tuple(d["skip"])
-    try:
-        return ModelConfig(**d)
-    except TypeError as e:
-        raise SdfnetError(f"bad model config: {e}") from None
 
 
 class Decoder(nn.Module):

@@ -200,7 +200,7 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     timings["generate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     log("[2/6] sampling signed distances (libigl)")
-    manifest = sample_dataset(out / "data")
+    sample_dataset(out / "data")
     timings["sample"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     log(f"[3/6] training the auto-decoder for {cfg.epochs} epochs")

@@ -4,13 +4,13 @@ the decoder; clamped L1 loss; code prior), atomic checkpoints and resume."""
 from __future__ import annotations
 
 import csv
+import importlib
 import dataclasses
 import json
 import math
 import os
 import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -18,24 +18,14 @@ import torch.distributed as dist
 from torch import nn
 
 from sdfnet.data import SampleSet
-from sdfnet.config import TrainConfig
+from sdfnet.config import TrainConfig, config_from_dict
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
-from sdfnet.model import Decoder, ModelConfig, autocast_for, model_config_from_dict, resolve_device
+from sdfnet.model import Decoder, ModelConfig, autocast_for, resolve_device
 
 CKPT_FORMAT = "sdfnet-checkpoint/1"
 
 
-
-
-def train_config_from_dict(d: dict) -> TrainConfig:
-    d = dict(d)
-    if "lr_milestones" in d:
-        d["lr_milestones"] = tuple(d["lr_milestones"])
-    try:
-        return TrainConfig(**d)
-    except TypeError as e:
-        raise SdfnetError(f"bad train config: {e}") from None
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -62,7 +52,7 @@ def load_checkpoint(path: str | Path) -> dict:
 
 def decoder_from_checkpoint(state: dict, device: torch.device | str = "cpu") -> tuple[Decoder, torch.Tensor]:
     """Rebuild ``(decoder, codes (s, latent))`` from a checkpoint dict alone."""
-    cfg = model_config_from_dict(json.loads(state["model_config"]))
+    cfg = config_from_dict(ModelConfig, json.loads(state["model_config"]))
     dec = Decoder(cfg)
     dec.load_state_dict(state["decoder"])
     return dec.to(device).eval(), state["codes"].to(device)
@@ -240,7 +230,7 @@ def _dist_setup(device: torch.device) -> tuple[torch.device, int, int, bool]:
         # torch._dynamo (imported lazily by torch.optim) keeps references to a process group that
         # exists when it is first imported: that group then outlives destroy_process_group and
         # its gloo threads can abort the interpreter at exit. Import it before the group exists.
-        import torch._dynamo  # noqa: F401
+        importlib.import_module("torch._dynamo")  # not `import torch._dynamo`: that would make `torch` local here
 
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     return device, dist.get_rank(), world, owned

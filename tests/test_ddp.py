@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from sdfnet.config import ModelConfig, TrainConfig
+from sdfnet.config import TrainConfig
 from sdfnet.data import load_samples
 from sdfnet.model import PRESETS, LatentField
 from sdfnet.train import decoder_from_checkpoint, load_checkpoint, train

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sdfnet.config import ExtractConfig, InferConfig, ModelConfig, ScanConfig, TrainConfig
+from sdfnet.config import ExtractConfig, ModelConfig, ScanConfig, TrainConfig
 from sdfnet.data import load_samples, read_manifest
 from sdfnet.files import load_mesh, write_cloud, write_json
 from sdfnet.metrics import evaluate_meshes
@@ -62,7 +62,7 @@ def main():
             cloud = out / f"{sh['id']}.ply"
             write_cloud(cloud, scan_mesh(gt, vp, ScanConfig()))
             write_json(sidecar_path(cloud), {"viewpoint": vp.tolist()})
-            rep = reconstruct(run, cloud, out / f"rec{k}_{sh['id']}.ply", extract_cfg=ExtractConfig(resolution=96))
+            reconstruct(run, cloud, out / f"rec{k}_{sh['id']}.ply", extract_cfg=ExtractConfig(resolution=96))
             m = evaluate_meshes(load_mesh(out / f"rec{k}_{sh['id']}.ply"), gt)
             f1.append(m["fscore@0.01"]); f2.append(m["fscore@0.02"]); cd.append(m["chamfer_l1"])
         print(f"[{s or 'baseline'}] loss {r['final_loss']:.4f} train {tt:.0f}s | F1 {np.median(f1):.3f} "
