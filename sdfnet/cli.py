@@ -262,7 +262,7 @@ def cmd_evaluate(args) -> int:
 def cmd_view(args) -> int:
     from sdfnet.viz import view_files
 
-    view_files(args.mesh, args.clouds, screenshot=args.screenshot)
+    view_files([args.mesh, *args.clouds], compare=args.compare, screenshot=args.screenshot)
     if args.screenshot:
         print(f"wrote {args.screenshot}")
     return 0
@@ -381,9 +381,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_evaluate)
 
-    s = sub.add_parser("view", help="view a mesh and clouds in pyvista, or render them to PNG")
+    s = sub.add_parser("view", help="view meshes and clouds in pyvista, or render them to PNG")
     s.add_argument("mesh")
-    s.add_argument("clouds", nargs="*", help="point-cloud files to overlay")
+    s.add_argument("clouds", nargs="*", metavar="MESH_OR_CLOUD",
+                   help="more files: meshes go side by side (linked cameras), clouds are overlaid")
+    s.add_argument("--compare", metavar="GT_MESH", help="colour each mesh by its distance to this ground truth")
     s.add_argument("--screenshot", help="render off-screen to this PNG instead of opening a window")
     s.set_defaults(func=cmd_view)
 
@@ -420,3 +422,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("sdfnet: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0

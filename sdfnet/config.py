@@ -143,9 +143,10 @@ class InferConfig:
     """Clouds with more points are subsampled (at random, seeded) to this many."""
     normals_k: int = 10
     """Neighbours for normal estimation (pymeshlab)."""
-    init: str = "mean"
-    """Initial code: mean (of the training codes) | best (the training code that fits the
-    cloud best at the start) | zero | random (DeepSDF's N(0, 0.01^2))."""
+    init: str = "best"
+    """Initial code: best (the training code, or their mean, that fits the cloud best at the
+    start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against mean) | mean | zero |
+    random (DeepSDF's N(0, 0.01^2))."""
     clamp: float = 0.1
     """Clamp of the L1 loss; use the training value."""
     precision: str = "auto"

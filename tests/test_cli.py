@@ -91,3 +91,29 @@ def test_bad_inputs_are_one_line_errors(tmp_path, tiny_run):
     assert_user_error(run_cli("generate", "--families", "sofa", "--out", tmp_path / "d"), "sofa")
     assert_user_error(run_cli("reconstruct", tiny_run, nan, "--out", out, "--device", "tpu"), "tpu")
     assert list(tmp_path.glob("*.tmp*")) == [] and list(tmp_path.glob(".*tmp*")) == []
+
+
+def test_view_compare_side_by_side_with_error_colours(tmp_path):
+    import trimesh
+
+    gt, pred, cloud = tmp_path / "gt.ply", tmp_path / "pred.obj", tmp_path / "c.xyz"
+    trimesh.creation.icosphere(3, radius=0.5).export(gt)
+    trimesh.creation.icosphere(3, radius=0.55).export(pred)
+    np.savetxt(cloud, trimesh.creation.icosphere(2, radius=0.5).vertices)
+    out = tmp_path / "cmp.png"
+    p = run_cli("view", pred, cloud, "--compare", gt, "--screenshot", out)
+    assert p.returncode == 0, p.stderr
+    assert png_is_not_blank(out)
+    from PIL import Image
+
+    w, h = Image.open(out).size
+    assert w >= 2 * h  # two panels side by side: prediction and ground truth
+
+
+def test_view_distance_is_exact_for_spheres():
+    import trimesh
+
+    from sdfnet.viz import distance_to
+
+    d = distance_to(trimesh.creation.icosphere(5, radius=0.5), trimesh.creation.icosphere(2, radius=0.6).vertices)
+    assert np.allclose(d, 0.1, atol=2e-4)  # faceting error of the 5-subdivision sphere
