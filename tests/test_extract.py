@@ -70,3 +70,17 @@ def test_small_floaters_are_dropped_and_large_parts_kept():
     res = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(resolution=64))
     parts = trimesh.Trimesh(res.vertices, res.faces).split(only_watertight=False)
     assert len(parts) == 2 and all(p.is_watertight for p in parts)
+
+
+def test_sparse_gives_the_dense_mesh_on_a_trained_decoder(tiny_run):
+    from sdfnet.model import LatentField
+    from sdfnet.train import decoder_from_checkpoint, load_checkpoint
+
+    decoder, codes = decoder_from_checkpoint(load_checkpoint(tiny_run))
+    field = LatentField(decoder, codes[0])
+    cfg = dict(resolution=65, min_component=0)
+    d = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(method="dense", **cfg))
+    s = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(method="sparse", **cfg))
+    assert len(d.faces) > 0 and np.array_equal(d.faces, s.faces)
+    assert np.abs(d.vertices - s.vertices).max() <= 1e-6 * np.sqrt(12)
+    assert s.queries < d.queries

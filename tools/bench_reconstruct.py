@@ -1,0 +1,85 @@
+"""Reconstruction benchmark: our default against the DeepSDF protocol, and sparse against dense
+extraction, on held-out shapes scanned from one viewpoint.
+
+    python tools/bench_reconstruct.py RUN_DIR DATASET_DIR [--shapes 3]
+
+Prints, in one run: time and error of (a) our default (InferConfig / ExtractConfig defaults) on
+``--shapes`` held-out shapes, (b) the full DeepSDF protocol (800 iterations x 8000 samples,
+lr 5e-3, dense 256^3) on the first, and the speed-up; then sparse vs dense extraction at 256^3
+for the first shape's fitted code: decoder queries, seconds, and the largest vertex difference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
+from sdfnet.data import read_manifest
+from sdfnet.extract import extract_mesh
+from sdfnet.files import load_mesh
+from sdfnet.metrics import evaluate_meshes
+from sdfnet.model import LatentField
+from sdfnet.pipeline import deepsdf_protocol, load_model, reconstruct_cloud
+from sdfnet.scan import scan_mesh
+from sdfnet.shapes import FRAME_BOUNDS
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("dataset")
+    ap.add_argument("--shapes", type=int, default=3)
+    ap.add_argument("--viewpoint", default="1.6,1.2,2.0")
+    args = ap.parse_args()
+    vp = np.array([float(x) for x in args.viewpoint.split(",")])
+    decoder, codes, clamp = load_model(args.run, "cpu")
+    tests = [s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"][: args.shapes]
+    rows, first_code = [], None
+    for k, shape in enumerate(tests):
+        gt = load_mesh(Path(args.dataset) / shape["mesh"])
+        cloud = scan_mesh(gt, vp, ScanConfig())
+        t0 = time.perf_counter()
+        res, info = reconstruct_cloud(decoder, codes, cloud, vp, InferConfig(clamp=clamp), ExtractConfig())
+        sec = time.perf_counter() - t0
+        m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces), gt, iou=False)
+        rows.append(("ours (default)", shape["id"], sec, m["chamfer_l1"], m["fscore@0.01"], res.queries))
+        if k == 0:
+            first_code = info["code"]
+            di, de = deepsdf_protocol()
+            t0 = time.perf_counter()
+            res, _ = reconstruct_cloud(decoder, codes, cloud, vp, dataclasses.replace(di, clamp=clamp), de)
+            dsec = time.perf_counter() - t0
+            m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces), gt, iou=False)
+            rows.append(("DeepSDF protocol", shape["id"], dsec, m["chamfer_l1"], m["fscore@0.01"], res.queries))
+        print(f"  {shape['id']} done", flush=True)
+    print("\n| method | shape | seconds | Chamfer-L1 | F@1% | extraction queries |\n|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.4f} | {r[4]:.3f} | {r[5]:,} |")
+    ours0 = next(r for r in rows if r[0].startswith("ours"))
+    deep = next(r for r in rows if r[0].startswith("DeepSDF"))
+    print(f"\nspeed-up on {deep[1]}: {deep[2] / ours0[2]:.1f}x; Chamfer-L1 ours / DeepSDF protocol = "
+          f"{ours0[3] / deep[3]:.2f}")
+    import torch
+
+    field = LatentField(decoder, torch.as_tensor(first_code))
+    out = {}
+    for method in ("dense", "sparse"):
+        r = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(resolution=256, method=method, min_component=0))
+        out[method] = r
+    d, s = out["dense"], out["sparse"]
+    same = d.faces.shape == s.faces.shape and np.array_equal(d.faces, s.faces)
+    diff = np.abs(d.vertices - s.vertices).max() if same else float("nan")
+    print(f"\nextraction at 256^3 of {tests[0]['id']}'s fitted code: dense {d.queries:,} queries {d.seconds:.1f} s; "
+          f"sparse {s.queries:,} queries ({s.queries / d.queries:.2%}) {s.seconds:.2f} s; "
+          f"{d.seconds / s.seconds:.1f}x less time; same faces: {same}; max vertex difference {diff:.2e} "
+          f"(diagonal {np.linalg.norm(FRAME_BOUNDS[1] - FRAME_BOUNDS[0]):.3f})")
+
+
+if __name__ == "__main__":
+    main()
