@@ -384,7 +384,7 @@ def cube_bounds(mesh, padding: float) -> np.ndarray:
 
 def sample_mesh(mesh, cfg: SampleConfig = SampleConfig(), seed: int = 0,
                 bounds: np.ndarray | None = None, name: str = "mesh",
-                workers: int | None = None) -> dict[str, np.ndarray]:
+                workers: int = 1) -> dict[str, np.ndarray]:
     """Draw DeepSDF-style samples from a mesh.
 
     Parameters
@@ -393,7 +393,8 @@ def sample_mesh(mesh, cfg: SampleConfig = SampleConfig(), seed: int = 0,
     bounds : (2, 3) float, the sampling box; default: the mesh's bounding cube grown by
         ``cfg.padding``. Gaussian scales are in units of half the box side, so a dataset that
         passes its frame box gets the same absolute scales for every shape.
-    workers : processes for the distance queries; default ``auto_workers(cfg.points)``.
+    workers : processes for the distance queries (``auto_workers(n)`` picks all cores for big
+        calls; one is the default: end to end it measured 312 k against 231 k points/s with two).
 
     Returns
     -------
@@ -404,7 +405,7 @@ def sample_mesh(mesh, cfg: SampleConfig = SampleConfig(), seed: int = 0,
     import trimesh
 
     mesh, report = check_and_clean(mesh, name)
-    field = mesh_field(mesh, cfg.sign, report, auto_workers(cfg.points) if workers is None else workers)
+    field = mesh_field(mesh, cfg.sign, report, workers)
     bounds = cube_bounds(mesh, cfg.padding) if bounds is None else np.asarray(bounds, float)
     half = float((bounds[1] - bounds[0]).max() / 2)
     rng = np.random.default_rng(seed)
