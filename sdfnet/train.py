@@ -9,6 +9,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -266,4 +267,6 @@ def _progress(it, enabled: bool, **kw):
         return it
     from tqdm import tqdm
 
-    return tqdm(it, desc="train", unit="epoch", dynamic_ncols=True, **kw)
+    # redirected to a file or CI log: update every 10 s instead of filling it with \r frames
+    interval = 0.1 if sys.stderr.isatty() else 10.0
+    return tqdm(it, desc="train", unit="epoch", dynamic_ncols=True, mininterval=interval, **kw)

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow") if not os.environ.get("DISPLAY") else None
+if not os.environ.get("DISPLAY"):  # headless: VTK's EGL window, no X server needed
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 
 @pytest.fixture(scope="session")

@@ -31,7 +31,7 @@ import igl  # noqa: E402
 import trimesh  # noqa: E402
 
 from sdfnet.config import SampleConfig  # noqa: E402
-from sdfnet.sampling import MeshSDF, check_and_clean, mesh_field, sample_mesh  # noqa: E402
+from sdfnet.sampling import MeshSDF, auto_workers, check_and_clean, mesh_field, sample_mesh  # noqa: E402
 
 
 def csg_solid(segments: int = 320) -> trimesh.Trimesh:
@@ -118,10 +118,10 @@ def bench_mesh(mesh: trimesh.Trimesh, n: int, repeats: int, n_trimesh: int, n_fw
     """Rows ``name -> (wall s, CPU s, points, note)`` for one mesh."""
     rows = {}
     cfg = SampleConfig(points=n)
-    w, c, s = timed(lambda: sample_mesh(mesh, cfg, seed=0), repeats)
+    w, c, s = timed(lambda: sample_mesh(mesh, cfg, seed=0, workers=auto_workers(n)), repeats)
     rows["sdfnet sample_mesh end to end (auto workers)"] = (w, c, n, f"+{cfg.surface_points // 1000} k surface pts")
-    w, c, _ = timed(lambda: sample_mesh(mesh, cfg, seed=0, workers=1), repeats)
-    rows["sdfnet sample_mesh end to end, 1 process"] = (w, c, n, "")
+    w, c, _ = timed(lambda: sample_mesh(mesh, cfg, seed=0), repeats)
+    rows["sdfnet sample_mesh end to end, 1 process"] = (w, c, n, "default")
     p = s["points"].astype(np.float64)
     v, f = np.ascontiguousarray(mesh.vertices, np.float64), np.ascontiguousarray(mesh.faces, np.int64)
 
