@@ -84,3 +84,25 @@ def test_hard_clouds(tiny_run, tmp_path):
     except SdfnetError as e:  # a tiny model may see no surface in a random cloud: a clear message
         assert "no surface" in str(e)
     assert not any(p.name.startswith(".rec") for p in tmp_path.iterdir())
+
+
+def test_noisy_and_other_family_clouds_give_finite_meshes(tiny_run, tmp_path):
+    from sdfnet.shapes import make_shape
+
+    rng = np.random.default_rng(0)
+    lamp = make_shape("lamp", 7, segments=24)  # a family the tiny model never saw
+    mesh = trimesh.Trimesh(lamp.vertices, lamp.faces)
+    vp = np.array([1.5, 1.0, 2.0])
+    clean = scan_mesh(mesh, vp, ScanConfig(points=600))
+    noisy = clean + rng.normal(scale=0.01 * np.ptp(clean, axis=0).max(), size=clean.shape)  # sigma = 1 % of size
+    for name, cloud in (("lamp", clean), ("noisy", noisy)):
+        path = tmp_path / f"{name}.npy"
+        np.save(path, cloud)
+        try:
+            reconstruct(tiny_run, path, tmp_path / f"{name}.ply", viewpoint=vp, infer_cfg=InferConfig(iters=20),
+                        extract_cfg=ExtractConfig(resolution=24))
+        except SdfnetError as e:  # a one-line "no surface" is a correct answer for a tiny model
+            assert "no surface" in str(e)
+            continue
+        m = load_mesh(tmp_path / f"{name}.ply")
+        assert len(m.faces) > 0 and np.isfinite(m.vertices).all()
