@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Callable
@@ -21,6 +22,7 @@ from sdfnet.model import LatentField
 from sdfnet.pipeline import deepsdf_protocol, load_model, plan_budget, recipe_path, reconstruct_cloud
 from sdfnet.scan import scan_mesh
 from sdfnet.shapes import FRAME_BOUNDS
+from sdfnet.train import load_checkpoint
 
 METRICS = ("chamfer_l1", "chamfer_l2", "fscore@0.01", "fscore@0.02", "normal_consistency", "iou", "hausdorff_90")
 
@@ -156,12 +158,8 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
                 add(shape, vi, "deepsdf", setting, _trimesh(res.vertices, res.faces), sec, {"queries": res.queries})
             if vi == 0 and len(gallery) < 4:
                 gallery.append((shape["id"], cloud, ours_best, poisson, gt))
-    ids = list(read_manifest(data)["shapes"])
-    train_ids = [s for s in ids if s["split"] == "train"]
-    import json as _json
-
-    from sdfnet.train import load_checkpoint
-    code_ids = _json.loads(load_checkpoint(run)["shape_ids"])
+    train_ids = [s for s in manifest["shapes"] if s["split"] == "train"]
+    code_ids = json.loads(load_checkpoint(run)["shape_ids"])
     for shape in _pick_shapes(train_ids, cfg.oracle_shapes):
         if shape["id"] not in code_ids:
             continue

@@ -10,6 +10,7 @@ Layout of a dataset directory::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import tomllib
@@ -146,18 +147,12 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
             for s in todo]
     workers = workers or os.cpu_count() or 1
     results = {}
-    if workers == 1 or len(jobs) == 1:
-        it = map(_sample_one, jobs)
-        for k, (sid, info) in enumerate(it):
+    serial = workers == 1 or len(jobs) == 1
+    with contextlib.nullcontext() if serial else ProcessPoolExecutor(workers) as pool:
+        for k, (sid, info) in enumerate((map if serial else pool.map)(_sample_one, jobs)):
             results[sid] = info
             if progress:
                 progress(k + 1, len(jobs), sid)
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            for k, (sid, info) in enumerate(pool.map(_sample_one, jobs)):
-                results[sid] = info
-                if progress:
-                    progress(k + 1, len(jobs), sid)
     manifest = read_manifest(dataset_dir)  # re-read: other shards may have written meanwhile
     for s in manifest["shapes"]:
         if s["id"] in results:

@@ -181,14 +181,14 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     Writes ``out/data/``, ``out/run/``, ``out/reconstruction.ply``, ``out/reconstruction.png``,
     ``out/scan.ply`` (+ ``scan.json``) and ``out/summary.json``. Returns the summary.
     """
-    from sdfnet.data import generate_dataset, load_recipe, load_samples, read_manifest, sample_dataset
+    from sdfnet.data import generate_dataset, load_recipe, load_samples, sample_dataset
     from sdfnet.metrics import evaluate_meshes
     from sdfnet.model import PRESETS
     from sdfnet.config import ScanConfig
     from sdfnet.scan import scan_file
     from sdfnet.config import TrainConfig
     from sdfnet.train import train
-    from sdfnet.viz import render
+    from sdfnet.viz import distance_to, render
 
     out = Path(out)
     timings = {}
@@ -200,7 +200,7 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     timings["generate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     log("[2/6] sampling signed distances (libigl)")
-    sample_dataset(out / "data")
+    manifest = sample_dataset(out / "data")
     timings["sample"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     log(f"[3/6] training the auto-decoder for {cfg.epochs} epochs")
@@ -208,7 +208,7 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     train(samples, out / "run", PRESETS["small"], TrainConfig(epochs=cfg.epochs, seed=cfg.seed, device=cfg.device),
           extra={"dataset": str(out / "data")})
     timings["train"] = time.perf_counter() - t0
-    test = [s for s in read_manifest(out / "data")["shapes"] if s["split"] == "test"]
+    test = [s for s in manifest["shapes"] if s["split"] == "test"]
     target = test[0]
     gt_path = out / "data" / target["mesh"]
     log(f"[4/6] scanning held-out shape {target['id']} from {list(cfg.viewpoint)}")
@@ -224,11 +224,7 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     t0 = time.perf_counter()
     pred, gt = load_mesh(out / "reconstruction.ply"), load_mesh(gt_path)
     scores = evaluate_meshes(pred, gt)
-    from scipy.spatial import cKDTree
-
-    err = cKDTree(gt.sample(20000)).query(pred.vertices)[0]
-    from sdfnet.files import load_cloud
-
+    err = distance_to(gt, pred.vertices)
     render([(pred.vertices, pred.faces)], [load_cloud(out / "scan.ply")[0]], screenshot=out / "reconstruction.png",
            scalars=[err], titles=[f"{target['id']}: reconstruction (colour = error) + scan"])
     timings["evaluate"] = time.perf_counter() - t0
