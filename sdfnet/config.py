@@ -108,6 +108,11 @@ class TrainConfig:
     """Std of the initial codes [1/sqrt(latent)]."""
     grad_clip: float = 1.0
     """Max global grad norm of the decoder (0 = off)."""
+    eikonal: float = 0.0
+    """Weight of the IGR eikonal term mean (|grad_x f| - 1)^2 (0 = off). It asks the field to be
+    a distance (unit gradient) also where the clamped L1 loss is flat; costs a double backward."""
+    eikonal_fraction: float = 0.25
+    """Fraction of each scene's batch samples the eikonal term is evaluated on."""
     seed: int = 0
     device: str = "auto"
     """auto | cpu | cuda | mps."""
@@ -164,7 +169,7 @@ class ExtractConfig:
     """Grid points per axis (the grid includes both bounds exactly)."""
     method: str = "sparse"
     """dense | sparse. sparse refines blocks from a coarse grid and gives the same mesh."""
-    coarse_stride: int = 8
+    coarse_stride: int = 16
     """Fine-grid steps per block of the coarsest sparse level (a power of two)."""
     safety: float = 1.5
     """A block without a sign change is pruned when some corner has |sdf| > safety * block

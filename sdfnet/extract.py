@@ -54,61 +54,134 @@ def dense_volume(field: Field, bounds: np.ndarray, resolution: int, batch: int =
     return _query(field, axes, idx, batch).astype(np.float32).reshape(R, R, R), R ** 3
 
 
-_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # (8, 3)
+_OFFSETS_2 = np.array([[i, j, k] for i in (0, 1, 2) for j in (0, 1, 2) for k in (0, 1, 2)])  # (27, 3)
+
+
+def _nearest_corners_2() -> np.ndarray:
+    """For each of the 27 grid points of a 2-block, the indices (into _CORNERS) of the block
+    corners nearest it: 1, 2, 4 or 8 of them (a coordinate of 1 has two), padded by repeats."""
+    out = np.zeros((27, 8), dtype=np.int64)
+    for n, o in enumerate(_OFFSETS_2):
+        per_axis = [(0, 1) if c == 1 else (c // 2,) for c in o]
+        near = [a * 4 + b * 2 + c for a in per_axis[0] for b in per_axis[1] for c in per_axis[2]]
+        out[n] = (near * 8)[:8]
+    return out
+
+
+_NEAREST_2 = _nearest_corners_2()
+
+
+class _SparseGrid:
+    """Values known so far on an ``R^3`` grid, and the sign of every point proven without a query."""
+
+    def __init__(self, field: Field, bounds: np.ndarray, R: int, batch: int):
+        self.field, self.axes, self.R, self.batch = field, grid_axes(bounds, R), R, batch
+        self.h = np.array([(a[-1] - a[0]) / (R - 1) for a in self.axes])
+        self.vals = np.zeros(R ** 3, dtype=np.float32)
+        self.known = np.zeros(R ** 3, dtype=bool)
+        self.sign = np.ones(R ** 3, dtype=np.int8)
+        self.queries = 0
+
+    def flat(self, ijk: np.ndarray) -> np.ndarray:
+        """Flat indices of grid points ``ijk (..., 3)``, clipped to the grid."""
+        c = np.minimum(ijk, self.R - 1)
+        return (c[..., 0] * self.R + c[..., 1]) * self.R + c[..., 2]
+
+    def evaluate(self, flat: np.ndarray) -> None:
+        need = np.unique(flat[~self.known[flat]])
+        if len(need):
+            ijk = np.stack(np.unravel_index(need, (self.R,) * 3), 1)
+            self.vals[need] = _query(self.field, self.axes, ijk, self.batch)
+            self.known[need] = True
+            self.queries += len(need)
+
+    def paint(self, blocks: np.ndarray, s: int, signs: np.ndarray) -> None:
+        """Give every unevaluated point of the stride-``s`` blocks ``(k, 3)`` its block's sign."""
+        nbs = -(-(self.R - 1) // s)
+        up = np.zeros((nbs,) * 3, dtype=np.int8)
+        b = blocks // s
+        up[b[:, 0], b[:, 1], b[:, 2]] = signs
+        bi = np.minimum(np.arange(self.R) // s, nbs - 1)
+        up = up[np.ix_(bi, bi, bi)].ravel()
+        self.sign = np.where((up != 0) & ~self.known, up, self.sign)
 
 
 def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stride: int = 8,
                   safety: float = 1.5, batch: int = 1 << 16) -> tuple[np.ndarray, int]:
     """The same grid as ``dense_volume``, evaluated only where the surface can be.
 
-    Blocks of stride s (from ``coarse_stride`` down to single cells) are kept when their corner
-    values change sign or every corner has ``|sdf| <= safety * diag_s``; kept blocks split in 8.
-    Points never evaluated lie in pruned blocks and get that block's sign, so marching cubes sees
-    the same crossings, with the same values, as on the dense grid. Returns (volume, queries).
+    With ``L = safety`` a bound on the field's gradient norm, a block of stride s whose corner
+    values do not change sign is pruned when some corner has ``|sdf| > L * diag_s``: no zero
+    fits in it. Kept blocks split in 8; a child is pruned before any query when the one corner
+    it shares with its parent already proves it empty. At the finest level single grid points
+    are skipped when a known neighbour q proves ``|sdf(p)| > L * h`` (then no grid edge at p
+    crosses the surface), and finally every cell with a sign change gets all 8 corners
+    evaluated. So marching cubes sees the same crossing cells with the same corner values as
+    on the dense grid; points never evaluated carry their proven sign. Returns (volume, queries).
     """
     R = resolution
-    if coarse_stride < 1 or coarse_stride & (coarse_stride - 1):
-        raise SdfnetError(f"coarse_stride must be a power of two, got {coarse_stride}")
-    axes = grid_axes(bounds, R)
-    h = np.array([(a[-1] - a[0]) / (R - 1) for a in axes])
-    vals = np.zeros((R, R, R), dtype=np.float32)
-    known = np.zeros((R, R, R), dtype=bool)
-    fill = np.ones((R, R, R), dtype=np.int8)
-    queries = 0
+    if coarse_stride < 2 or coarse_stride & (coarse_stride - 1):
+        raise SdfnetError(f"coarse_stride must be a power of two >= 2, got {coarse_stride}")
+    g = _SparseGrid(field, bounds, R, batch)
     s = coarse_stride
-    nb = -(-(R - 1) // s)
-    g = np.arange(nb) * s
-    blocks = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    starts = np.arange(-(-(R - 1) // s)) * s
+    blocks = np.stack(np.meshgrid(starts, starts, starts, indexing="ij"), -1).reshape(-1, 3)
+    pruned = []
     while True:
-        corners = np.minimum(blocks[:, None, :] + _CORNERS * s, R - 1)  # (k, 8, 3)
-        flat = np.ravel_multi_index(corners.reshape(-1, 3).T, (R, R, R))
-        need = np.unique(flat[~known.ravel()[flat]])
-        if len(need):
-            ijk = np.stack(np.unravel_index(need, (R, R, R)), 1)
-            vals.ravel()[need] = _query(field, axes, ijk, batch)
-            known.ravel()[need] = True
-            queries += len(need)
-        cv = vals.ravel()[flat].reshape(-1, 8)
-        diag = s * np.linalg.norm(h)
-        keep = (cv.min(1) <= 0) & (cv.max(1) >= 0) | (np.abs(cv).max(1) <= safety * diag)
-        pruned = blocks[~keep]
-        if len(pruned):
-            # pruned blocks hold one sign throughout: paint it where nothing was evaluated
-            nbs = -(-(R - 1) // s)
-            sign = np.zeros((nbs, nbs, nbs), dtype=np.int8)
-            b = pruned // s
-            sign[b[:, 0], b[:, 1], b[:, 2]] = np.where(cv[~keep, 0] > 0, 1, -1)
-            bi = np.minimum(np.arange(R) // s, nbs - 1)
-            up = sign[np.ix_(bi, bi, bi)]
-            fill = np.where(up != 0, up, fill)
-        blocks = blocks[keep]
-        if s == 1 or len(blocks) == 0:
+        bound = safety * s * np.linalg.norm(g.h)
+        if s < coarse_stride:  # the corner shared with the parent is known: prune on it first
+            shared = g.vals[g.flat(np.where(blocks % (2 * s) == 0, blocks, blocks + s))]
+            empty = np.abs(shared) > bound
+            pruned.append((blocks[empty], s, np.where(shared[empty] > 0, 1, -1)))
+            blocks = blocks[~empty]
+        corners = g.flat(blocks[:, None, :] + _CORNERS * s)  # (k, 8)
+        g.evaluate(corners.ravel())
+        cv = g.vals[corners]
+        keep = ((cv.min(1) <= 0) & (cv.max(1) >= 0)) | (np.abs(cv).max(1) <= bound)
+        pruned.append((blocks[~keep], s, np.where(cv[~keep, 0] > 0, 1, -1)))
+        blocks, cv = blocks[keep], cv[keep]
+        if s == 2 or len(blocks) == 0:
             break
         s //= 2
         blocks = (blocks[:, None, :] + _CORNERS * s).reshape(-1, 3)
         blocks = blocks[(blocks < R - 1).all(1)]
-    big = np.float32(safety * coarse_stride * np.linalg.norm(h))
-    return np.where(known, vals, fill * big), queries
+    for b, stride, signs in pruned:  # coarse to fine
+        if len(b):
+            g.paint(b, stride, signs)
+    if len(blocks):
+        _refine_points(g, blocks, cv, safety)
+    vol = np.where(g.known, g.vals, g.sign * np.float32(safety * coarse_stride * np.linalg.norm(g.h)))
+    return vol.reshape(R, R, R), g.queries
+
+
+def _refine_points(g: _SparseGrid, blocks: np.ndarray, cv: np.ndarray, safety: float) -> None:
+    """The finest level inside the kept 2-blocks ``(k, 3)`` with corner values ``cv (k, 8)``."""
+    R = g.R
+    pts = blocks[:, None, :] + _OFFSETS_2  # (k, 27, 3): each block's 3x3x3 grid points
+    inside = (pts <= R - 1).all(-1)
+    flat = g.flat(pts)
+    # a block corner q proves the sign of grid point p when |sdf(q)| > L * |p - q|; only points
+    # whose sign no corner proves are evaluated here
+    dist = np.linalg.norm((_OFFSETS_2[:, None, :] - 2 * _CORNERS[_NEAREST_2]) * g.h, axis=-1)  # (27, 8)
+    qv = cv[:, _NEAREST_2]  # (k, 27, 8)
+    slack = np.abs(qv) - safety * dist
+    best = slack.argmax(-1)[..., None]
+    ruled = (np.take_along_axis(slack, best, -1)[..., 0] > 0) & inside
+    signs = np.where(np.take_along_axis(qv, best, -1)[..., 0] > 0, 1, -1).astype(np.int8)
+    unknown = ~g.known[flat[ruled]]
+    g.sign[flat[ruled][unknown]] = signs[ruled][unknown]
+    need = np.unique(flat[inside & ~ruled])
+    g.evaluate(need[~np.isin(need, flat[ruled])])  # proven by any block's corner suffices
+    # every point's sign is now known or proven, so every cell with a sign change is found; it
+    # gets all 8 corners evaluated: marching cubes (ambiguity tests included) then reads exactly
+    # the dense grid's values in every cell it triangulates
+    cells = (blocks[:, None, :] + _CORNERS).reshape(-1, 3)
+    cells = cells[(cells < R - 1).all(1)]
+    corner = g.flat(cells[:, None, :] + _CORNERS)  # (c, 8)
+    sgn = np.where(g.known[corner], np.sign(g.vals[corner]), g.sign[corner])
+    crossed = (sgn.min(1) <= 0) & (sgn.max(1) >= 0)
+    g.evaluate(corner[crossed].ravel())
 
 
 def marching_cubes(volume: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -112,6 +112,9 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
     opt = torch.optim.Adam([{"params": decoder.parameters(), "lr": cfg.lr_decoder},
                             {"params": codes.parameters(), "lr": cfg.lr_codes}])
     start = 0
+    if resume and rank == 0:  # temp files of writes a kill interrupted (the renamed files are whole)
+        for stale in ckpt_path.parent.glob(".*.tmp-*"):
+            stale.unlink(missing_ok=True)
     if resume and ckpt_path.is_file():
         state = load_checkpoint(ckpt_path)
         if state["codes"].shape != codes.weight.shape:
@@ -138,18 +141,21 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
     def checkpoint(epoch: int) -> None:
         if rank != 0:
             return
-        save_checkpoint(ckpt_path, {
-            "format": CKPT_FORMAT, "epoch": epoch, "model_config": json.dumps(dataclasses.asdict(model_cfg)),
-            "train_config": json.dumps(dataclasses.asdict(cfg)), "shape_ids": json.dumps(samples.ids),
-            "decoder": decoder.state_dict(), "codes": codes.weight.detach().cpu(),
-            "optimizer": opt.state_dict(), "rng": gen.get_state()})
+        # the log first: killed between the two, the log holds rows past the checkpoint (dropped
+        # on resume), never a gap
         with atomic_path(log_path) as tmp:
             with tmp.open("w", newline="") as f:
                 w = csv.DictWriter(f, ["epoch", "loss", "seconds", "samples_per_s"])
                 w.writeheader()
                 w.writerows(rows)
+        save_checkpoint(ckpt_path, {
+            "format": CKPT_FORMAT, "epoch": epoch, "model_config": json.dumps(dataclasses.asdict(model_cfg)),
+            "train_config": json.dumps(dataclasses.asdict(cfg)), "shape_ids": json.dumps(samples.ids),
+            "decoder": decoder.state_dict(), "codes": codes.weight.detach().cpu(),
+            "optimizer": opt.state_dict(), "rng": gen.get_state()})
 
     B, M = min(cfg.scenes_per_batch, n_scenes), cfg.samples_per_scene
+    eik_m = max(1, round(cfg.eikonal_fraction * M)) if cfg.eikonal > 0 else 0
     autocast = autocast_for(device, cfg.precision)
     bar = _progress(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
     loss_value = math.nan
@@ -168,11 +174,15 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
             my_scene = scene[mine].to(device)
             xyz, target = _gather(table, my_scene, idx[mine].to(device), n_per)
             z = codes(my_scene)
+            if eik_m:
+                xyz.requires_grad_(True)
             with autocast:
                 pred = decoder(z.repeat_interleave(M, dim=0), xyz).float()
             # sums over this rank's share, normalised by the global batch: rank losses add up
             err = (pred.clamp(-cfg.clamp, cfg.clamp) - target.clamp(-cfg.clamp, cfg.clamp)).abs().sum()
             loss = err / (len(scene) * M) + reg_w * z.pow(2).sum() / len(scene)
+            if eik_m:
+                loss = loss + cfg.eikonal * _eikonal_sum(pred, xyz, M, eik_m) / (len(scene) * eik_m)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             loss_sum, err_sum = _dist_sum_grads(params, torch.stack([loss, err]).detach(), world).tolist()
@@ -189,7 +199,7 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
         rows.append({"epoch": epoch + 1, "loss": f"{loss_value:.6g}", "seconds": f"{dt:.4g}",
                      "samples_per_s": f"{count * M / dt:.6g}"})
         if hasattr(bar, "set_postfix"):
-            bar.set_postfix(loss=f"{loss_value:.4f}", samples_s=f"{count * M / dt:.3g}")
+            bar.set_postfix(loss=f"{loss_value:.4f}", samples_s=f"{count * M / dt:.3g}", refresh=False)
         if (epoch + 1) % cfg.checkpoint_every == 0 or epoch + 1 == cfg.epochs:
             checkpoint(epoch + 1)
     if start >= cfg.epochs and not ckpt_path.is_file():
@@ -197,6 +207,15 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
     secs = sum(float(r["seconds"]) for r in rows)
     return {"epochs": cfg.epochs, "final_loss": float(rows[-1]["loss"]) if rows else loss_value,
             "seconds": secs, "checkpoint": str(ckpt_path), "rank": rank, "world_size": world}
+
+
+def _eikonal_sum(pred: torch.Tensor, xyz: torch.Tensor, m: int, k: int) -> torch.Tensor:
+    """Sum of ``(|grad_x pred| - 1)^2`` over the first ``k`` of every scene's ``m`` samples
+    (IGR, Gropp et al. 2020). The samples are drawn at random, so the first ``k`` are a random
+    subset. ``create_graph`` keeps the term differentiable for the decoder's update."""
+    (g,) = torch.autograd.grad(pred.sum(), xyz, create_graph=True)
+    g = g.reshape(-1, m, 3)[:, :k]
+    return (g.norm(dim=-1) - 1.0).pow(2).sum()
 
 
 def _gather(table: torch.Tensor, scene: torch.Tensor, idx: torch.Tensor, n_per: int) -> tuple[torch.Tensor, torch.Tensor]:

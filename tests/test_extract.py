@@ -41,8 +41,28 @@ def test_sparse_gives_the_dense_mesh(field):
     assert s.queries < 0.3 * d.queries
 
 
+def _gyroid(freq: float):
+    """A gyroid level set scaled to gradient norm <= 1: saddles everywhere, so many cells hit
+    marching cubes' ambiguous cases (their tests read all 8 corner values)."""
+    def f(p):
+        x, y, z = (freq * p).T
+        g = np.sin(x) * np.cos(y) + np.sin(y) * np.cos(z) + np.sin(z) * np.cos(x)
+        return (g + 0.3) / (3 * np.sqrt(2) * freq)
+    return f
+
+
+@pytest.mark.parametrize("R, stride", [(64, 2), (100, 4), (64, 8), (100, 32)])  # 99 = 3^2 x 11: ragged
+def test_sparse_gives_the_dense_mesh_at_any_stride_and_ragged_grids(stride, R):
+    for field in (_gyroid(9.0), torus_sdf(0.5, 0.2)):
+        cfg = dict(resolution=R, min_component=0)
+        d = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(method="dense", **cfg))
+        s = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(method="sparse", coarse_stride=stride, **cfg))
+        assert len(d.faces) > 0 and np.array_equal(d.faces, s.faces)
+        assert np.abs(d.vertices - s.vertices).max() <= 1e-6 * np.sqrt(12)
+
+
 def test_thin_feature_near_the_coarse_spacing_survives():
-    # a plate 1.5 fine cells thick, far thinner than the coarse block (8 cells)
+    # a plate 1.5 fine cells thick, far thinner than the coarse block (16 cells)
     R = 129
     h = 2 / (R - 1)
     plate = box_sdf((0.6, 0.75 * h, 0.6), (0.0, 0.3 + 0.37 * h, 0.0))

@@ -75,3 +75,72 @@ def test_foreign_and_truncated_checkpoints_are_user_errors(tmp_path, tiny_run):
     (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
     with pytest.raises(SdfnetError, match="not a readable checkpoint"):
         load_checkpoint(tmp_path / "cut.pt")
+
+
+def test_eikonal_sum_is_zero_for_a_distance_and_counts_the_chosen_samples():
+    from sdfnet.train import _eikonal_sum
+
+    x = torch.randn(2 * 10, 3, dtype=torch.float64, requires_grad=True)
+    exact = x.norm(dim=-1) - 0.5  # a true distance: |grad| = 1
+    assert _eikonal_sum(exact, x, 10, 4).item() == pytest.approx(0.0, abs=1e-12)
+    doubled = 2 * exact  # |grad| = 2: (2 - 1)^2 per sample, 2 scenes x 4 samples
+    assert _eikonal_sum(doubled, x, 10, 4).item() == pytest.approx(8.0, rel=1e-12)
+
+
+def _grad_norm_error(run, samples) -> float:
+    dec, codes = decoder_from_checkpoint(load_checkpoint(run))
+    x = torch.from_numpy(samples.points[:, :2000]).float().reshape(-1, 3).requires_grad_(True)
+    (g,) = torch.autograd.grad(dec(codes.repeat_interleave(2000, 0), x).sum(), x)
+    return (g.norm(dim=-1) - 1).abs().mean().item()
+
+
+def test_eikonal_term_pulls_the_gradient_norm_toward_one(tiny_dataset, tmp_path):
+    samples = load_samples(tiny_dataset)
+    cfg = TrainConfig(epochs=100, scenes_per_batch=2, samples_per_scene=256, device="cpu", lr_milestones=())
+    train(samples, tmp_path / "plain", TINY, cfg, progress=False)
+    r = train(samples, tmp_path / "eik", TINY, dataclasses.replace(cfg, eikonal=0.1), progress=False)
+    assert np.isfinite(r["final_loss"])
+    plain, eik = _grad_norm_error(tmp_path / "plain", samples), _grad_norm_error(tmp_path / "eik", samples)
+    assert eik < 0.8 * plain, (eik, plain)
+
+
+def test_sigkill_at_any_moment_resumes_to_the_uninterrupted_result(tiny_dataset, tmp_path):
+    """Kill a CLI run with SIGKILL at random moments (mid-epoch and mid-checkpoint-write alike),
+    resume each time: every checkpoint left behind loads, and the finished run equals one that
+    was never interrupted."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    epochs, every = 300, 2
+    args = ["train", str(tiny_dataset), "--epochs", str(epochs), "--checkpoint-every", str(every),
+            "--device", "cpu", "--latent-dim", "8", "--hidden", "64", "--layers", "3", "--skip", "2",
+            "--scenes-per-batch", "2", "--samples-per-scene", "256", "--threads", "1"]
+    cmd = [sys.executable, "-m", "sdfnet"]
+    subprocess.run([*cmd, *args, "--out", str(tmp_path / "full")], check=True, capture_output=True, timeout=300)
+    run, ckpt = tmp_path / "killed", tmp_path / "killed" / "checkpoints" / "latest.pt"
+    rng = np.random.default_rng(0)
+    seen = []
+    for _ in range(4):
+        before = ckpt.stat().st_ino if ckpt.exists() else None
+        proc = subprocess.Popen([*cmd, *args, "--out", str(run), "--resume"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 120
+        while (not ckpt.exists() or ckpt.stat().st_ino == before) and proc.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.002)  # until this process has renamed a checkpoint of its own
+        time.sleep(rng.uniform(0.0, 0.05))  # then somewhere in the next epochs or writes
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait() == -signal.SIGKILL, "the run ended before the kill: make it longer"
+        seen.append(load_checkpoint(run)["epoch"])  # loads after every kill: never torn
+    assert all(e % every == 0 for e in seen) and seen == sorted(seen) and seen[-1] < epochs, seen
+    subprocess.run([*cmd, *args, "--out", str(run), "--resume"], check=True, capture_output=True, timeout=300)
+    assert not list(ckpt.parent.glob(".*.tmp-*"))
+    a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(run)
+    assert b["epoch"] == epochs
+    assert torch.allclose(a["codes"], b["codes"], atol=1e-5)
+    for k in a["decoder"]:
+        assert torch.allclose(a["decoder"][k], b["decoder"][k], atol=1e-5), k
+    rows = list(csv.DictReader((run / "log.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == list(range(1, epochs + 1))
