@@ -159,6 +159,27 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
                                        "seconds": time.perf_counter() - t0, "constraints": len(P)}
 
 
+def check_viewpoint(cloud: np.ndarray, viewpoint: np.ndarray, name: str = "cloud") -> np.ndarray:
+    """The viewpoint as a ``(3,)`` array, or a one-line error when no single depth view from it
+    could have produced ``cloud (n, 3)``: not finite, on the cloud, or surrounded by points (a
+    camera sees less than a half-space in front of it; a viewpoint inside a closed shape sees
+    its walls on all sides)."""
+    vp = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
+    if vp.shape != (3,) or not np.isfinite(vp).all():
+        raise SdfnetError(f"{name}: viewpoint must be 3 finite numbers, got {np.asarray(viewpoint).tolist()}")
+    d = cloud - vp
+    r = np.linalg.norm(d, axis=1)
+    if r.min() < 1e-9:
+        raise SdfnetError(f"{name}: viewpoint {vp.tolist()} lies on a point of the cloud")
+    u = d / r[:, None]
+    axis = u.mean(0)
+    behind = float((u @ axis <= 0).mean()) if np.linalg.norm(axis) > 1e-6 else 1.0
+    if behind > 0.01:
+        raise SdfnetError(f"{name}: {behind:.0%} of the points lie behind viewpoint {vp.tolist()}: no single "
+                          f"depth view sees all around itself (is the viewpoint inside the shape?)")
+    return vp
+
+
 def prepare_cloud(cloud: np.ndarray, cfg: InferConfig, name: str = "cloud") -> np.ndarray:
     """Check a cloud (finite, non-empty), drop duplicate points, subsample to ``cfg.max_points``."""
     cloud = np.asarray(cloud, dtype=np.float64)

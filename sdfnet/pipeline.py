@@ -18,7 +18,7 @@ from sdfnet.config import DemoConfig, ExtractConfig, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import load_cloud, load_mesh, versions, write_json, write_mesh
-from sdfnet.infer import build_constraints, fit_latent, initial_code, prepare_cloud
+from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, autocast_for, resolve_device
 from sdfnet.scan import read_viewpoint
 from sdfnet.shapes import FRAME_BOUNDS
@@ -101,6 +101,8 @@ def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, 
     warnings = []
     if viewpoint is None:
         warnings.append("no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)")
+    else:
+        viewpoint = check_viewpoint(cloud, viewpoint, name)
     seconds = {}
     t0 = time.perf_counter()
     cons = build_constraints(cloud, viewpoint, infer_cfg, normals)
@@ -108,6 +110,15 @@ def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, 
     seconds["constraints"] = time.perf_counter() - t0
     code, fit = fit_latent(decoder, cons, init, infer_cfg)
     seconds["optimise"] = fit["seconds"]
+    if viewpoint is not None and ((viewpoint >= lo) & (viewpoint <= hi)).all() \
+            and LatentField(decoder, code)(viewpoint[None])[0] < 0:
+        # the fitted solid holds the camera: the view-based constraints were built from a wrong
+        # viewpoint (a camera cannot see a surface from inside a solid); refit on the points alone
+        warnings.append(f"viewpoint {viewpoint.tolist()} lies inside the fitted shape, so it cannot be where "
+                        f"the scan was taken: refitted on surface points only")
+        cons = build_constraints(cloud, None, infer_cfg)
+        code, fit = fit_latent(decoder, cons, initial_code(decoder, codes, cons, infer_cfg), infer_cfg)
+        seconds["optimise"] += fit["seconds"]
     res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"],

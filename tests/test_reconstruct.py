@@ -106,3 +106,43 @@ def test_noisy_and_other_family_clouds_give_finite_meshes(tiny_run, tmp_path):
             continue
         m = load_mesh(tmp_path / f"{name}.ply")
         assert len(m.faces) > 0 and np.isfinite(m.vertices).all()
+
+
+def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
+    """A viewpoint with points all around it is refused in one line; one inside the solid but
+    with the points all in front of it must not poison the fit unsaid:
+    the fitted solid holding the camera triggers a surface-only refit, said in the warnings."""
+    from sdfnet.shapes import make_shape
+
+    mug = make_shape("mug", 1, segments=24)
+    mesh = trimesh.Trimesh(mug.vertices, mug.faces)
+    around = tmp_path / "around.npy"
+    np.save(around, mesh.sample(2000, seed=0))  # the whole surface: no camera sees that
+    with pytest.raises(SdfnetError, match=r"behind viewpoint .*inside the shape"):
+        reconstruct(tiny_run, around, tmp_path / "a.ply", viewpoint=mesh.centroid,
+                    infer_cfg=InferConfig(iters=5), extract_cfg=ExtractConfig(resolution=16))
+    # a viewpoint inside the solid the model fits, with the scan wholly in front of it: the
+    # cloud alone cannot tell it is wrong
+    import torch
+
+    from sdfnet.infer import check_viewpoint
+    from sdfnet.model import LatentField
+    from sdfnet.pipeline import load_model, reconstruct_cloud
+
+    decoder, codes, _ = load_model(tiny_run)
+    cloud = scan_mesh(mesh, np.array([1.5, 1.0, 2.0]), ScanConfig(points=600))
+    cfg, ext = InferConfig(iters=20), ExtractConfig(resolution=24)
+    _, info = reconstruct_cloud(decoder, codes, cloud, np.array([1.5, 1.0, 2.0]), cfg, ext)
+    field = LatentField(decoder, torch.as_tensor(info["code"]))
+    candidates = np.random.default_rng(0).uniform(-0.9, 0.9, (4000, 3))
+    inside = None
+    for p in candidates[field(candidates) < -0.02]:
+        try:
+            inside = check_viewpoint(cloud, p)
+            break
+        except SdfnetError:
+            pass
+    assert inside is not None
+    res, info = reconstruct_cloud(decoder, codes, cloud, inside, cfg, ext)
+    assert any("inside the fitted shape" in w and "surface points only" in w for w in info["warnings"])
+    assert len(res.faces) > 0 and np.isfinite(res.vertices).all()
