@@ -155,24 +155,29 @@ def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stri
     return vol.reshape(R, R, R), g.queries
 
 
-def _refine_points(g: _SparseGrid, blocks: np.ndarray, cv: np.ndarray, safety: float) -> None:
+def _refine_points(g: _SparseGrid, blocks: np.ndarray, cv: np.ndarray, safety: float,
+                   chunk: int = 1 << 15) -> None:
     """The finest level inside the kept 2-blocks ``(k, 3)`` with corner values ``cv (k, 8)``."""
     R = g.R
-    pts = blocks[:, None, :] + _OFFSETS_2  # (k, 27, 3): each block's 3x3x3 grid points
-    inside = (pts <= R - 1).all(-1)
-    flat = g.flat(pts)
     # a block corner q proves the sign of grid point p when |sdf(q)| > L * |p - q|; only points
     # whose sign no corner proves are evaluated here
     dist = np.linalg.norm((_OFFSETS_2[:, None, :] - 2 * _CORNERS[_NEAREST_2]) * g.h, axis=-1)  # (27, 8)
-    qv = cv[:, _NEAREST_2]  # (k, 27, 8)
-    slack = np.abs(qv) - safety * dist
-    best = slack.argmax(-1)[..., None]
-    ruled = (np.take_along_axis(slack, best, -1)[..., 0] > 0) & inside
-    signs = np.where(np.take_along_axis(qv, best, -1)[..., 0] > 0, 1, -1).astype(np.int8)
-    unknown = ~g.known[flat[ruled]]
-    g.sign[flat[ruled][unknown]] = signs[ruled][unknown]
-    need = np.unique(flat[inside & ~ruled])
-    g.evaluate(need[~np.isin(need, flat[ruled])])  # proven by any block's corner suffices
+    open_pts, proven = [], []
+    for c in range(0, len(blocks), chunk):  # bounds the (chunk, 27, 8) temporaries
+        pts = blocks[c:c + chunk, None, :] + _OFFSETS_2  # each block's 3x3x3 grid points
+        inside = (pts <= R - 1).all(-1)
+        flat = g.flat(pts)
+        qv = cv[c:c + chunk, _NEAREST_2]
+        slack = np.abs(qv) - safety * dist
+        best = slack.argmax(-1)[..., None]
+        ruled = (np.take_along_axis(slack, best, -1)[..., 0] > 0) & inside
+        signs = np.where(np.take_along_axis(qv, best, -1)[..., 0] > 0, 1, -1).astype(np.int8)
+        done = g.known[flat[ruled]]
+        g.sign[flat[ruled][~done]] = signs[ruled][~done]
+        open_pts.append(flat[inside & ~ruled])
+        proven.append(flat[ruled])
+    need = np.unique(np.concatenate(open_pts))
+    g.evaluate(need[~np.isin(need, np.concatenate(proven))])  # proven by any block's corner suffices
     # every point's sign is now known or proven, so every cell with a sign change is found; it
     # gets all 8 corners evaluated: marching cubes (ambiguity tests included) then reads exactly
     # the dense grid's values in every cell it triangulates
