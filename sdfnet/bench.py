@@ -42,7 +42,7 @@ def viewpoints(n: int, radius: float = 2.6) -> list[np.ndarray]:
     return out
 
 
-def _pick_shapes(shapes: list[dict], n: int) -> list[dict]:
+def pick_shapes(shapes: list[dict], n: int) -> list[dict]:
     """Round-robin over families so every family is represented."""
     by_fam: dict[str, list] = {}
     for s in shapes:
@@ -97,7 +97,7 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
     data, run = prepare(out, cfg, run, log)
     decoder, codes, clamp = load_model(run)
     manifest = read_manifest(data)
-    tests = _pick_shapes([s for s in manifest["shapes"] if s["split"] == "test"], cfg.shapes)
+    tests = pick_shapes([s for s in manifest["shapes"] if s["split"] == "test"], cfg.shapes)
     if not tests:
         raise SdfnetError(f"{data}: no held-out shapes to benchmark")
     icfg0 = InferConfig(clamp=clamp, seed=cfg.seed)
@@ -160,7 +160,7 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
                 gallery.append((shape["id"], cloud, ours_best, poisson, gt))
     train_ids = [s for s in manifest["shapes"] if s["split"] == "train"]
     code_ids = json.loads(load_checkpoint(run)["shape_ids"])
-    for shape in _pick_shapes(train_ids, cfg.oracle_shapes):
+    for shape in pick_shapes(train_ids, cfg.oracle_shapes):
         if shape["id"] not in code_ids:
             continue
         gt = load_mesh(data / shape["mesh"])

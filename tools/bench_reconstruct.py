@@ -4,7 +4,8 @@ extraction, on held-out shapes scanned from one viewpoint.
     python tools/bench_reconstruct.py RUN_DIR DATASET_DIR [--shapes 3]
 
 Prints, in one run: time and error of (a) our default (InferConfig / ExtractConfig defaults) on
-``--shapes`` held-out shapes, (b) the full DeepSDF protocol (800 iterations x 8000 samples,
+``--shapes`` held-out shapes (round-robin over the families), with each fitted code's sparse
+256^3 query fraction, (b) the full DeepSDF protocol (800 iterations x 8000 samples,
 lr 5e-3, dense 256^3) on the first, and the speed-up; then sparse vs dense extraction at 256^3
 for the first shape's fitted code: decoder queries, seconds, and the largest vertex difference.
 """
@@ -17,8 +18,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 import trimesh
 
+from sdfnet.bench import pick_shapes
 from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
 from sdfnet.data import read_manifest
 from sdfnet.extract import extract_mesh
@@ -39,8 +42,8 @@ def main() -> None:
     args = ap.parse_args()
     vp = np.array([float(x) for x in args.viewpoint.split(",")])
     decoder, codes, clamp = load_model(args.run, "cpu")
-    tests = [s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"][: args.shapes]
-    rows, first_code = [], None
+    tests = pick_shapes([s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"], args.shapes)
+    rows, first_code, ratios = [], None, []
     for k, shape in enumerate(tests):
         gt = load_mesh(Path(args.dataset) / shape["mesh"])
         cloud = scan_mesh(gt, vp, ScanConfig())
@@ -49,6 +52,9 @@ def main() -> None:
         sec = time.perf_counter() - t0
         m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces), gt, iou=False)
         rows.append(("ours (default)", shape["id"], sec, m["chamfer_l1"], m["fscore@0.01"], res.queries))
+        r256 = extract_mesh(LatentField(decoder, torch.as_tensor(info["code"])), FRAME_BOUNDS,
+                            ExtractConfig(resolution=256))
+        ratios.append(r256.queries / r256.dense_queries)
         if k == 0:
             first_code = info["code"]
             di, de = deepsdf_protocol()
@@ -61,12 +67,14 @@ def main() -> None:
     print("\n| method | shape | seconds | Chamfer-L1 | F@1% | extraction queries |\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.4f} | {r[4]:.3f} | {r[5]:,} |")
-    ours0 = next(r for r in rows if r[0].startswith("ours"))
+    ours = [r for r in rows if r[0].startswith("ours")]
+    print(f"\nours, median over {len(ours)} shapes: {np.median([r[2] for r in ours]):.2f} s, Chamfer-L1 "
+          f"{np.median([r[3] for r in ours]):.4f}, F@1% {np.median([r[4] for r in ours]):.3f}; sparse 256^3 "
+          f"queries / dense: median {np.median(ratios):.2%}, max {max(ratios):.2%}")
+    ours0 = ours[0]
     deep = next(r for r in rows if r[0].startswith("DeepSDF"))
     print(f"\nspeed-up on {deep[1]}: {deep[2] / ours0[2]:.1f}x; Chamfer-L1 ours / DeepSDF protocol = "
           f"{ours0[3] / deep[3]:.2f}")
-    import torch
-
     field = LatentField(decoder, torch.as_tensor(first_code))
     out = {}
     for method in ("dense", "sparse"):
