@@ -344,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("dataset", help="a sampled dataset directory")
     s.add_argument("--out", required=True, help="run directory (config.json, log.csv, checkpoints/)")
     s.add_argument("--config", help="TOML with [model] and [train] tables (flags override it)")
-    s.add_argument("--preset", default="small", help="model preset: small | deepsdf (default: small)")
+    s.add_argument("--preset", default="small", help="model preset: small | wide | deepsdf (default: small)")
     s.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoints/latest.pt")
     add_config_args(s, TrainConfig)
     add_config_args(s, ModelConfig)

@@ -85,8 +85,10 @@ class ModelConfig:
 @dataclasses.dataclass
 class TrainConfig:
     """Optimisation settings (DeepSDF's values in brackets)."""
-    epochs: int = 1000
-    """Passes over all training shapes [2000]."""
+    epochs: int = 3000
+    """Passes over all training shapes [2000]. 3000 x the small preset on datasets/standard.toml
+    (144 training shapes) takes 15.5 min on 2 CPU cores; 1000 took 7.5 min and gave held-out
+    F@1% 0.848 instead of 0.868."""
     scenes_per_batch: int = 8
     """Shapes per batch [64]."""
     samples_per_scene: int = 512

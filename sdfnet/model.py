@@ -15,8 +15,13 @@ from sdfnet.errors import SdfnetError
 
 
 
+# Measured on datasets/standard.toml, 2 CPU cores, 18 held-out shapes from one view (closing
+# note of the training issue): small x 3000 epochs (15.5 min) F@1% 0.868 at 3.8 s per
+# reconstruction; wide x 1000 epochs (15 min) F@1% 0.908 at 9.0 s. small is the default: it
+# meets the reconstruction goals with room under the 10 s budget.
 PRESETS: dict[str, ModelConfig] = {
     "small": ModelConfig(),
+    "wide": ModelConfig(hidden=512),
     "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), fourier=0, weight_norm=True,
                            dropout=0.2, output="tanh"),
 }
