@@ -221,11 +221,26 @@ def write_results(out: Path, rows: list[dict], cfg: BenchConfig, run: Path) -> N
         for s in summ:
             if s["method"].startswith("ours") or s["method"] == "deepsdf":
                 lines.append(f"- {s['method']} {s['setting']}: {s['chamfer_l1'] / poisson['chamfer_l1']:.2f}x")
+    front = pareto_front([s for s in summ if s["method"] in ("ours", "ours-budget")])
+    if front:
+        lines += ["", "Pareto front of our settings (no other is both faster and more accurate):", ""]
+        lines += [f"- {s['method']} {s['setting']}: {s['seconds']:.2f} s, Chamfer-L1 {s['chamfer_l1']:.4f}, "
+                  f"F@1% {s['fscore@0.01']:.3f}" for s in front]
     lines += ["", f"Versions: {versions()}", ""]
     with atomic_path(out / "report.md") as tmp:
         tmp.write_text("\n".join(lines))
     write_json(out / "bench_config.json", {"config": dataclasses.asdict(cfg), "run": str(run), "versions": versions()})
     plot_pareto(out / "pareto.png", summ)
+
+
+def pareto_front(entries: list[dict], x: str = "seconds", y: str = "chamfer_l1") -> list[dict]:
+    """The entries no other entry beats on both ``x`` and ``y`` (lower is better), by ``x``."""
+    front, best = [], float("inf")
+    for e in sorted(entries, key=lambda e: (e[x], e[y])):
+        if e[y] < best:
+            front.append(e)
+            best = e[y]
+    return front
 
 
 def plot_pareto(path: Path, summ: list[dict]) -> None:
@@ -237,9 +252,14 @@ def plot_pareto(path: Path, summ: list[dict]) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ours = sorted((s for s in summ if s["method"] == "ours"), key=lambda s: s["seconds"])
     if ours:
-        ax.plot([s["seconds"] for s in ours], [s["chamfer_l1"] for s in ours], "o-", label="ours (sweep)")
-        for s in ours:
-            ax.annotate(s["setting"], (s["seconds"], s["chamfer_l1"]), fontsize=7, alpha=0.7)
+        front = pareto_front(ours)
+        ax.plot([s["seconds"] for s in ours], [s["chamfer_l1"] for s in ours], "o", color="C0", alpha=0.35,
+                label="ours (sweep)")
+        ax.plot([s["seconds"] for s in front], [s["chamfer_l1"] for s in front], "o-", color="C0",
+                label="ours: Pareto front")
+        for s in front:
+            ax.annotate(s["setting"], (s["seconds"], s["chamfer_l1"]), fontsize=7, alpha=0.8,
+                        xytext=(3, 3), textcoords="offset points")
     markers = {"ours-budget": "*", "poisson": "s", "ball_pivoting": "^", "deepsdf": "D", "oracle": "x"}
     for s in summ:
         if s["method"] in markers:

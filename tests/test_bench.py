@@ -3,7 +3,7 @@ import shutil
 
 from conftest import png_is_not_blank
 
-from sdfnet.bench import METRICS, bench, summarise
+from sdfnet.bench import METRICS, bench, pareto_front, summarise
 from sdfnet.config import BenchConfig
 
 
@@ -27,3 +27,9 @@ def test_summary_is_median_and_iqr():
     rows = [{"method": "m", "setting": "s", "seconds": float(i), **{k: float(i) for k in METRICS}} for i in range(5)]
     (s,) = summarise(rows)
     assert s["chamfer_l1"] == 2.0 and s["chamfer_l1_iqr"] == 2.0 and s["seconds"] == 2.0 and s["n"] == 5
+
+
+def test_pareto_front_keeps_only_undominated_settings():
+    pts = [dict(name=n, seconds=t, chamfer_l1=e) for n, t, e in
+           [("a", 1.0, 0.03), ("b", 2.0, 0.01), ("c", 3.0, 0.02), ("d", 1.5, 0.03), ("e", 4.0, 0.005)]]
+    assert [p["name"] for p in pareto_front(pts)] == ["a", "b", "e"]  # c and d are beaten by b and a
