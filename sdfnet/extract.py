@@ -107,18 +107,18 @@ class _SparseGrid:
         self.sign = np.where((up != 0) & ~self.known, up, self.sign)
 
 
-def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stride: int = 8,
+def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stride: int = 16,
                   safety: float = 1.5, batch: int = 1 << 16) -> tuple[np.ndarray, int]:
     """The same grid as ``dense_volume``, evaluated only where the surface can be.
 
     With ``L = safety`` a bound on the field's gradient norm, a block of stride s whose corner
     values do not change sign is pruned when some corner has ``|sdf| > L * diag_s``: no zero
     fits in it. Kept blocks split in 8; a child is pruned before any query when the one corner
-    it shares with its parent already proves it empty. At the finest level single grid points
-    are skipped when a known neighbour q proves ``|sdf(p)| > L * h`` (then no grid edge at p
-    crosses the surface), and finally every cell with a sign change gets all 8 corners
-    evaluated. So marching cubes sees the same crossing cells with the same corner values as
-    on the dense grid; points never evaluated carry their proven sign. Returns (volume, queries).
+    it shares with its parent already proves it empty. Inside the kept 2-blocks a grid point p
+    is skipped when a corner q of its block proves its sign (``|sdf(q)| > L * |p - q|``), and
+    finally every cell with a sign change gets all 8 corners evaluated. So marching cubes sees
+    the same crossing cells with the same corner values as on the dense grid; points never
+    evaluated carry their proven sign. Returns (volume, queries).
     """
     R = resolution
     if coarse_stride < 2 or coarse_stride & (coarse_stride - 1):
