@@ -113,7 +113,7 @@ class TrainConfig:
     eikonal: float = 0.0
     """Weight of the IGR eikonal term mean (|grad_x f| - 1)^2 (0 = off). It asks the field to be
     a distance (unit gradient) also where the clamped L1 loss is flat; costs a double backward.
-    On standard.toml at 0.1: 2.1x the time per sample and held-out F@1% 0.848 -> 0.767 (exact
+    On standard.toml at 0.1: 1.7x the time per epoch and held-out F@1% 0.848 -> 0.767 (exact
     near-surface targets need no such prior), so off by default."""
     eikonal_fraction: float = 0.25
     """Fraction of each scene's batch samples the eikonal term is evaluated on."""

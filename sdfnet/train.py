@@ -174,15 +174,16 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
             my_scene = scene[mine].to(device)
             xyz, target = _gather(table, my_scene, idx[mine].to(device), n_per)
             z = codes(my_scene)
-            if eik_m:
-                xyz.requires_grad_(True)
             with autocast:
                 pred = decoder(z.repeat_interleave(M, dim=0), xyz).float()
             # sums over this rank's share, normalised by the global batch: rank losses add up
             err = (pred.clamp(-cfg.clamp, cfg.clamp) - target.clamp(-cfg.clamp, cfg.clamp)).abs().sum()
             loss = err / (len(scene) * M) + reg_w * z.pow(2).sum() / len(scene)
-            if eik_m:
-                loss = loss + cfg.eikonal * _eikonal_sum(pred, xyz, M, eik_m) / (len(scene) * eik_m)
+            if eik_m:  # its own forward on the subset: the double backward then costs k, not m, samples
+                xe = xyz.reshape(len(my_scene), M, 3)[:, :eik_m].reshape(-1, 3).requires_grad_(True)
+                with autocast:
+                    pe = decoder(z.repeat_interleave(eik_m, dim=0), xe).float()
+                loss = loss + cfg.eikonal * _eikonal_sum(pe, xe, eik_m, eik_m) / (len(scene) * eik_m)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             loss_sum, err_sum = _dist_sum_grads(params, torch.stack([loss, err]).detach(), world).tolist()

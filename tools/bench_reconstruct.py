@@ -56,6 +56,8 @@ def main() -> None:
                             ExtractConfig(resolution=256))
         ratios.append(r256.queries / r256.dense_queries)
         if k == 0:
+            first_sparse = r256
+        if k == 0:
             first_code = info["code"]
             di, de = deepsdf_protocol()
             t0 = time.perf_counter()
@@ -76,11 +78,8 @@ def main() -> None:
     print(f"\nspeed-up on {deep[1]}: {deep[2] / ours0[2]:.1f}x; Chamfer-L1 ours / DeepSDF protocol = "
           f"{ours0[3] / deep[3]:.2f}")
     field = LatentField(decoder, torch.as_tensor(first_code))
-    out = {}
-    for method in ("dense", "sparse"):
-        r = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(resolution=256, method=method, min_component=0))
-        out[method] = r
-    d, s = out["dense"], out["sparse"]
+    d = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(resolution=256, method="dense"))
+    s = first_sparse  # the same code, grid and clean-up: compare the meshes the default writes
     same = d.faces.shape == s.faces.shape and np.array_equal(d.faces, s.faces)
     diff = np.abs(d.vertices - s.vertices).max() if same else float("nan")
     print(f"\nextraction at 256^3 of {tests[0]['id']}'s fitted code: dense {d.queries:,} queries {d.seconds:.1f} s; "
