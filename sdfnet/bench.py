@@ -18,11 +18,10 @@ from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import atomic_path, load_mesh, versions, write_json
 from sdfnet.metrics import evaluate_meshes
-from sdfnet.model import LatentField
-from sdfnet.pipeline import deepsdf_protocol, load_model, plan_budget, recipe_path, reconstruct_cloud
+from sdfnet.model import LatentField, TrainedModel
+from sdfnet.pipeline import deepsdf_protocol, plan_budget, recipe_path, reconstruct_cloud
 from sdfnet.scan import scan_mesh
 from sdfnet.shapes import FRAME_BOUNDS
-from sdfnet.train import load_checkpoint
 
 METRICS = ("chamfer_l1", "chamfer_l2", "fscore@0.01", "fscore@0.02", "normal_consistency", "iou", "hausdorff_90")
 
@@ -95,7 +94,8 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
     if cfg.quick:
         cfg = quick_config(cfg)
     data, run = prepare(out, cfg, run, log)
-    decoder, codes, clamp = load_model(run)
+    model = TrainedModel.load(run)
+    decoder, codes, clamp = model.decoder, model.codes, model.clamp
     manifest = read_manifest(data)
     tests = pick_shapes([s for s in manifest["shapes"] if s["split"] == "test"], cfg.shapes)
     if not tests:
@@ -159,7 +159,7 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
             if vi == 0 and len(gallery) < 4:
                 gallery.append((shape["id"], cloud, ours_best, poisson, gt))
     train_ids = [s for s in manifest["shapes"] if s["split"] == "train"]
-    code_ids = json.loads(load_checkpoint(run)["shape_ids"])
+    code_ids = model.shape_ids
     for shape in pick_shapes(train_ids, cfg.oracle_shapes):
         if shape["id"] not in code_ids:
             continue

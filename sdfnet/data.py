@@ -11,6 +11,7 @@ Layout of a dataset directory::
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import dataclasses
 import os
 import tomllib
@@ -168,6 +169,20 @@ class SampleSet:
     ids: list[str]
     points: np.ndarray
     sdf: np.ndarray
+    families: list[str] = dataclasses.field(default_factory=list)
+    """Family of each shape (same order as ``ids``)."""
+    dataset_id: str = ""
+    """SHA-256 of the ids and the sample arrays: what a checkpoint records, so resuming onto
+    other data (even with as many shapes) is refused."""
+
+    def __post_init__(self):
+        if not self.families:
+            self.families = [i.rsplit("_", 1)[0] for i in self.ids]
+        if not self.dataset_id:
+            h = hashlib.sha256("\n".join(self.ids).encode())
+            h.update(np.ascontiguousarray(self.points, np.float32).tobytes())
+            h.update(np.ascontiguousarray(self.sdf, np.float32).tobytes())
+            self.dataset_id = h.hexdigest()
 
 
 def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:
@@ -192,4 +207,5 @@ def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:
         pts.append(p)
         sdf.append(d)
     n = min(len(p) for p in pts)
-    return SampleSet([s["id"] for s in shapes], np.stack([p[:n] for p in pts]), np.stack([d[:n] for d in sdf]))
+    return SampleSet([s["id"] for s in shapes], np.stack([p[:n] for p in pts]), np.stack([d[:n] for d in sdf]),
+                     [s["family"] for s in shapes])

@@ -1,19 +1,28 @@
-"""Model: the conditional SDF decoder f(z, x) -> sdf, its presets, and a decoder bound to a
-latent code as a field."""
+"""Model: the conditional SDF decoder f(z, x) -> sdf, its presets, a decoder bound to a latent
+code as a field, and a trained model (decoder + codes + what they were trained with) with its
+checkpoint format.
+
+Inference needs only this module: it imports neither the trainer (nor ``torch.distributed``)
+nor the dataset builder.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from sdfnet.config import ModelConfig
+from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
 from sdfnet.errors import SdfnetError
+from sdfnet.files import atomic_path
 
-
-
+CKPT_FORMAT = "sdfnet-checkpoint/1"
+"""Checkpoints hold only tensors and JSON strings, so ``torch.load(weights_only=True)`` reads them."""
 
 # Measured on datasets/standard.toml, 2 CPU cores, 18 held-out shapes from one view (closing
 # note of the training issue): small x 3000 epochs (15.5 min) F@1% 0.868 at 3.8 s per
@@ -131,3 +140,92 @@ class LatentField:
         if not np.isfinite(res).all():
             raise FloatingPointError("decoder produced non-finite SDF values")
         return res
+
+
+def save_checkpoint(path: str | Path, state: dict) -> None:
+    """Write a checkpoint atomically (temp file + rename): a kill never leaves a torn file."""
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+_REQUIRED_KEYS = ("model_config", "train_config", "decoder", "codes")
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """Load a checkpoint (a run directory means its ``checkpoints/latest.pt``) without
+    unpickling arbitrary objects; one-line error if it is missing, torn or not ours."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "checkpoints" / "latest.pt"
+    if not path.is_file():
+        raise SdfnetError(f"{path}: no such checkpoint (is it a training run?)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise SdfnetError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    if not isinstance(state, dict) or state.get("format") != CKPT_FORMAT:
+        raise SdfnetError(f"{path}: not an sdfnet checkpoint")
+    missing = [k for k in _REQUIRED_KEYS if k not in state]
+    if missing:
+        raise SdfnetError(f"{path}: checkpoint lacks {', '.join(missing)}")
+    state["path"] = str(path)
+    return state
+
+
+@dataclasses.dataclass
+class TrainedModel:
+    """Everything inference needs from a training run: the frozen decoder, the training codes
+    ``(s, latent_dim)``, which shape each code belongs to, and the configs it was trained with
+    (the loss clamp above all: inference must use the training value)."""
+    decoder: Decoder
+    codes: torch.Tensor
+    shape_ids: list[str]
+    families: list[str]
+    model_cfg: ModelConfig
+    train_cfg: TrainConfig
+    epoch: int = 0
+    dataset_id: str | None = None
+
+    @property
+    def clamp(self) -> float:
+        return self.train_cfg.clamp
+
+    @property
+    def device(self) -> torch.device:
+        return self.codes.device
+
+    def code_of(self, shape_id: str) -> torch.Tensor:
+        """The training code ``(latent_dim,)`` of a training shape."""
+        if shape_id not in self.shape_ids:
+            raise SdfnetError(f"shape '{shape_id}' is not a training shape of this run")
+        return self.codes[self.shape_ids.index(shape_id)]
+
+    def field(self, code: torch.Tensor) -> "LatentField":
+        """The decoder bound to ``code``: a field ``(n, 3) -> (n,)``."""
+        return LatentField(self.decoder, code)
+
+    @classmethod
+    def from_state(cls, state: dict, device: torch.device | str = "cpu") -> "TrainedModel":
+        """Rebuild from a checkpoint dict alone (one-line error if its parts do not fit)."""
+        where = state.get("path", "checkpoint")
+        try:
+            model_cfg = config_from_dict(ModelConfig, json.loads(state["model_config"]))
+            train_cfg = config_from_dict(TrainConfig, json.loads(state["train_config"]))
+            decoder = Decoder(model_cfg)
+            decoder.load_state_dict(state["decoder"])
+        except (SdfnetError, RuntimeError, ValueError, TypeError, KeyError) as e:
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise SdfnetError(f"{where}: model does not match its recorded config ({msg})") from None
+        codes = state["codes"]
+        if not (isinstance(codes, torch.Tensor) and codes.ndim == 2 and codes.shape[1] == model_cfg.latent_dim):
+            raise SdfnetError(f"{where}: codes do not match latent_dim {model_cfg.latent_dim}")
+        ids = json.loads(state.get("shape_ids", "null")) or [f"shape_{i:03d}" for i in range(len(codes))]
+        fams = json.loads(state.get("shape_families", "null")) or [i.rsplit("_", 1)[0] for i in ids]
+        return cls(decoder.to(device).eval(), codes.to(device), list(ids), list(fams), model_cfg, train_cfg,
+                   int(state.get("epoch", 0)), state.get("dataset_id"))
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | torch.device = "auto") -> "TrainedModel":
+        """A run directory or checkpoint file, on ``device`` (auto | cpu | cuda | mps)."""
+        dev = device if isinstance(device, torch.device) else resolve_device(device)
+        return cls.from_state(load_checkpoint(path), dev)

@@ -19,17 +19,9 @@ from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import load_cloud, load_mesh, versions, write_json, write_mesh
 from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
-from sdfnet.model import Decoder, LatentField, autocast_for, resolve_device
+from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
 from sdfnet.scan import read_viewpoint
 from sdfnet.shapes import FRAME_BOUNDS
-from sdfnet.train import decoder_from_checkpoint, load_checkpoint
-
-
-def load_model(run_dir: str | Path, device: str = "auto") -> tuple[Decoder, torch.Tensor, float]:
-    """``(decoder, training codes (s, latent), clamp)`` of a run directory or checkpoint file."""
-    state = load_checkpoint(run_dir)
-    decoder, codes = decoder_from_checkpoint(state, resolve_device(device))
-    return decoder, codes, float(json.loads(state["train_config"]).get("clamp", 0.1))
 
 
 def deepsdf_protocol() -> tuple[InferConfig, ExtractConfig]:
@@ -140,8 +132,9 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     Returns a report: settings, per-stage seconds, decoder queries, iterations and loss.
     """
     t_total = time.perf_counter()
-    decoder, codes, clamp = load_model(run_dir, device)
-    infer_cfg = dataclasses.replace(infer_cfg, clamp=clamp)
+    model = TrainedModel.load(run_dir, device)
+    decoder, codes = model.decoder, model.codes
+    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     plan = None
     if budget is not None:
         if not budget > 0:

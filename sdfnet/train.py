@@ -22,42 +22,8 @@ from sdfnet.data import SampleSet
 from sdfnet.config import TrainConfig, config_from_dict
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
-from sdfnet.model import Decoder, ModelConfig, autocast_for, resolve_device
-
-CKPT_FORMAT = "sdfnet-checkpoint/1"
-
-
-
-
-def save_checkpoint(path: Path, state: dict) -> None:
-    """Write a checkpoint atomically (temp file + rename): a kill never leaves a torn file."""
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint without unpickling arbitrary objects; one-line error if it is not ours."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "checkpoints" / "latest.pt"
-    if not path.is_file():
-        raise SdfnetError(f"{path}: no such checkpoint")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise SdfnetError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
-    if not isinstance(state, dict) or state.get("format") != CKPT_FORMAT:
-        raise SdfnetError(f"{path}: not an sdfnet checkpoint")
-    return state
-
-
-def decoder_from_checkpoint(state: dict, device: torch.device | str = "cpu") -> tuple[Decoder, torch.Tensor]:
-    """Rebuild ``(decoder, codes (s, latent))`` from a checkpoint dict alone."""
-    cfg = config_from_dict(ModelConfig, json.loads(state["model_config"]))
-    dec = Decoder(cfg)
-    dec.load_state_dict(state["decoder"])
-    return dec.to(device).eval(), state["codes"].to(device)
-
+from sdfnet.model import (CKPT_FORMAT, Decoder, ModelConfig, autocast_for, load_checkpoint, resolve_device,
+                          save_checkpoint)
 
 def _lr_factor(epoch: int, cfg: TrainConfig) -> float:
     return 0.5 ** sum(epoch >= m * cfg.epochs for m in cfg.lr_milestones)
@@ -151,6 +117,7 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
         save_checkpoint(ckpt_path, {
             "format": CKPT_FORMAT, "epoch": epoch, "model_config": json.dumps(dataclasses.asdict(model_cfg)),
             "train_config": json.dumps(dataclasses.asdict(cfg)), "shape_ids": json.dumps(samples.ids),
+            "shape_families": json.dumps(samples.families), "dataset_id": samples.dataset_id,
             "decoder": decoder.state_dict(), "codes": codes.weight.detach().cpu(),
             "optimizer": opt.state_dict(), "rng": gen.get_state()})
 

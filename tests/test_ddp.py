@@ -16,7 +16,8 @@ import torch
 from sdfnet.config import TrainConfig
 from sdfnet.data import load_samples
 from sdfnet.model import PRESETS, LatentField
-from sdfnet.train import decoder_from_checkpoint, load_checkpoint, train
+from sdfnet.model import TrainedModel, load_checkpoint
+from sdfnet.train import train
 
 pytestmark = pytest.mark.skipif(not torch.distributed.is_available() or not torch.distributed.is_gloo_available(),
                                 reason="torch.distributed with gloo is not available")
@@ -38,6 +39,11 @@ TRAIN = dict(scenes_per_batch=3, samples_per_scene=256, device="cpu", threads=1,
 # sum, moved the epoch losses by up to 4 % and 3 % in the same setting.
 RTOL_LOSS = 1e-4
 ATOL_SDF = 1e-4  # frame units; 0.1 % of the clamp band
+
+
+def _dc(m):
+    return m.decoder, m.codes
+
 
 
 def _free_port() -> int:
@@ -84,8 +90,8 @@ def test_two_rank_run_and_resume_match_one_process(tiny_dataset, tmp_path):
 
     sa, sb = load_checkpoint(tmp_path / "one"), load_checkpoint(tmp_path / "ddp")
     assert sb["epoch"] == 6
-    dec_a, codes_a = decoder_from_checkpoint(sa)
-    dec_b, codes_b = decoder_from_checkpoint(sb)
+    dec_a, codes_a = _dc(TrainedModel.from_state(sa))
+    dec_b, codes_b = _dc(TrainedModel.from_state(sb))
     torch.testing.assert_close(codes_b, codes_a, rtol=0, atol=ATOL_SDF)
     p = np.random.default_rng(0).uniform(-1, 1, (2000, 3))
     for k in range(len(codes_a)):

@@ -8,6 +8,11 @@ from sdfnet.extract import extract_mesh, grid_axes
 from sdfnet.shapes import FRAME_BOUNDS, box_sdf, sphere_sdf, torus_sdf
 
 
+def _dc(m):
+    return m.decoder, m.codes
+
+
+
 def test_sphere_vertices_lie_at_the_radius_within_grid_error():
     r, R = 0.55, 48
     res = extract_mesh(sphere_sdf(r, (0.05, -0.1, 0.0)), FRAME_BOUNDS, ExtractConfig(resolution=R, method="dense"))
@@ -94,9 +99,9 @@ def test_small_floaters_are_dropped_and_large_parts_kept():
 
 def test_sparse_gives_the_dense_mesh_on_a_trained_decoder(tiny_run):
     from sdfnet.model import LatentField
-    from sdfnet.train import decoder_from_checkpoint, load_checkpoint
+    from sdfnet.model import TrainedModel
 
-    decoder, codes = decoder_from_checkpoint(load_checkpoint(tiny_run))
+    decoder, codes = _dc(TrainedModel.load(tiny_run, 'cpu'))
     field = LatentField(decoder, codes[0])
     cfg = dict(resolution=65, min_component=0)
     d = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(method="dense", **cfg))

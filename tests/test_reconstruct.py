@@ -127,9 +127,11 @@ def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
 
     from sdfnet.infer import check_viewpoint
     from sdfnet.model import LatentField
-    from sdfnet.pipeline import load_model, reconstruct_cloud
+    from sdfnet.model import TrainedModel
+    from sdfnet.pipeline import reconstruct_cloud
 
-    decoder, codes, _ = load_model(tiny_run)
+    m = TrainedModel.load(tiny_run)
+    decoder, codes = m.decoder, m.codes
     cloud = scan_mesh(mesh, np.array([1.5, 1.0, 2.0]), ScanConfig(points=600))
     cfg, ext = InferConfig(iters=20), ExtractConfig(resolution=24)
     _, info = reconstruct_cloud(decoder, codes, cloud, np.array([1.5, 1.0, 2.0]), cfg, ext)

@@ -9,9 +9,15 @@ from sdfnet.config import ModelConfig, TrainConfig
 from sdfnet.data import load_samples
 from sdfnet.errors import SdfnetError
 from sdfnet.model import PRESETS, Decoder, LatentField
-from sdfnet.train import decoder_from_checkpoint, load_checkpoint, train
+from sdfnet.model import TrainedModel, load_checkpoint
+from sdfnet.train import train
 
 TINY = ModelConfig(latent_dim=8, hidden=64, layers=3, skip=(2,))
+
+
+def _dc(m):
+    return m.decoder, m.codes
+
 
 
 def test_deepsdf_preset_has_the_papers_size():
@@ -29,8 +35,8 @@ def test_tiny_model_loss_falls(tiny_run):
 
 def test_checkpoint_reloads_to_identical_outputs(tiny_run, tiny_dataset):
     state = load_checkpoint(tiny_run)
-    dec, codes = decoder_from_checkpoint(state)
-    dec2, codes2 = decoder_from_checkpoint(load_checkpoint(tiny_run / "checkpoints" / "latest.pt"))
+    dec, codes = _dc(TrainedModel.from_state(state))
+    dec2, codes2 = _dc(TrainedModel.load(tiny_run / "checkpoints" / "latest.pt", 'cpu'))
     p = np.random.default_rng(0).uniform(-1, 1, (1000, 3))
     a, b = LatentField(dec, codes[0])(p), LatentField(dec2, codes2[0])(p)
     assert np.array_equal(a, b)
@@ -88,7 +94,7 @@ def test_eikonal_sum_is_zero_for_a_distance_and_counts_the_chosen_samples():
 
 
 def _grad_norm_error(run, samples) -> float:
-    dec, codes = decoder_from_checkpoint(load_checkpoint(run))
+    dec, codes = _dc(TrainedModel.load(run, 'cpu'))
     x = torch.from_numpy(samples.points[:, :2000]).float().reshape(-1, 3).requires_grad_(True)
     (g,) = torch.autograd.grad(dec(codes.repeat_interleave(2000, 0), x).sum(), x)
     return (g.norm(dim=-1) - 1).abs().mean().item()

@@ -28,7 +28,8 @@ from sdfnet.extract import extract_mesh
 from sdfnet.files import load_mesh
 from sdfnet.metrics import evaluate_meshes
 from sdfnet.model import LatentField
-from sdfnet.pipeline import deepsdf_protocol, load_model, reconstruct_cloud
+from sdfnet.model import TrainedModel
+from sdfnet.pipeline import deepsdf_protocol, reconstruct_cloud
 from sdfnet.scan import scan_mesh
 from sdfnet.shapes import FRAME_BOUNDS
 
@@ -41,7 +42,8 @@ def main() -> None:
     ap.add_argument("--viewpoint", default="1.6,1.2,2.0")
     args = ap.parse_args()
     vp = np.array([float(x) for x in args.viewpoint.split(",")])
-    decoder, codes, clamp = load_model(args.run, "cpu")
+    model = TrainedModel.load(args.run, "cpu")
+    decoder, codes, clamp = model.decoder, model.codes, model.clamp
     tests = pick_shapes([s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"], args.shapes)
     rows, first_code, ratios = [], None, []
     for k, shape in enumerate(tests):
