@@ -11,6 +11,8 @@ import ast
 import dataclasses
 import inspect
 import json
+import math
+import re
 import sys
 import textwrap
 from pathlib import Path
@@ -18,6 +20,7 @@ from typing import Any, Sequence
 
 from sdfnet import __version__
 from sdfnet.errors import SdfnetError
+from sdfnet.files import check_writable
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,16 +51,29 @@ def _tuple_of(kind):
     return parse
 
 
+def show_default(value: Any) -> str:
+    """A default as a user would type it: ``3`` not ``(3,)``, ``0.5,0.75`` not ``(0.5, 0.75)``."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, tuple):
+        return ",".join(show_default(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value) if value != "" else "none"
+
+
 def add_config_args(parser: argparse.ArgumentParser, cls, skip: Sequence[str] = (), group: str | None = None) -> None:
     """Add ``--field-name`` for every field of dataclass ``cls`` (default None = keep the dataclass default)."""
     g = parser.add_argument_group(group or cls.__name__)
     docs = field_docs(cls)
     for f in dataclasses.fields(cls):
-        if f.name in skip:
+        if f.name in skip or f.default is dataclasses.MISSING:
             continue
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        default = f.default
         flag = "--" + f.name.replace("_", "-")
-        helptext = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")
+        choices = f.metadata.get("choices")
+        rule = f" One of: {', '.join(map(str, choices))}." if choices and isinstance(default, str) else ""
+        helptext = f"{docs.get(f.name, '')}{rule} (default: {show_default(default)})".replace("%", "%%")
         if isinstance(default, bool):
             g.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=helptext)
         elif isinstance(default, tuple):
@@ -69,12 +85,43 @@ def add_config_args(parser: argparse.ArgumentParser, cls, skip: Sequence[str] = 
             g.add_argument(flag, dest=f.name, type=type(default), default=None, help=helptext)
 
 
-def config_from_args(cls, args: argparse.Namespace, base=None):
-    """``base`` (or the defaults) with every flag the user gave applied."""
+def given_flags(cls, args: argparse.Namespace, skip: Sequence[str] = ()) -> dict[str, Any]:
+    """The fields of ``cls`` the user set on the command line."""
+    return {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
+            if f.name not in skip and getattr(args, f.name, None) is not None}
+
+
+def config_from_args(cls, args: argparse.Namespace, base=None, skip: Sequence[str] = ()):
+    """``base`` (or the defaults) with every flag the user gave applied (and checked)."""
     base = base if base is not None else cls()
-    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
-             if getattr(args, f.name, None) is not None}
-    return dataclasses.replace(base, **given)
+    return dataclasses.replace(base, **given_flags(cls, args, skip))
+
+
+_NEGATIVE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--viewpoint -1.5,-1,-1.8`` -> ``--viewpoint=-1.5,-1,-1.8``: argparse takes a value that
+    starts with ``-`` (and is not a plain number) for an option, so both spellings work."""
+    out: list[str] = []
+    for tok in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE.match(tok):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
+def _bounded_int(lo: int, hi: int):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got '{s}'") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {v}")
+        return v
+    return parse
 
 
 def _vec3(s: str):
@@ -82,8 +129,8 @@ def _vec3(s: str):
         v = [float(x) for x in s.split(",")]
     except ValueError:
         v = []
-    if len(v) != 3:
-        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got '{s}'")
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, got '{s}'")
     return v
 
 
@@ -130,25 +177,27 @@ def cmd_families(args) -> int:
     return 0
 
 
+RECIPE_FILE_ONLY = ("families", "name", "sampling")
+"""Recipe fields set only in a recipe file (on the command line: --families and --count)."""
+
+
 def cmd_generate(args) -> int:
-    from sdfnet.data import Recipe, generate_dataset, load_recipe
+    from sdfnet.config import GenerateConfig, Recipe
+    from sdfnet.data import MANIFEST, generate_dataset, load_recipe
+    from sdfnet.shapes import family
 
     if args.recipe:
         recipe = load_recipe(args.recipe)
-        if args.seed is not None:
-            recipe = dataclasses.replace(recipe, seed=args.seed)
+        recipe = config_from_args(Recipe, args, recipe, skip=RECIPE_FILE_ONLY)
     else:
-        if not args.families:
+        gen = config_from_args(GenerateConfig, args)
+        if not gen.families:
             raise SdfnetError("give a recipe file or --families (e.g. --families chair,table,mug --count 10)")
-        from sdfnet.shapes import family
-
-        names = [n.strip() for n in args.families.split(",") if n.strip()]
+        names = [n.strip() for n in gen.families.split(",") if n.strip()]
         for n in names:
             family(n)
-        if args.count < 1:
-            raise SdfnetError(f"--count must be at least 1, got {args.count}")
-        recipe = Recipe(families={n: args.count for n in names}, seed=args.seed or 0,
-                        test_fraction=args.test_fraction, segments=args.segments)
+        recipe = config_from_args(Recipe, args, Recipe(families={n: gen.count for n in names}), skip=RECIPE_FILE_ONLY)
+    check_writable(Path(args.out) / MANIFEST)
     m = generate_dataset(recipe, args.out, progress=_bar("generate"))
     print(f"wrote {len(m['shapes'])} meshes and {Path(args.out) / 'dataset.json'}")
     return 0
@@ -168,8 +217,10 @@ def cmd_sample(args) -> int:
         return 0
     if not args.out:
         raise SdfnetError(f"{target}: sampling one mesh needs --out FILE.npz")
+    from sdfnet.files import check_outputs
     from sdfnet.sampling import sample_file
 
+    check_outputs([args.out], [target])
     s = sample_file(target, args.out, config_from_args(SampleConfig, args), seed=args.seed)
     r = s["report"]
     if not r.clean:
@@ -178,35 +229,17 @@ def cmd_sample(args) -> int:
     return 0
 
 
-def _load_train_toml(path: str) -> dict:
-    import tomllib
-
-    p = Path(path)
-    if not p.is_file():
-        raise SdfnetError(f"{p}: no such file")
-    try:
-        return tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise SdfnetError(f"{p}: not valid TOML ({e})") from None
-
-
 def cmd_train(args) -> int:
+    from sdfnet.config import ModelConfig, TrainConfig, train_configs
+
+    overrides = {**given_flags(ModelConfig, args), **given_flags(TrainConfig, args)}
+    model_cfg, train_cfg = train_configs(args.preset, args.config, overrides)
+    check_writable(Path(args.out) / "config.json")
     from sdfnet.data import load_samples
-    from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
-    from sdfnet.model import PRESETS
     from sdfnet.train import train
 
-    if args.preset not in PRESETS:
-        raise SdfnetError(f"unknown preset '{args.preset}' (known: {', '.join(PRESETS)})")
-    model_cfg, train_cfg = PRESETS[args.preset], TrainConfig()
-    if args.config:
-        raw = _load_train_toml(args.config)
-        model_cfg = config_from_dict(ModelConfig, {**dataclasses.asdict(model_cfg), **raw.get("model", {})})
-        train_cfg = config_from_dict(TrainConfig, {**dataclasses.asdict(train_cfg), **raw.get("train", {})})
-    model_cfg = config_from_args(ModelConfig, args, model_cfg)
-    train_cfg = config_from_args(TrainConfig, args, train_cfg)
     samples = load_samples(args.dataset, "train")
-    r = train(samples, args.out, model_cfg, train_cfg, resume=args.resume,
+    r = train(samples, args.out, model_cfg, train_cfg, resume=args.resume, force=args.force,
               extra={"dataset": str(Path(args.dataset).resolve()), "preset": args.preset})
     if r.get("rank", 0) == 0:
         print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
@@ -222,23 +255,50 @@ def cmd_scan(args) -> int:
     return 0
 
 
+def _fit_bar():
+    """A tqdm bar over the latent fit's iterations (on stderr; sparse updates when redirected)."""
+    from tqdm import tqdm
+
+    bar = None
+
+    def update(it: int, iters: int, loss: float) -> None:
+        nonlocal bar
+        if bar is None or it == 1:  # a refit starts a new bar
+            update.close()
+            bar = tqdm(total=iters, desc="fit", unit="it", dynamic_ncols=True, leave=False,
+                       mininterval=0.1 if sys.stderr.isatty() else 10.0)
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+
+    def close() -> None:
+        nonlocal bar
+        if bar is not None:
+            bar.close()
+            bar = None
+    update.close = close
+    return update
+
+
 def cmd_reconstruct(args) -> int:
     from sdfnet.config import ExtractConfig, InferConfig
-    from sdfnet.pipeline import reconstruct
+    from sdfnet.pipeline import deepsdf_protocol, reconstruct
 
-    from sdfnet.pipeline import deepsdf_protocol
-
-    if args.protocol == "deepsdf":
-        infer_base, extract_base = deepsdf_protocol()
-    else:
-        infer_base, extract_base = InferConfig(), ExtractConfig()
+    if args.budget is not None and not (math.isfinite(args.budget) and args.budget > 0):
+        raise SdfnetError(f"--budget must be a positive number of seconds, got {args.budget:g}")
+    infer_base, extract_base = deepsdf_protocol() if args.protocol == "deepsdf" else (InferConfig(), ExtractConfig())
     infer_cfg = config_from_args(InferConfig, args, infer_base)
     extract_cfg = config_from_args(ExtractConfig, args, extract_base)
     if args.extract:
         extract_cfg = dataclasses.replace(extract_cfg, method=args.extract)
     log = None if args.json else (lambda s: print(s))
-    rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
-                      device=args.device, log=log, budget=args.budget)
+    bar = None if args.json else _fit_bar()
+    try:
+        rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
+                          device=args.device, log=log, budget=args.budget, column_normals=args.column_normals,
+                          progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     if args.json:
         _print_json(rep)
     else:
@@ -250,7 +310,10 @@ def cmd_reconstruct(args) -> int:
 def cmd_evaluate(args) -> int:
     from sdfnet.metrics import evaluate_files
 
-    scores = evaluate_files(args.pred, args.gt, n=args.samples, seed=args.seed)
+    from sdfnet.config import EvalConfig
+
+    cfg = config_from_args(EvalConfig, args)
+    scores = evaluate_files(args.pred, args.gt, n=cfg.samples, seed=cfg.seed)
     if args.json:
         _print_json(scores)
     else:
@@ -260,8 +323,10 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_view(args) -> int:
+    from sdfnet.files import check_outputs
     from sdfnet.viz import view_files
 
+    check_outputs([args.screenshot], [args.mesh, *args.clouds, args.compare])
     view_files([args.mesh, *args.clouds], compare=args.compare, screenshot=args.screenshot)
     if args.screenshot:
         print(f"wrote {args.screenshot}")
@@ -272,7 +337,9 @@ def cmd_demo(args) -> int:
     from sdfnet.config import DemoConfig
     from sdfnet.pipeline import demo
 
-    demo(args.out, config_from_args(DemoConfig, args))
+    cfg = config_from_args(DemoConfig, args)
+    check_writable(Path(args.out) / "summary.json")
+    demo(args.out, cfg)
     return 0
 
 
@@ -281,38 +348,26 @@ def cmd_bench(args) -> int:
     from sdfnet.config import BenchConfig
 
     cfg = config_from_args(BenchConfig, args)
+    check_writable(Path(args.out) / "report.md")
     bench(args.out, cfg, run=args.run)
     return 0
 
 
 def cmd_plot(args) -> int:
-    import csv
+    from sdfnet.viz import plot_loss
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from sdfnet.files import atomic_path
-
-    log = Path(args.run) / "log.csv"
-    if not log.is_file():
-        raise SdfnetError(f"{log}: no such file (is {args.run} a training run?)")
-    rows = list(csv.DictReader(log.open()))
-    if not rows:
-        raise SdfnetError(f"{log}: no epochs logged yet")
-    out = Path(args.out or Path(args.run) / "loss.png")
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot([int(r["epoch"]) for r in rows], [float(r["loss"]) for r in rows])
-    ax.set(xlabel="epoch", ylabel="clamped L1 loss", yscale="log", title=str(args.run))
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    print(f"wrote {out}")
+    check_writable(args.out or Path(args.run) / "loss.png")
+    print(f"wrote {plot_loss(args.run, args.out)}")
     return 0
 
 
+FRAME_HELP = ("The dataset frame: right-handed, +y up, the floor at y = -0.75, every training shape "
+              "inside the cube [-1, 1]^3, units = half the cube's side (what `sdfnet generate` builds).")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from sdfnet.config import (BenchConfig, DemoConfig, ExtractConfig, InferConfig, ModelConfig,
-                               SampleConfig, ScanConfig, TrainConfig)
+    from sdfnet.config import (BenchConfig, DemoConfig, EvalConfig, ExtractConfig, GenerateConfig, InferConfig,
+                               ModelConfig, PRESETS, Recipe, SampleConfig, ScanConfig, TrainConfig)
 
     p = _Parser(prog="sdfnet", description="Reconstruct 3D shapes from partial point clouds with a learned SDF prior.")
     p.add_argument("--version", action="version", version=f"sdfnet {__version__}")
@@ -321,52 +376,55 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("families", help="list the procedural shape families and their parameters")
     s.set_defaults(func=cmd_families)
 
-    s = sub.add_parser("generate", help="build a synthetic shape set (manifold3d CSG meshes + dataset.json)")
+    s = sub.add_parser("generate", help="build a synthetic shape set (manifold3d CSG meshes + dataset.json)",
+                       description=FRAME_HELP)
     s.add_argument("recipe", nargs="?", help="a recipe TOML (datasets/*.toml); or use --families/--count")
-    s.add_argument("--families", help="comma-separated family names")
-    s.add_argument("--count", type=int, default=10, help="shapes per family (default: 10)")
-    s.add_argument("--seed", type=int, default=None, help="dataset seed (default: the recipe's, or 0)")
-    s.add_argument("--test-fraction", type=float, default=0.2, help="held-out fraction per family (default: 0.2)")
-    s.add_argument("--segments", type=int, default=48, help="circular segments of round parts (default: 48)")
     s.add_argument("--out", required=True, help="output dataset directory")
+    add_config_args(s, GenerateConfig)
+    add_config_args(s, Recipe, skip=RECIPE_FILE_ONLY)
     s.set_defaults(func=cmd_generate)
 
     s = sub.add_parser("sample", help="sample (point, sdf) pairs from a dataset directory or one mesh file")
     s.add_argument("target", help="a dataset directory, or a mesh file (PLY/OBJ/STL/OFF)")
     s.add_argument("--out", help="output .npz (for a single mesh)")
     s.add_argument("--seed", type=int, default=0, help="sampling seed for a single mesh (default: 0)")
-    s.add_argument("--workers", type=int, default=None, help="processes for a dataset (default: all cores)")
+    s.add_argument("--workers", type=_bounded_int(1, 1024), default=None,
+                   help="processes for a dataset (default: the dataset sampler's choice)")
     s.add_argument("--shard", type=_shard, default=(0, 1), help="process shard I of N shapes, as I/N")
     add_config_args(s, SampleConfig)
     s.set_defaults(func=cmd_sample)
 
     s = sub.add_parser("train", help="train the auto-decoder on a sampled dataset")
-    s.add_argument("dataset", help="a sampled dataset directory")
+    s.add_argument("dataset", help="a sampled dataset directory (sdfnet generate + sdfnet sample)")
     s.add_argument("--out", required=True, help="run directory (config.json, log.csv, checkpoints/)")
     s.add_argument("--config", help="TOML with [model] and [train] tables (flags override it)")
-    s.add_argument("--preset", default="small", help="model preset: small | wide | deepsdf (default: small)")
+    s.add_argument("--preset", default="small", help=f"model preset: {' | '.join(PRESETS)} (default: small)")
     s.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoints/latest.pt")
+    s.add_argument("--force", action="store_true", help="replace a trained run already in --out")
     add_config_args(s, TrainConfig)
     add_config_args(s, ModelConfig)
     s.set_defaults(func=cmd_train)
 
-    s = sub.add_parser("scan", help="virtual depth scan of a mesh from one viewpoint")
-    s.add_argument("mesh")
-    s.add_argument("--viewpoint", type=_vec3, required=True, help="camera position X,Y,Z")
+    s = sub.add_parser("scan", help="virtual depth scan of a mesh from one viewpoint", description=FRAME_HELP)
+    s.add_argument("mesh", help="mesh to scan (PLY/OBJ/STL/OFF), in its own frame")
+    s.add_argument("--viewpoint", type=_vec3, required=True, help="camera position X,Y,Z (negative values fine)")
     s.add_argument("--out", required=True, help="output cloud (.ply/.xyz/.npy); viewpoint goes to CLOUD.json")
     add_config_args(s, ScanConfig)
     s.set_defaults(func=cmd_scan)
 
-    s = sub.add_parser("reconstruct", help="fit a latent code to a cloud and extract a mesh")
+    s = sub.add_parser("reconstruct", help="fit a latent code to a cloud and extract a mesh", description=FRAME_HELP)
     s.add_argument("run", help="training run directory (or a checkpoint file)")
-    s.add_argument("cloud", help="point cloud in the dataset frame (.ply/.xyz/.npy/.npz)")
-    s.add_argument("--out", required=True, help="output mesh (.ply/.obj/.stl/.off)")
+    s.add_argument("cloud", help="point cloud in the dataset frame (.ply/.xyz/.txt/.npy/.npz)")
+    s.add_argument("--out", required=True, help="output mesh (.ply/.obj/.stl/.off/.glb)")
     s.add_argument("--viewpoint", type=_vec3, default=None, help="sensor position X,Y,Z (default: from CLOUD.json)")
+    s.add_argument("--column-normals", action="store_true",
+                   help="columns 4-6 of a .xyz/.txt/.npy cloud are normals (default: extra columns, e.g. "
+                        "RGB, are ignored; PLY nx/ny/nz and an .npz 'normals' key are always read)")
     s.add_argument("--extract", choices=("dense", "sparse"), default=None, help="extraction grid (default: sparse)")
-    s.add_argument("--device", default="auto", help="auto | cpu | cuda | mps")
+    s.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"), help="(default: auto)")
     s.add_argument("--json", action="store_true", help="print one JSON object with settings and per-stage seconds")
     s.add_argument("--protocol", choices=("ours", "deepsdf"), default="ours",
-                   help="ours (default) or deepsdf: 800 iterations x 8000 samples, lr 5e-3, dense 256^3")
+                   help="ours (default) or deepsdf: DeepSDF's 800 iterations x 8000 samples, lr 5e-3, dense 256^3")
     s.add_argument("--budget", type=float, default=None, metavar="SECONDS",
                    help="choose iterations and resolution to finish within this wall time")
     add_config_args(s, InferConfig, skip=("clamp",))
@@ -374,15 +432,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_reconstruct)
 
     s = sub.add_parser("evaluate", help="Chamfer, F-score and normal consistency of a mesh against ground truth")
-    s.add_argument("pred")
-    s.add_argument("gt")
-    s.add_argument("--samples", type=int, default=30_000, help="surface samples per mesh (default: 30000)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("pred", help="predicted mesh")
+    s.add_argument("gt", help="ground-truth mesh")
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    add_config_args(s, EvalConfig)
     s.set_defaults(func=cmd_evaluate)
 
     s = sub.add_parser("view", help="view meshes and clouds in pyvista, or render them to PNG")
-    s.add_argument("mesh")
+    s.add_argument("mesh", help="a mesh or cloud file")
     s.add_argument("clouds", nargs="*", metavar="MESH_OR_CLOUD",
                    help="more files: meshes go side by side (linked cameras), clouds are overlaid")
     s.add_argument("--compare", metavar="GT_MESH", help="colour each mesh by its distance to this ground truth")
@@ -401,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("plot", help="plot a run's loss curve to PNG (matplotlib)")
-    s.add_argument("run")
+    s.add_argument("run", help="training run directory (reads RUN/log.csv)")
     s.add_argument("--out", help="PNG path (default: RUN/loss.png)")
     s.set_defaults(func=cmd_plot)
     return p
@@ -410,14 +467,18 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``sdfnet`` console script; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     try:
         return args.func(args)
     except SdfnetError as e:
         print(f"sdfnet: error: {e}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, IsADirectoryError, PermissionError, NotADirectoryError) as e:
-        print(f"sdfnet: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+    except OSError as e:  # missing files, read-only folders, a file where a folder should be, a full disk
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"sdfnet: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("sdfnet: error: out of memory (lower the sizes: --resolution, --points, --batch ...)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("sdfnet: interrupted", file=sys.stderr)

@@ -1,227 +1,482 @@
-"""Configuration: every stage's settings as typed dataclasses, the single source of defaults.
+"""Configuration: every stage's settings as typed dataclasses, the single source of defaults
+and of bounds.
 
 Kept free of heavy imports so the CLI (whose flags are generated from these) starts instantly.
-Each field's docstring is its documentation and its ``--help`` text.
+Each field's docstring is its documentation and its ``--help`` text. Every config checks its
+own fields when it is built (types, ranges, and sizes against this machine's memory), so a bad
+value is refused before any work, whether it came from a flag, a TOML file or a Python caller.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, TypeVar
+import math
+import os
+from pathlib import Path
+from typing import Any, Callable, TypeVar
 
 from sdfnet.errors import SdfnetError
 
 T = TypeVar("T")
 
 
-def config_from_dict(cls: type[T], d: dict[str, Any]) -> T:
-    """Build config ``cls`` from a JSON/TOML dict (lists become tuples where the field is a
-    tuple); an unknown key is a one-line user error."""
-    d = dict(d)
-    for f in dataclasses.fields(cls):
-        if f.name in d and isinstance(f.default, tuple):
-            d[f.name] = tuple(d[f.name])
+def bounded(default: Any, *, lo: float | None = None, hi: float | None = None, gt: float | None = None,
+            lt: float | None = None, choices: tuple | None = None, length: int | None = None,
+            bytes_each: Callable[[Any], float] | None = None) -> Any:
+    """A dataclass field with its rules: ``lo <= v <= hi``, ``gt < v < lt``, ``v in choices``;
+    for a tuple the rules apply to every element and ``length`` fixes its size; ``bytes_each(v)``
+    is the memory the value makes the program allocate, refused beyond half of this machine's
+    available memory (a size bound, checked before anything is allocated)."""
+    meta = {k: v for k, v in dict(lo=lo, hi=hi, gt=gt, lt=lt, choices=choices, length=length,
+                                  bytes_each=bytes_each).items() if v is not None}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def available_memory() -> int:
+    """Bytes of memory this process can still use (``MemAvailable``, else physical memory)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not POSIX: do not bound by memory
+        return 1 << 62
+
+
+def _fmt_bytes(n: float) -> str:
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
+
+
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    """``value`` as the type of ``default`` (ints are accepted for floats), or a one-line error."""
+    flag = "--" + name.replace("_", "-")
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise SdfnetError(f"{flag} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SdfnetError(f"{flag} must be an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SdfnetError(f"{flag} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise SdfnetError(f"{flag} must be a finite number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise SdfnetError(f"{flag} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def _check_rules(flag: str, v: Any, meta: dict) -> None:
+    rules = [("lo", lambda x, b: x >= b, "at least {}"), ("hi", lambda x, b: x <= b, "at most {}"),
+             ("gt", lambda x, b: x > b, "greater than {}"), ("lt", lambda x, b: x < b, "less than {}")]
+    for key, ok, words in rules:
+        if key in meta and not ok(v, meta[key]):
+            raise SdfnetError(f"{flag} must be {words.format(meta[key])}, got {v!r}")
+    if "choices" in meta and v not in meta["choices"]:
+        raise SdfnetError(f"{flag} must be one of {', '.join(map(str, meta['choices']))}, got {v!r}")
+
+
+def check_config(cfg: Any) -> None:
+    """Coerce and check every field of dataclass ``cfg`` in place against its ``bounded`` rules."""
+    for f in dataclasses.fields(cfg):
+        flag = "--" + f.name.replace("_", "-")
+        v, default, meta = getattr(cfg, f.name), f.default, f.metadata
+        if isinstance(default, tuple):
+            if isinstance(v, list):
+                v = tuple(v)
+            if not isinstance(v, tuple):
+                raise SdfnetError(f"{flag} must be a list of values, got {v!r}")
+            if "length" in meta and len(v) != meta["length"]:
+                raise SdfnetError(f"{flag} must have {meta['length']} values, got {len(v)}: {v!r}")
+            elem = default[0] if default else 0
+            v = tuple(_coerce(f.name, x, elem) for x in v)
+            for x in v:
+                _check_rules(flag, x, meta)
+        elif default is not dataclasses.MISSING and not dataclasses.is_dataclass(default):
+            v = _coerce(f.name, v, default)
+            _check_rules(flag, v, meta)
+        if "bytes_each" in meta:
+            need, have = meta["bytes_each"](v), available_memory() / 2
+            if need > have:
+                raise SdfnetError(f"{flag} {v} would need about {_fmt_bytes(need)} of memory; "
+                                  f"this machine has {_fmt_bytes(have)} to spare")
+        object.__setattr__(cfg, f.name, v)
+
+
+class Checked:
+    """Base of every config: fields are checked whenever one is built (also by ``replace``)."""
+
+    def __post_init__(self) -> None:
+        check_config(self)
+
+
+def config_from_dict(cls: type[T], d: dict[str, Any], where: str = "") -> T:
+    """Build config ``cls`` from a JSON/TOML dict; an unknown key or a bad value is a one-line
+    user error (prefixed with ``where``, e.g. the file and table it came from)."""
+    prefix = f"{where}: " if where else ""
+    if not isinstance(d, dict):
+        raise SdfnetError(f"{prefix}expected a table of {cls.__name__} settings, got {d!r}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise SdfnetError(f"{prefix}unknown setting(s) {', '.join(unknown)} (known: {', '.join(sorted(names))})")
     try:
         return cls(**d)
-    except TypeError as e:
-        raise SdfnetError(f"bad {cls.__name__}: {e}") from None
+    except SdfnetError as e:
+        msg = str(e)
+        if where and msg.startswith("--"):  # a file's reader writes keys, not flags
+            flag = msg.split()[0]
+            msg = flag[2:].replace("-", "_") + msg[len(flag):]
+        raise SdfnetError(f"{prefix}{msg}") from None
+
+
+# Size bounds: bytes a value makes the program allocate (measured orders, rounded up).
+_BYTES_PER_SAMPLE = 120
+"""Sampling holds each point as float64 xyz, its sdf, Morton keys and libigl outputs (~15 doubles)."""
+_BYTES_PER_GRID_POINT = 48
+"""Extraction: dense grid indices (3 int64) + float64 values + float32 volume; sparse: less."""
+_BYTES_PER_BATCH_ROW = 4 * 4096
+"""A decoder batch row keeps about 8 layers x 512 activations x fp32 for the backward pass."""
+
+DEVICES = ("auto", "cpu", "cuda", "mps")
+PRECISIONS = ("auto", "bf16", "fp32")
+SEED_MAX = 2**32 - 1
+"""numpy's and torch's generators both accept seeds in [0, 2^32)."""
+
 
 @dataclasses.dataclass
-class SampleConfig:
+class SampleConfig(Checked):
     """How point/SDF pairs are drawn from one mesh (lengths in units of half the sampling box)."""
-    points: int = 40_000
+    points: int = bounded(40_000, lo=1, bytes_each=lambda v: v * _BYTES_PER_SAMPLE)
     """Total (point, sdf) pairs per shape."""
-    near_fraction: float = 0.9
+    near_fraction: float = bounded(0.9, lo=0.0, hi=1.0)
     """Fraction drawn near the surface (split evenly over the two Gaussian scales); the rest is
     uniform in the box. The clamped loss only sees |sdf| < delta, so the budget goes there."""
-    sigma_coarse: float = 0.05
+    sigma_coarse: float = bounded(0.05, gt=0.0, hi=1.0)
     """Std of the coarse Gaussian offset from surface points; about the clamp delta (0.1)."""
-    sigma_fine: float = 0.008
+    sigma_fine: float = bounded(0.008, gt=0.0, hi=1.0)
     """Std of the fine offset; resolves detail at about 1/100 of the frame."""
-    surface_points: int = 20_000
+    surface_points: int = bounded(20_000, lo=1, bytes_each=lambda v: v * _BYTES_PER_SAMPLE)
     """Dense surface points with normals stored for evaluation and scans."""
-    sign: str = "auto"
+    sign: str = bounded("auto", choices=("auto", "pseudonormal", "winding"))
     """auto | pseudonormal | winding. auto = pseudonormal on clean watertight meshes (exact and
     fastest), else exact distance with a generalized-winding-number sign (robust on soups)."""
-    padding: float = 0.1
+    padding: float = bounded(0.1, lo=0.0, hi=10.0)
     """For a single mesh file: the box is the mesh's bounding cube grown by this fraction."""
 
 
 @dataclasses.dataclass
-class ScanConfig:
+class ScanConfig(Checked):
     """A pinhole depth camera looking at the mesh's bounding-box centre."""
-    points: int = 3000
-    """Points kept (a random subset of the hit pixels)."""
-    noise: float = 0.0
+    points: int = bounded(3000, lo=1, hi=4_000_000)
+    """Points kept (a random subset of the hit pixels; at most 2048^2, the largest pixel grid)."""
+    noise: float = bounded(0.0, lo=0.0, hi=1.0)
     """Std of Gaussian depth noise along each ray, in mesh units."""
-    seed: int = 0
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
 
 
 @dataclasses.dataclass
-class ModelConfig:
+class ModelConfig(Checked):
     """Decoder architecture (DeepSDF-style MLP on [latent, xyz])."""
-    latent_dim: int = 64
+    latent_dim: int = bounded(64, lo=1, hi=4096)
     """Size of each shape's latent code."""
-    hidden: int = 256
+    hidden: int = bounded(256, lo=2, hi=8192)
     """Width of every hidden layer."""
-    layers: int = 6
+    layers: int = bounded(6, lo=1, hi=64)
     """Number of hidden layers."""
-    skip: tuple[int, ...] = (3,)
+    skip: tuple[int, ...] = bounded((3,), lo=1, hi=63)
     """Hidden layers whose input is concatenated again with [latent, xyz] (DeepSDF: layer 4)."""
-    fourier: int = 2
+    fourier: int = bounded(2, lo=0, hi=16)
     """Fourier-feature frequencies per axis for xyz (0 = raw xyz); sin/cos of 2^k * pi * x.
-    Two frequencies cut the demo's training loss 3x and lifted held-out F@1 % from 0.44 to 0.74."""
+    Two frequencies cut the demo's training loss 3x and lifted held-out F@1 % from 0.44 to 0.74.
+    (Beyond 16 the period falls below float32 resolution of the frame.)"""
     weight_norm: bool = False
     """Weight normalisation on every linear layer (DeepSDF)."""
-    dropout: float = 0.0
+    dropout: float = bounded(0.0, lo=0.0, lt=1.0)
     """Dropout after every hidden layer (DeepSDF: 0.2)."""
-    activation: str = "relu"
+    activation: str = bounded("relu", choices=("relu", "softplus"))
     """relu | softplus (IGR uses Softplus beta=100)."""
-    output: str = "none"
+    output: str = bounded("none", choices=("none", "tanh"))
     """Output activation: none | tanh. (DeepSDF's release always applies tanh, whatever its
     use_tanh flag says; here it is an explicit choice.)"""
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        bad = [k for k in self.skip if k >= self.layers]
+        if bad:
+            raise SdfnetError(f"--skip {bad[0]} must name a hidden layer below --layers {self.layers}")
+        params = self.layers * self.hidden * (self.hidden + self.latent_dim + 3 + 6 * self.fourier)
+        need, have = params * 4 * 4, available_memory() / 2  # weights, grads, Adam's two moments
+        if need > have:
+            raise SdfnetError(f"a {self.layers} x {self.hidden} decoder would need about {_fmt_bytes(need)} "
+                              f"of memory; this machine has {_fmt_bytes(have)} to spare")
+
 
 @dataclasses.dataclass
-class TrainConfig:
+class TrainConfig(Checked):
     """Optimisation settings (DeepSDF's values in brackets)."""
-    epochs: int = 3000
-    """Passes over all training shapes [2000]. 3000 x the small preset on datasets/standard.toml
-    (144 training shapes) takes 15.5 min on 2 CPU cores; 1000 took 7.5 min and gave held-out
-    F@1% 0.848 instead of 0.868."""
-    scenes_per_batch: int = 8
-    """Shapes per batch [64]."""
-    samples_per_scene: int = 512
-    """Samples drawn per shape per batch [16384]. Small batches mean more optimiser steps per
-    second of CPU: at 2048 the same wall time gave 4x fewer steps and 4x the loss."""
-    clamp: float = 0.1
-    """Clamp delta of the L1 loss [0.1]."""
-    lr_decoder: float = 1e-3
-    """Adam lr of the decoder [5e-4]."""
-    lr_codes: float = 5e-3
-    """Adam lr of the codes [1e-3]."""
-    lr_milestones: tuple[float, ...] = (0.5, 0.75, 0.9)
-    """Fractions of the run at which both lrs are halved [every 500 of 2000 epochs]."""
-    code_reg: float = 1e-4
-    """Weight of the code prior mean ||z||^2 [1e-4]."""
-    code_reg_warmup: int = 20
-    """Epochs over which the prior ramps up linearly [100]."""
-    code_init_std: float = 0.01
-    """Std of the initial codes [1/sqrt(latent)]."""
-    grad_clip: float = 1.0
+    epochs: int = bounded(3000, lo=1, hi=10_000_000)
+    """Passes over all training shapes [DeepSDF: 2000]. 3000 x the small preset on
+    datasets/standard.toml (144 training shapes) takes 15.5 min on 2 CPU cores; 1000 took
+    7.5 min and gave held-out F@1% 0.848 instead of 0.868."""
+    scenes_per_batch: int = bounded(8, lo=1, hi=4096)
+    """Shapes per batch [DeepSDF: 64]."""
+    samples_per_scene: int = bounded(512, lo=1, hi=1 << 20)
+    """Samples drawn per shape per batch [DeepSDF: 16384]. Small batches mean more optimiser
+    steps per second of CPU: at 2048 the same wall time gave 4x fewer steps and 4x the loss."""
+    clamp: float = bounded(0.1, gt=0.0, hi=2.0)
+    """Clamp delta of the L1 loss [DeepSDF: 0.1]."""
+    lr_decoder: float = bounded(1e-3, gt=0.0, hi=1.0)
+    """Adam lr of the decoder [DeepSDF: 5e-4]."""
+    lr_codes: float = bounded(5e-3, gt=0.0, hi=1.0)
+    """Adam lr of the codes [DeepSDF: 1e-3]."""
+    lr_milestones: tuple[float, ...] = bounded((0.5, 0.75, 0.9), gt=0.0, lt=1.0)
+    """Fractions of the run at which both lrs are halved [DeepSDF: every 500 of 2000 epochs]."""
+    code_reg: float = bounded(1e-4, lo=0.0)
+    """Weight of the code prior mean ||z||^2 [DeepSDF: 1e-4]."""
+    code_reg_warmup: int = bounded(20, lo=0)
+    """Epochs over which the prior ramps up linearly [DeepSDF: 100]."""
+    code_init_std: float = bounded(0.01, lo=0.0, hi=10.0)
+    """Std of the initial codes [DeepSDF: 1/sqrt(latent)]."""
+    grad_clip: float = bounded(1.0, lo=0.0)
     """Max global grad norm of the decoder (0 = off)."""
-    eikonal: float = 0.0
+    eikonal: float = bounded(0.0, lo=0.0)
     """Weight of the IGR eikonal term mean (|grad_x f| - 1)^2 (0 = off). It asks the field to be
     a distance (unit gradient) also where the clamped L1 loss is flat; costs a double backward.
     On standard.toml at 0.1: 1.7x the time per epoch and held-out F@1% 0.848 -> 0.767 (exact
     near-surface targets need no such prior), so off by default."""
-    eikonal_fraction: float = 0.25
+    eikonal_fraction: float = bounded(0.25, gt=0.0, hi=1.0)
     """Fraction of each scene's batch samples the eikonal term is evaluated on."""
-    seed: int = 0
-    device: str = "auto"
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    device: str = bounded("auto", choices=DEVICES)
     """auto | cpu | cuda | mps."""
-    checkpoint_every: int = 25
+    checkpoint_every: int = bounded(25, lo=1)
     """Epochs between checkpoints (and always at the end)."""
-    threads: int = 0
+    threads: int = bounded(0, lo=0, hi=1024)
     """torch intra-op threads on the CPU (0 = torch's default)."""
-    precision: str = "auto"
+    precision: str = bounded("auto", choices=PRECISIONS)
     """auto | bf16 | fp32 (autocast of the decoder's forward). auto = bf16 on CUDA and on CPUs
     with AMX tiles (2-3x faster here at the same loss), fp32 elsewhere."""
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        rows = self.scenes_per_batch * self.samples_per_scene
+        need, have = rows * _BYTES_PER_BATCH_ROW, available_memory() / 2
+        if need > have:
+            raise SdfnetError(f"a batch of {self.scenes_per_batch} x {self.samples_per_scene} samples would need "
+                              f"about {_fmt_bytes(need)} of memory; this machine has {_fmt_bytes(have)} to spare")
+
 
 @dataclasses.dataclass
-class InferConfig:
+class InferConfig(Checked):
     """Test-time latent optimisation (DeepSDF's protocol in brackets)."""
-    iters: int = 300
-    """Adam iterations [800]."""
-    lr: float = 1e-2
-    """Adam learning rate [5e-3]."""
-    lr_drop_at: float = 0.75
-    """Fraction of the iterations after which the lr is divided by 10 [0.5]."""
-    batch: int = 4096
-    """Constraints evaluated per iteration [8000]."""
-    code_reg: float = 1e-4
-    """Weight of the code prior mean(z^2) [1e-4]."""
-    eta: float = 0.01
+    iters: int = bounded(300, lo=1, hi=1_000_000)
+    """Adam iterations [DeepSDF: 800]."""
+    lr: float = bounded(1e-2, gt=0.0, hi=10.0)
+    """Adam learning rate [DeepSDF: 5e-3]."""
+    lr_drop_at: float = bounded(0.75, lo=0.0, hi=1.0)
+    """Fraction of the iterations after which the lr is divided by 10 [DeepSDF: 0.5]."""
+    batch: int = bounded(4096, lo=1, bytes_each=lambda v: v * _BYTES_PER_BATCH_ROW)
+    """Constraints evaluated per iteration [DeepSDF: 8000]."""
+    code_reg: float = bounded(1e-4, lo=0.0)
+    """Weight of the code prior mean(z^2) [DeepSDF: 1e-4]."""
+    eta: float = bounded(0.01, gt=0.0, hi=0.5)
     """Offset along normals for the +-eta constraints (frame units)."""
-    free_space: int = 1
+    free_space: int = bounded(1, lo=0, hi=100)
     """Free-space samples per observed point, on its camera ray."""
-    free_weight: float = 1.0
+    free_weight: float = bounded(1.0, lo=0.0)
     """Weight of the free-space loss."""
-    max_points: int = 20_000
+    max_points: int = bounded(20_000, lo=3, hi=10_000_000)
     """Clouds with more points are subsampled (at random, seeded) to this many."""
-    normals_k: int = 10
-    """Neighbours for normal estimation (pymeshlab)."""
-    init: str = "best"
+    normals_k: int = bounded(10, lo=3, hi=1000)
+    """Neighbours for normal estimation (pymeshlab; a plane needs at least 3 points)."""
+    init: str = bounded("best", choices=("best", "mean", "zero", "random"))
     """Initial code: best (the training code, or their mean, that fits the cloud best at the
     start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against mean) | mean | zero |
     random (DeepSDF's N(0, 0.01^2))."""
-    clamp: float = 0.1
-    """Clamp of the L1 loss; use the training value."""
-    precision: str = "auto"
+    clamp: float = bounded(0.1, gt=0.0, hi=2.0)
+    """Clamp of the L1 loss; reconstruct takes the training value from the run."""
+    precision: str = bounded("auto", choices=PRECISIONS)
     """auto | bf16 | fp32 for the optimisation's forward pass (auto = bf16 on CUDA and on CPUs
     with AMX: 3.3x faster per iteration here). Extraction always queries in fp32."""
-    patience: int = 60
+    patience: int = bounded(60, lo=0)
     """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
-    seed: int = 0
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+
+
+RESOLUTION_MAX = 2048
+"""Beyond this a grid (8.6 G points) outgrows any workstation; memory is checked too."""
 
 
 @dataclasses.dataclass
-class ExtractConfig:
+class ExtractConfig(Checked):
     """Grid and clean-up settings."""
-    resolution: int = 128
+    resolution: int = bounded(128, lo=2, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
     """Grid points per axis (the grid includes both bounds exactly)."""
-    method: str = "sparse"
+    method: str = bounded("sparse", choices=("dense", "sparse"))
     """dense | sparse. sparse refines blocks from a coarse grid and gives the same mesh."""
-    coarse_stride: int = 16
+    coarse_stride: int = bounded(16, choices=(2, 4, 8, 16, 32, 64, 128, 256))
     """Fine-grid steps per block of the coarsest sparse level (a power of two)."""
-    safety: float = 1.5
+    safety: float = bounded(1.5, lo=1.0, hi=100.0)
     """A block without a sign change is pruned when some corner has |sdf| > safety * block
     diagonal: exact for any field whose gradient norm is below ``safety`` (a trained SDF's stays
-    near 1)."""
-    query_batch: int = 1 << 16
+    near 1; below 1 even an exact distance field would be pruned wrongly)."""
+    query_batch: int = bounded(1 << 16, lo=1, bytes_each=lambda v: v * _BYTES_PER_BATCH_ROW)
     """Field queries per call (memory budget)."""
-    min_component: float = 0.05
+    min_component: float = bounded(0.05, lo=0.0, lt=1.0)
     """Drop connected components with fewer than this fraction of the faces (floaters); 0 keeps
     all. (Keeping only the largest one cut real parts off: a partly fitted chair can come out in
     two large pieces.)"""
 
 
 @dataclasses.dataclass
-class DemoConfig:
-    """The embedded demo: a tiny dataset, a small model, one held-out scan (≈ 5 min on 2 cores)."""
-    recipe: str = "demo"
-    """A recipe name in datasets/ (or a path to a TOML recipe)."""
-    epochs: int = 1500
-    viewpoint: tuple[float, float, float] = (1.6, 1.2, 2.0)
-    scan_points: int = 3000
-    resolution: int = 128
-    seed: int = 0
-    device: str = "auto"
+class EvalConfig(Checked):
+    """``sdfnet evaluate``: surface samples per mesh (ConvONet uses 100 k, DeepSDF 30 k)."""
+    samples: int = bounded(30_000, lo=100, bytes_each=lambda v: v * 400)
+    """Points sampled on each surface (at least 100 so an F-score means something; each point
+    costs ~400 bytes across trimesh sampling, two KD-trees and winding-number IoU)."""
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
 
 
 @dataclasses.dataclass
-class BenchConfig:
+class DemoConfig(Checked):
+    """The embedded demo: a tiny dataset, a small model, one held-out scan (≈ 3 min on 2 cores)."""
+    recipe: str = "demo"
+    """A recipe name in datasets/ (or a path to a TOML recipe)."""
+    epochs: int = bounded(1500, lo=1, hi=10_000_000)
+    viewpoint: tuple[float, float, float] = bounded((1.6, 1.2, 2.0), length=3)
+    scan_points: int = bounded(3000, lo=1, hi=4_000_000)
+    resolution: int = bounded(128, lo=2, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    device: str = bounded("auto", choices=DEVICES)
+
+
+@dataclasses.dataclass
+class BenchConfig(Checked):
     """``sdfnet bench``: the speed-against-error sweep and its baselines."""
     recipe: str = "standard"
     """Recipe name in datasets/ or a TOML path (quick mode: demo)."""
     quick: bool = False
     """Small and fast (<= 10 min on 2 cores): demo recipe, short training, fewer shapes/settings."""
-    shapes: int = 12
+    shapes: int = bounded(12, lo=1, hi=10_000)
     """Held-out shapes used (spread over the families; quick: 3)."""
-    viewpoints: int = 2
+    viewpoints: int = bounded(2, lo=1, hi=64)
     """Scans per shape, from viewpoints spread around it (quick: 1)."""
-    scan_points: int = 3000
-    iters: tuple[int, ...] = (50, 150, 300)
+    scan_points: int = bounded(3000, lo=1, hi=4_000_000)
+    iters: tuple[int, ...] = bounded((50, 150, 300), lo=1, hi=1_000_000)
     """Inference iterations swept."""
-    resolutions: tuple[int, ...] = (64, 128, 192)
+    resolutions: tuple[int, ...] = bounded((64, 128, 192), lo=2, hi=RESOLUTION_MAX,
+                                           bytes_each=lambda v: max(v, default=0) ** 3 * _BYTES_PER_GRID_POINT)
     """Extraction resolutions swept (quick: 64, 128)."""
-    budget: float = 10.0
+    budget: float = bounded(10.0, gt=0.0)
     """Seconds given to the --budget mode."""
-    deepsdf_shapes: int = 1
+    deepsdf_shapes: int = bounded(1, lo=0)
     """Shapes reconstructed with the full DeepSDF protocol (expensive: minutes each)."""
-    oracle_shapes: int = 4
+    oracle_shapes: int = bounded(4, lo=0)
     """Training shapes meshed from their own training code (prior error, no inference error)."""
-    epochs: int = 0
+    epochs: int = bounded(0, lo=0, hi=10_000_000)
     """Training epochs when no --run is given (0 = the TrainConfig default; quick: 600)."""
-    seed: int = 0
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("iters", "resolutions"):
+            if not getattr(self, name):
+                raise SdfnetError(f"--{name} needs at least one value")
+
+
+@dataclasses.dataclass
+class GenerateConfig(Checked):
+    """``sdfnet generate --families A,B --count N``: a recipe made on the command line."""
+    families: str = ""
+    """Comma-separated family names (see ``sdfnet families``)."""
+    count: int = bounded(10, lo=1, hi=100_000)
+    """Shapes per family."""
+
+
+@dataclasses.dataclass
+class Recipe(Checked):
+    """Which shapes a dataset holds. Same recipe -> byte-identical meshes."""
+    families: dict = dataclasses.field(default_factory=dict)
+    """Shapes per family (name = count)."""
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    test_fraction: float = bounded(0.2, lo=0.0, lt=1.0)
+    """Per family, the last round(count * test_fraction) shapes (at least one when count > 1) are test."""
+    segments: int = bounded(48, lo=3, hi=512)
+    """Circular segments of every round primitive (tessellation). A CSG solid has ~20 k faces
+    at 208; beyond 512 meshes grow past 50 k faces and sampling slows with no gain visible at
+    the 128^3-256^3 grids we extract."""
+    name: str = "custom"
+    sampling: SampleConfig = dataclasses.field(default_factory=SampleConfig)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.families, dict) or not self.families:
+            raise SdfnetError("a recipe needs a [families] table of name = count")
+        for name, count in self.families.items():
+            if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 100_000:
+                raise SdfnetError(f"family '{name}' count must be an integer in [1, 100000], got {count!r}")
+        if isinstance(self.sampling, dict):
+            self.sampling = config_from_dict(SampleConfig, self.sampling, "[sampling]")
+
+
+# Presets: measured on datasets/standard.toml, 2 CPU cores, 18 held-out shapes from one view
+# (closing note of the training issue): small x 3000 epochs (15.5 min) F@1% 0.868 at 3.8 s per
+# reconstruction; wide x 1000 epochs (15 min) F@1% 0.908 at 9.0 s. small is the default: it
+# meets the reconstruction goals with room under the 10 s budget.
+PRESETS: dict[str, ModelConfig] = {
+    "small": ModelConfig(),
+    "wide": ModelConfig(hidden=512),
+    "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), fourier=0, weight_norm=True,
+                           dropout=0.2, output="tanh"),
+}
+
+
+def read_toml(path: str | Path) -> dict:
+    """A TOML file as a dict, with one-line errors for a missing, binary or malformed file."""
+    import tomllib
+
+    p = Path(path)
+    if not p.is_file():
+        raise SdfnetError(f"{p}: no such file")
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise SdfnetError(f"{p}: not a text file (expected TOML)") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SdfnetError(f"{p}: not valid TOML ({e})") from None
+
+
+def train_configs(preset: str = "small", toml: str | Path | None = None,
+                  overrides: dict[str, Any] | None = None) -> tuple[ModelConfig, TrainConfig]:
+    """The model and training configs of a run: ``preset``, then the ``[model]`` / ``[train]``
+    tables of a TOML file, then ``overrides`` (field name -> value, each field belonging to
+    ModelConfig or TrainConfig). Unknown presets, tables and keys are one-line errors."""
+    if preset not in PRESETS:
+        raise SdfnetError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)})")
+    model = dataclasses.asdict(PRESETS[preset])
+    train = dataclasses.asdict(TrainConfig())
+    if toml is not None:
+        raw = read_toml(toml)
+        unknown = sorted(set(raw) - {"model", "train"})
+        if unknown:
+            raise SdfnetError(f"{toml}: unknown table or key {', '.join(unknown)} (known tables: [model], [train])")
+        model_cfg = config_from_dict(ModelConfig, {**model, **raw.get("model", {})}, f"{toml} [model]")
+        train_cfg = config_from_dict(TrainConfig, {**train, **raw.get("train", {})}, f"{toml} [train]")
+        model, train = dataclasses.asdict(model_cfg), dataclasses.asdict(train_cfg)
+    overrides = dict(overrides or {})
+    unknown = sorted(set(overrides) - set(model) - set(train))
+    if unknown:
+        raise SdfnetError(f"unknown training setting(s) {', '.join(unknown)}")
+    model.update({k: v for k, v in overrides.items() if k in model})
+    train.update({k: v for k, v in overrides.items() if k in train})
+    return ModelConfig(**model), TrainConfig(**train)

@@ -32,10 +32,62 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tmp)
     try:
         yield tmp
+        # mkstemp makes 0600 files; give the result the mode any other tool's file would get
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def current_umask() -> int:
+    """The process umask (reading it means setting it; it is put straight back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether two paths name one file (through links and ``..``), existing or not."""
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def check_outputs(outputs, inputs) -> None:
+    """Refuse (one line) when any output path would overwrite an input (``None`` entries are
+    skipped): writing a result over the file it was computed from destroys the input; or when
+    an output could not be written at all (``check_writable``)."""
+    for out in filter(None, outputs):
+        for inp in filter(None, inputs):
+            if same_file(out, inp):
+                raise SdfnetError(f"{out}: output would overwrite the input {inp}; choose another output path")
+    for out in filter(None, outputs):
+        check_writable(out)
+
+
+def check_writable(path: str | os.PathLike) -> None:
+    """Refuse (one line) before any work when ``path`` could not be written: its folder is a
+    file, or cannot be created, or is read-only. Probes with a real temporary file, since a
+    read-only mount still passes ``os.access`` for root. Creates no folder that was not there."""
+    path = Path(path)
+    parent = path.parent
+    while not parent.exists():
+        if parent.parent == parent:
+            break
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SdfnetError(f"{path}: cannot write here: {parent} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".sdfnet-probe-", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise SdfnetError(f"{path}: cannot write here: {parent}: {e.strerror or e}") from None
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
@@ -106,12 +158,16 @@ def load_mesh(path: str | os.PathLike):
     return mesh
 
 
-def load_cloud(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
+def load_cloud(path: str | os.PathLike, column_normals: bool = False,
+               notes: list[str] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """Load a point cloud: ``points : (n, 3) float64`` and optional ``normals : (n, 3)``.
 
-    Accepts PLY (vertices; faces ignored), XYZ/TXT (whitespace columns x y z [nx ny nz]),
-    NPY ((n, 3) or (n, 6)) and NPZ (``points`` [+ ``normals``]). Empty or non-finite clouds are
-    user errors.
+    Accepts PLY (vertices; faces ignored; normals from ``nx ny nz`` properties), XYZ/TXT
+    (whitespace columns x y z ...), NPY ((n, k >= 3)) and NPZ (``points`` [+ ``normals``]).
+    Normals are read only from files that say they are normals: PLY properties, the NPZ key,
+    or, with ``column_normals``, columns 4-6 of a text or NPY file (otherwise extra columns,
+    often RGB colours, are ignored and a note says so in ``notes``). Empty or non-finite clouds
+    are user errors.
     """
     path = Path(path)
     if not path.is_file():
@@ -129,11 +185,11 @@ def load_cloud(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
                 normals = np.stack([vn["nx"], vn["ny"], vn["nz"]], axis=1).astype(np.float64)
         elif suffix in (".xyz", ".txt"):
             arr = np.loadtxt(path, ndmin=2) if path.stat().st_size else np.zeros((0, 3))
-            pts, normals = arr[:, :3], (arr[:, 3:6] if arr.shape[1] >= 6 else None)
+            pts, normals = _columns(path, arr, column_normals, notes)
         elif suffix == ".npy":
             arr = np.load(path, allow_pickle=False)
             arr = arr.reshape(-1, arr.shape[-1]) if arr.ndim >= 1 and arr.size else np.zeros((0, 3))
-            pts, normals = arr[:, :3], (arr[:, 3:6] if arr.shape[1] >= 6 else None)
+            pts, normals = _columns(path, arr, column_normals, notes)
         elif suffix == ".npz":
             with np.load(path, allow_pickle=False) as z:
                 pts = z["points"]
@@ -156,8 +212,26 @@ def load_cloud(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
     if normals is not None:
         normals = np.asarray(normals, dtype=np.float64)
         if normals.shape != pts.shape or not np.isfinite(normals).all():
-            normals = None
+            raise SdfnetError(f"{path}: normals must be finite and one per point, got shape {normals.shape}")
+        length = np.linalg.norm(normals, axis=1)
+        if (length < 1e-6).any():
+            raise SdfnetError(f"{path}: {(length < 1e-6).sum()} normal(s) have zero length")
+        normals = normals / length[:, None]
     return pts, normals
+
+
+def _columns(path: Path, arr: np.ndarray, column_normals: bool, notes: list[str] | None):
+    """Points and (if asked for) normals from the columns of a text/NPY cloud."""
+    if arr.shape[1] < 3:
+        raise SdfnetError(f"{path}: expected at least 3 columns (x y z), got {arr.shape[1]}")
+    if column_normals:
+        if arr.shape[1] < 6:
+            raise SdfnetError(f"{path}: normals asked for in columns 4-6, but the file has {arr.shape[1]} columns")
+        return arr[:, :3], arr[:, 3:6]
+    if arr.shape[1] > 3 and notes is not None:
+        notes.append(f"{path}: ignored columns 4-{arr.shape[1]} (colours?); if columns 4-6 are "
+                     f"normals, pass --column-normals")
+    return arr[:, :3], None
 
 
 def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
@@ -182,10 +256,12 @@ def write_cloud(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray
         if suffix == ".ply":
             import trimesh
 
-            pc = trimesh.PointCloud(points)
-            if normals is not None:
-                pc.metadata["vertex_normals"] = normals
-            tmp.write_bytes(trimesh.exchange.ply.export_ply(pc, encoding="binary"))
+            if normals is None:
+                ply = trimesh.exchange.ply.export_ply(trimesh.PointCloud(points), encoding="binary")
+            else:  # a face-less Trimesh: export_ply writes nx ny nz only for a Trimesh's normals
+                pc = trimesh.Trimesh(points, np.zeros((0, 3), np.int64), vertex_normals=normals, process=False)
+                ply = trimesh.exchange.ply.export_ply(pc, encoding="binary", vertex_normal=True)
+            tmp.write_bytes(ply)
         elif suffix in (".xyz", ".txt"):
             np.savetxt(tmp, data, fmt="%.7g")
         elif suffix == ".npy":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Callable
 
 import numpy as np
 import torch
@@ -116,8 +117,11 @@ def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
 
 
 def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tensor,
-               cfg: InferConfig = InferConfig()) -> tuple[torch.Tensor, dict]:
-    """Optimise one code ``(latent_dim,)`` with the decoder frozen. Returns ``(code, stats)``."""
+               cfg: InferConfig = InferConfig(),
+               progress: Callable[[int, int, float], None] | None = None) -> tuple[torch.Tensor, dict]:
+    """Optimise one code ``(latent_dim,)`` with the decoder frozen. Returns ``(code, stats)``.
+
+    ``progress(iteration, iters, loss)`` is called after every step (e.g. a progress bar)."""
     device = next(decoder.parameters()).device
     decoder.eval()
     for p in decoder.parameters():
@@ -146,6 +150,8 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
             opt.step()
             lv = loss.item()
             losses.append(lv)
+            if progress is not None:
+                progress(it + 1, cfg.iters, lv)
             if lv < best * 0.999:
                 best, since = lv, 0
             else:
@@ -180,17 +186,21 @@ def check_viewpoint(cloud: np.ndarray, viewpoint: np.ndarray, name: str = "cloud
     return vp
 
 
-def prepare_cloud(cloud: np.ndarray, cfg: InferConfig, name: str = "cloud") -> np.ndarray:
-    """Check a cloud (finite, non-empty), drop duplicate points, subsample to ``cfg.max_points``."""
+def prepare_cloud(cloud: np.ndarray, cfg: InferConfig, name: str = "cloud",
+                  normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Check a cloud ``(n, 3)`` (finite, non-empty), drop duplicate points (keeping the first
+    one's normal), subsample to ``cfg.max_points``. Returns ``(cloud (m, 3), normals (m, 3) | None)``."""
     cloud = np.asarray(cloud, dtype=np.float64)
     if cloud.ndim != 2 or cloud.shape[1] != 3 or len(cloud) == 0:
         raise SdfnetError(f"{name}: expected a non-empty (n, 3) point cloud, got shape {cloud.shape}")
     if not np.isfinite(cloud).all():
         raise SdfnetError(f"{name}: point cloud has NaN or Inf coordinates")
-    cloud = np.unique(cloud, axis=0)
-    if len(cloud) < 3:
-        raise SdfnetError(f"{name}: need at least 3 distinct points, got {len(cloud)}")
-    if len(cloud) > cfg.max_points:
-        keep = np.random.default_rng(cfg.seed).choice(len(cloud), cfg.max_points, replace=False)
-        cloud = cloud[np.sort(keep)]
-    return cloud
+    if normals is not None and np.shape(normals) != cloud.shape:
+        raise SdfnetError(f"{name}: {len(normals)} normals for {len(cloud)} points")
+    _, keep = np.unique(cloud, axis=0, return_index=True)
+    keep = np.sort(keep)
+    if len(keep) < 3:
+        raise SdfnetError(f"{name}: need at least 3 distinct points, got {len(keep)}")
+    if len(keep) > cfg.max_points:
+        keep = np.sort(np.random.default_rng(cfg.seed).choice(keep, cfg.max_points, replace=False))
+    return cloud[keep], (None if normals is None else np.asarray(normals, np.float64)[keep])

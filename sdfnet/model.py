@@ -17,24 +17,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
+from sdfnet.config import PRESETS, ModelConfig, TrainConfig, config_from_dict  # noqa: F401 (PRESETS re-exported)
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path
 
 CKPT_FORMAT = "sdfnet-checkpoint/1"
 """Checkpoints hold only tensors and JSON strings, so ``torch.load(weights_only=True)`` reads them."""
-
-# Measured on datasets/standard.toml, 2 CPU cores, 18 held-out shapes from one view (closing
-# note of the training issue): small x 3000 epochs (15.5 min) F@1% 0.868 at 3.8 s per
-# reconstruction; wide x 1000 epochs (15 min) F@1% 0.908 at 9.0 s. small is the default: it
-# meets the reconstruction goals with room under the 10 s budget.
-PRESETS: dict[str, ModelConfig] = {
-    "small": ModelConfig(),
-    "wide": ModelConfig(hidden=512),
-    "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), fourier=0, weight_norm=True,
-                           dropout=0.2, output="tanh"),
-}
-
 
 class Decoder(nn.Module):
     """MLP mapping ``latent (b, latent_dim)`` and ``xyz (b, 3)`` to ``sdf (b,)``."""

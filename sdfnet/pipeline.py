@@ -1,12 +1,12 @@
 """End-to-end functions the CLI verbs wrap: reconstruct a cloud with a trained run, and the demo.
 
-Imports every stage; nothing imports it but the CLI.
+Imports every stage; only the CLI and the benchmark import it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
+import math
 import time
 from pathlib import Path
 from typing import Callable
@@ -17,10 +17,10 @@ import torch
 from sdfnet.config import DemoConfig, ExtractConfig, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
-from sdfnet.files import load_cloud, load_mesh, versions, write_json, write_mesh
+from sdfnet.files import MESH_SUFFIXES, check_outputs, load_cloud, load_mesh, versions, write_json, write_mesh
 from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
-from sdfnet.scan import read_viewpoint
+from sdfnet.scan import read_viewpoint, sidecar_path
 from sdfnet.shapes import FRAME_BOUNDS
 
 
@@ -31,85 +31,157 @@ def deepsdf_protocol() -> tuple[InferConfig, ExtractConfig]:
             ExtractConfig(resolution=256, method="dense"))
 
 
-def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extract_cfg: ExtractConfig,
-                n_constraints: int = 12_000) -> tuple[InferConfig, ExtractConfig, dict]:
-    """Choose iterations and resolution that fit ``budget_s`` seconds, from speeds measured now.
+# The --budget cost model (each constant measured on the 2-core dev machine; rerun
+# `sdfnet bench` and refit them if the pipeline's stages change):
+BUDGET_FIXED_S = 0.3
+"""Model load, viewpoint checks and best-code search: 0.2-0.35 s whatever the cloud."""
+BUDGET_PER_CONSTRAINT_S = 2e-5
+"""Normal estimation (pymeshlab, k = 10) and the free-space KD-tree: ~0.24 s per 12 k constraints."""
+SPARSE_COARSE_DIVISOR = 8
+"""Sparse extraction spends about (R / 8)^3 queries on its coarse levels on our families ..."""
+SPARSE_SURFACE_FACTOR = 12
+"""... plus about 12 R^2 near the surface (bench_reconstruct: 1.9 % of 256^3 = 12.2 x 256^2)."""
+MARCHING_CUBES_S_PER_POINT = 4e-8
+"""scikit-image marching cubes: 0.5 s for 256^3 points on a sphere field (ANCHORS.md), ~3e-8 s each."""
+BUDGET_SAFETY = 0.85
+"""Plan for 85 % of the budget: timings measured on the spot vary by ~10 % between runs."""
+ITERS_FULL, RESOLUTION_FULL = 300, 128
+"""Where more stops paying: in `sdfnet bench` error fell 2.4x from 50 to 300 iterations but
+barely moved from resolution 64 to 128, so iterations weigh twice as much in the score."""
+PLAN_ITERS = (50, 100, 150, 200, 300, 400, 600, 800)
+PLAN_RESOLUTIONS = (48, 64, 96, 128, 160, 192, 256)
 
-    Measures one optimisation step (forward + backward of ``batch`` points) and one batch of
-    extraction queries, models the sparse extraction's queries as ``(R/8)^3 + 12 R^2`` (what
-    it costs on our families) plus marching cubes at 4e-8 s per grid point, and takes the
-    setting that scores best on ``2 min(iters/300, 1) + min(R/128, 1)`` within 85 % of the
-    budget: in ``sdfnet bench`` error fell 2.4x from 50 to 300 iterations but barely moved from
-    resolution 64 to 128, so iterations come first.
-    """
+
+def plan_cost(iters: int, resolution: int, seconds_per_iter: float, seconds_per_query: float,
+              n_constraints: int) -> float:
+    """Predicted seconds of a reconstruction with this many iterations and this sparse grid."""
+    R = resolution
+    queries = (R / SPARSE_COARSE_DIVISOR) ** 3 + SPARSE_SURFACE_FACTOR * R * R
+    return (BUDGET_FIXED_S + n_constraints * BUDGET_PER_CONSTRAINT_S + iters * seconds_per_iter
+            + queries * seconds_per_query + MARCHING_CUBES_S_PER_POINT * R ** 3)
+
+
+def choose_plan(budget_s: float, seconds_per_iter: float, seconds_per_query: float,
+                n_constraints: int = 12_000) -> tuple[int, int, float, bool]:
+    """``(iters, resolution, predicted seconds, fits)``: the best-scoring setting whose predicted
+    cost is within ``BUDGET_SAFETY`` of the budget, or the cheapest one (``fits`` False)."""
+    best, choice = -1.0, None
+    for iters in PLAN_ITERS:
+        for R in PLAN_RESOLUTIONS:
+            cost = plan_cost(iters, R, seconds_per_iter, seconds_per_query, n_constraints)
+            score = 2 * min(iters / ITERS_FULL, 1) + min(R / RESOLUTION_FULL, 1) + 1e-4 * (iters + R)
+            if cost <= BUDGET_SAFETY * budget_s and score > best:
+                best, choice = score, (iters, R, cost)
+    if choice is None:
+        iters, R = PLAN_ITERS[0], PLAN_RESOLUTIONS[0]
+        return iters, R, plan_cost(iters, R, seconds_per_iter, seconds_per_query, n_constraints), False
+    return (*choice, True)
+
+
+def measure_speeds(decoder: Decoder, infer_cfg: InferConfig,
+                   clock: Callable[[], float] = time.perf_counter) -> tuple[float, float]:
+    """``(seconds per optimisation step, seconds per extraction query)`` of this decoder here:
+    one step = forward + backward of ``infer_cfg.batch`` points (after two warm-up steps)."""
     device = next(decoder.parameters()).device
     z = torch.zeros(1, decoder.cfg.latent_dim, device=device, requires_grad=True)
     x = torch.rand(infer_cfg.batch, 3, device=device)
     autocast = autocast_for(device, infer_cfg.precision)
-    for _ in range(3):  # warm-up, then time
-        t0 = time.perf_counter()
+    for _ in range(3):  # warm-up, then time the last
+        t0 = clock()
         with autocast:
             y = decoder(z.expand(len(x), -1), x).float()
         y.sum().backward()
-        t_iter = time.perf_counter() - t0
+        t_iter = clock() - t0
     with torch.no_grad():
         xq = torch.rand(1 << 15, 3, device=device)
-        t0 = time.perf_counter()
+        t0 = clock()
         decoder(z.detach().expand(len(xq), -1), xq)
-        t_query = (time.perf_counter() - t0) / len(xq)
-    fixed = 0.3 + n_constraints * 2e-5  # constraints, normals, init, I/O
-    best, choice = -1.0, (50, 64)
-    for iters in (50, 100, 150, 200, 300, 400, 600, 800):
-        for R in (48, 64, 96, 128, 160, 192, 256):
-            cost = fixed + iters * t_iter + ((R / 8) ** 3 + 12 * R * R) * t_query + 4e-8 * R ** 3
-            score = 2 * min(iters / 300, 1) + min(R / 128, 1) + 1e-4 * (iters + R)
-            if cost <= 0.85 * budget_s and score > best:
-                best, choice = score, (iters, R)
-    plan = {"budget_s": budget_s, "iters": choice[0], "resolution": choice[1],
-            "seconds_per_iter": t_iter, "seconds_per_query": t_query}
-    return (dataclasses.replace(infer_cfg, iters=choice[0]),
-            dataclasses.replace(extract_cfg, resolution=choice[1], method="sparse"), plan)
+        t_query = (clock() - t0) / len(xq)
+    return t_iter, t_query
+
+
+def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extract_cfg: ExtractConfig,
+                n_constraints: int = 12_000, clock: Callable[[], float] = time.perf_counter
+                ) -> tuple[InferConfig, ExtractConfig, dict]:
+    """Choose iterations and resolution that fit ``budget_s`` seconds, from speeds measured now
+    (``measure_speeds``) and the cost model above (``choose_plan``). The plan's ``warning`` is
+    set when even the cheapest setting is predicted to overrun the budget."""
+    if not (isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0):
+        raise SdfnetError(f"--budget must be a positive number of seconds, got {budget_s}")
+    t_iter, t_query = measure_speeds(decoder, infer_cfg, clock)
+    iters, R, cost, fits = choose_plan(budget_s, t_iter, t_query, n_constraints)
+    plan = {"budget_s": budget_s, "iters": iters, "resolution": R, "predicted_s": cost,
+            "seconds_per_iter": t_iter, "seconds_per_query": t_query, "warning": None}
+    if not fits:
+        plan["warning"] = (f"--budget {budget_s:g} s is below the cheapest setting ({iters} iterations, "
+                           f"resolution {R}: about {cost:.1f} s here); running that")
+    return (dataclasses.replace(infer_cfg, iters=iters),
+            dataclasses.replace(extract_cfg, resolution=R, method="sparse"), plan)
+
+
+FRAME_WARN_FRACTION = 0.01
+"""Warn when more than 1 % of a cloud lies outside the frame cube: a scan of a shape of the
+training families never does (every shape lies within 0.92 of the centre), so such a cloud is
+probably in another frame or scale."""
+FRAME_REFUSE_FRACTION, FRAME_REFUSE_MARGIN = 0.5, 0.5
+"""Refuse when over half of the cloud lies more than 0.5 beyond the cube: nothing the model
+knows can explain it."""
+
+
+def check_frame(cloud: np.ndarray, name: str = "cloud") -> list[str]:
+    """Warnings (or a one-line refusal) for a cloud ``(n, 3)`` that does not sit in the dataset
+    frame the model was trained in (``FRAME_BOUNDS``: the cube [-1, 1]^3, +y up)."""
+    lo, hi = FRAME_BOUNDS
+    far = ((cloud < lo - FRAME_REFUSE_MARGIN) | (cloud > hi + FRAME_REFUSE_MARGIN)).any(1).mean()
+    if far > FRAME_REFUSE_FRACTION:
+        raise SdfnetError(f"{name}: {far:.0%} of the points lie far outside the dataset frame "
+                          f"{FRAME_BOUNDS.tolist()}; reconstruct expects clouds in the frame the model was trained in")
+    outside = ((cloud < lo) | (cloud > hi)).any(1).mean()
+    if outside > FRAME_WARN_FRACTION:
+        return [f"{outside:.0%} of the points lie outside the dataset frame cube [-1, 1]^3, where no training "
+                f"shape reaches: is the cloud in the dataset frame (+y up, floor at y = -0.75)?"]
+    return []
+
+
+def _fit(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np.ndarray | None,
+         normals: np.ndarray | None, cfg: InferConfig, progress=None) -> tuple[torch.Tensor, dict, float]:
+    """Constraints, initial code and latent fit: ``(code, fit stats, constraint seconds)``."""
+    t0 = time.perf_counter()
+    cons = build_constraints(cloud, viewpoint, cfg, normals)
+    init = initial_code(decoder, codes, cons, cfg)
+    t_cons = time.perf_counter() - t0
+    code, fit = fit_latent(decoder, cons, init, cfg, progress)
+    return code, fit, t_cons
 
 
 def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np.ndarray | None,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
-                      normals: np.ndarray | None = None, name: str = "cloud"):
-    """Fit a code to ``cloud (n, 3)`` (dataset frame) and extract its mesh.
+                      normals: np.ndarray | None = None, name: str = "cloud",
+                      progress: Callable[[int, int, float], None] | None = None):
+    """Fit a code to ``cloud (n, 3)`` (dataset frame; optional ``normals (n, 3)``) and extract
+    its mesh. ``progress(iteration, iters, loss)`` follows the optimisation.
 
     Returns ``(ExtractResult, info)`` where info holds per-stage seconds, iterations, loss and
     warnings. Raises SdfnetError for unusable clouds or an empty result.
     """
     n_in = len(cloud)
-    if normals is not None and len(np.unique(cloud, axis=0)) != len(cloud):
-        normals = None
-    cloud = prepare_cloud(cloud, infer_cfg, name)
-    if normals is not None and len(normals) != len(cloud):
-        normals = None
-    lo, hi = FRAME_BOUNDS
-    outside = ((cloud < lo - 0.5) | (cloud > hi + 0.5)).any(1).mean()
-    if outside > 0.5:
-        raise SdfnetError(f"{name}: {outside:.0%} of the points lie far outside the dataset frame "
-                          f"{FRAME_BOUNDS.tolist()}; reconstruct expects clouds in the frame the model was trained in")
-    warnings = []
+    cloud, normals = prepare_cloud(cloud, infer_cfg, name, normals)
+    warnings = check_frame(cloud, name)
     if viewpoint is None:
         warnings.append("no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)")
     else:
         viewpoint = check_viewpoint(cloud, viewpoint, name)
-    seconds = {}
-    t0 = time.perf_counter()
-    cons = build_constraints(cloud, viewpoint, infer_cfg, normals)
-    init = initial_code(decoder, codes, cons, infer_cfg)
-    seconds["constraints"] = time.perf_counter() - t0
-    code, fit = fit_latent(decoder, cons, init, infer_cfg)
-    seconds["optimise"] = fit["seconds"]
+    code, fit, t_cons = _fit(decoder, codes, cloud, viewpoint, normals, infer_cfg, progress)
+    seconds = {"constraints": t_cons, "optimise": fit["seconds"]}
+    lo, hi = FRAME_BOUNDS
     if viewpoint is not None and ((viewpoint >= lo) & (viewpoint <= hi)).all() \
             and LatentField(decoder, code)(viewpoint[None])[0] < 0:
         # the fitted solid holds the camera: the view-based constraints were built from a wrong
         # viewpoint (a camera cannot see a surface from inside a solid); refit on the points alone
         warnings.append(f"viewpoint {viewpoint.tolist()} lies inside the fitted shape, so it cannot be where "
                         f"the scan was taken: refitted on surface points only")
-        cons = build_constraints(cloud, None, infer_cfg)
-        code, fit = fit_latent(decoder, cons, initial_code(decoder, codes, cons, infer_cfg), infer_cfg)
+        code, fit, t_cons = _fit(decoder, codes, cloud, None, None, infer_cfg, progress)
+        seconds["constraints"] += t_cons
         seconds["optimise"] += fit["seconds"]
     res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
@@ -122,31 +194,37 @@ def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, 
 def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
                 viewpoint: np.ndarray | None = None, infer_cfg: InferConfig = InferConfig(),
                 extract_cfg: ExtractConfig = ExtractConfig(), device: str = "auto",
-                log: Callable[[str], None] | None = None, budget: float | None = None) -> dict:
+                log: Callable[[str], None] | None = None, budget: float | None = None,
+                column_normals: bool = False, progress: Callable[[int, int, float], None] | None = None) -> dict:
     """Fit a fresh latent code to the cloud at ``cloud_path`` (dataset frame) with the frozen
     decoder of ``run_dir`` and write the extracted mesh to ``out`` (format from the extension).
 
     The viewpoint comes from ``viewpoint`` or, if None, from the scan's side-car file; without
     one only the surface constraints are used (weaker: nothing says which side is empty).
     With ``budget`` (seconds) iterations and resolution are chosen by ``plan_budget``.
-    Returns a report: settings, per-stage seconds, decoder queries, iterations and loss.
+    ``column_normals``: columns 4-6 of a text/NPY cloud are normals. Returns a report: settings,
+    per-stage seconds, decoder queries, iterations, loss and warnings.
     """
     t_total = time.perf_counter()
+    check_outputs([out], [cloud_path, sidecar_path(cloud_path), run_dir])
+    if Path(out).suffix.lower() not in MESH_SUFFIXES:
+        raise SdfnetError(f"{out}: unsupported mesh format '{Path(out).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
+    notes: list[str] = []
+    cloud, normals = load_cloud(cloud_path, column_normals, notes)
+    if viewpoint is None:
+        viewpoint = read_viewpoint(cloud_path)
     model = TrainedModel.load(run_dir, device)
     decoder, codes = model.decoder, model.codes
     infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     plan = None
     if budget is not None:
-        if not budget > 0:
-            raise SdfnetError(f"--budget must be a positive number of seconds, got {budget}")
         infer_cfg, extract_cfg, plan = plan_budget(decoder, budget, infer_cfg, extract_cfg)
+        notes += [plan["warning"]] if plan["warning"] else []
         if log:
             log(f"budget {budget:g} s: chose {plan['iters']} iterations, resolution {plan['resolution']}")
-    cloud, normals = load_cloud(cloud_path)
-    if viewpoint is None:
-        viewpoint = read_viewpoint(cloud_path)
     load_s = time.perf_counter() - t_total
-    res, info = reconstruct_cloud(decoder, codes, cloud, viewpoint, infer_cfg, extract_cfg, normals, str(cloud_path))
+    res, info = reconstruct_cloud(decoder, codes, cloud, viewpoint, infer_cfg, extract_cfg, normals,
+                                  str(cloud_path), progress)
     t0 = time.perf_counter()
     write_mesh(out, res.vertices, res.faces)
     seconds = {"load": load_s, **info["seconds"], "write": time.perf_counter() - t0}
@@ -155,13 +233,14 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         "run": str(run_dir), "cloud": str(cloud_path), "out": str(out),
         "viewpoint": None if viewpoint is None else [float(x) for x in viewpoint],
         "infer": dataclasses.asdict(infer_cfg), "extract": dataclasses.asdict(extract_cfg),
-        **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints", "warnings")},
+        **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints")},
+        "warnings": notes + info["warnings"],
         "decoder_queries": res.queries, "dense_queries": res.dense_queries,
         "vertices": len(res.vertices), "faces": len(res.faces), "seconds": seconds,
         "device": str(next(decoder.parameters()).device), "budget_plan": plan, "versions": versions(),
     }
     if log:
-        for w in info["warnings"]:
+        for w in report["warnings"]:
             log(f"warning: {w}")
         log("  ".join(f"{k} {v:.2f}s" for k, v in seconds.items()))
     return report
@@ -187,7 +266,7 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     """
     from sdfnet.data import generate_dataset, load_recipe, load_samples, sample_dataset
     from sdfnet.metrics import evaluate_meshes
-    from sdfnet.model import PRESETS
+    from sdfnet.config import PRESETS
     from sdfnet.config import ScanConfig
     from sdfnet.scan import scan_file
     from sdfnet.config import TrainConfig

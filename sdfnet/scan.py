@@ -73,8 +73,11 @@ def sidecar_path(cloud_path: str | Path) -> Path:
 
 def scan_file(mesh_path: str | Path, viewpoint, out: str | Path, cfg: ScanConfig = ScanConfig()) -> np.ndarray:
     """Scan a mesh file into a point cloud file, writing the viewpoint beside it."""
-    from sdfnet.files import load_mesh
+    from sdfnet.files import check_outputs, load_mesh
 
+    check_outputs([out, sidecar_path(out)], [mesh_path])
+    if Path(out).suffix.lower() not in (".ply", ".xyz", ".txt", ".npy"):
+        raise SdfnetError(f"{out}: unsupported point-cloud format '{Path(out).suffix}' (use .ply, .xyz, .txt or .npy)")
     mesh = load_mesh(mesh_path)
     pts = scan_mesh(mesh, viewpoint, cfg)
     write_cloud(out, pts)
@@ -89,5 +92,12 @@ def read_viewpoint(cloud_path: str | Path) -> np.ndarray | None:
     side = sidecar_path(cloud_path)
     if not side.is_file():
         return None
-    vp = read_json(side).get("viewpoint")
-    return None if vp is None else np.asarray(vp, dtype=np.float64)
+    meta = read_json(side)
+    vp = meta.get("viewpoint") if isinstance(meta, dict) else None
+    if vp is None:
+        return None
+    ok = isinstance(vp, list) and len(vp) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        for x in vp)
+    if not ok or not np.isfinite(np.asarray(vp, dtype=np.float64)).all():
+        raise SdfnetError(f"{side}: 'viewpoint' must be a list of 3 finite numbers, got {vp!r}")
+    return np.asarray(vp, dtype=np.float64)

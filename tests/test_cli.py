@@ -85,7 +85,9 @@ def test_bad_inputs_are_one_line_errors(tmp_path, tiny_run):
     nan.write_text("0 0 0\nnan 0 1\n0.1 0.2 0.3\n")
     assert_user_error(run_cli("reconstruct", tiny_run, nan, "--out", out), "nan.xyz", "NaN")
     assert not out.exists()
-    assert_user_error(run_cli("reconstruct", tmp_path, nan, "--out", out), "checkpoint")
+    good = tmp_path / "good.xyz"
+    good.write_text("0 0 0\n0.1 0 0\n0 0.1 0\n0 0 0.1\n")
+    assert_user_error(run_cli("reconstruct", tmp_path, good, "--out", out), "checkpoint")
     assert_user_error(run_cli("scan", missing, "--viewpoint", "1,2", "--out", out), "X,Y,Z")
     assert_user_error(run_cli("train", tmp_path, "--out", tmp_path / "run"), "dataset.json")
     assert_user_error(run_cli("generate", "--families", "sofa", "--out", tmp_path / "d"), "sofa")

@@ -8,13 +8,12 @@ Each --set (comma-separated key=value list) is one configuration; the first run 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
-from sdfnet.config import ExtractConfig, ModelConfig, ScanConfig, TrainConfig
+from sdfnet.config import ExtractConfig, ScanConfig, train_configs
 from sdfnet.data import load_samples, read_manifest
 from sdfnet.files import load_mesh, write_cloud, write_json
 from sdfnet.metrics import evaluate_meshes
@@ -23,19 +22,16 @@ from sdfnet.scan import scan_mesh, sidecar_path
 from sdfnet.train import train
 
 
-def parse_set(s: str, model: ModelConfig, tr: TrainConfig):
+def parse_set(s: str, preset: str = "small"):
+    """``key=value,...`` (values in TOML syntax, e.g. ``hidden=512,skip=[2],lr_codes=1e-3``) on top
+    of the preset and TrainConfig defaults, through the same merge as ``sdfnet train``."""
+    import tomllib
+
+    overrides = {}
     for kv in filter(None, s.split(",")):
-        k, v = kv.split("=")
-        for cfg in (model, tr):
-            if k in {f.name for f in dataclasses.fields(cfg)}:
-                cur = getattr(cfg, k)
-                val = tuple(int(x) for x in v.split(":")) if isinstance(cur, tuple) else type(cur)(eval(v))
-                cfg = dataclasses.replace(cfg, **{k: val})
-                model, tr = (cfg, tr) if isinstance(cfg, ModelConfig) else (model, cfg)
-                break
-        else:
-            raise SystemExit(f"unknown key {k}")
-    return model, tr
+        k, _, v = kv.partition("=")
+        overrides.update(tomllib.loads(f"{k.strip()} = {v.strip()}"))
+    return train_configs(preset, None, overrides)
 
 
 def main():
@@ -50,10 +46,10 @@ def main():
     tests = [s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"][: args.tests]
     out = Path(args.out)
     for k, s in enumerate(args.set or [""]):
-        model, tr = parse_set(s, ModelConfig(), TrainConfig(epochs=args.epochs))
+        model, tr = parse_set(f"epochs={args.epochs},{s}")
         run = out / f"run{k}"
         t0 = time.perf_counter()
-        r = train(samples, run, model, tr, progress=False)
+        r = train(samples, run, model, tr, progress=False, force=True)
         tt = time.perf_counter() - t0
         f1, f2, cd = [], [], []
         for sh in tests:
