@@ -262,7 +262,8 @@ class TrainConfig(Checked):
     checkpoint_every: int = bounded(25, lo=1)
     """Epochs between checkpoints (and always at the end)."""
     threads: int = bounded(0, lo=0, hi=1024)
-    """torch intra-op threads on the CPU (0 = torch's default)."""
+    """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work when
+    training starts; see sdfnet/runtime.py)."""
     precision: str = bounded("auto", choices=PRECISIONS)
     """auto | bf16 | fp32 (autocast of the decoder's forward). auto = bf16 on CUDA and on CPUs
     with AMX tiles (2-3x faster here at the same loss), fp32 elsewhere."""
@@ -311,6 +312,9 @@ class InferConfig(Checked):
     patience: int = bounded(60, lo=0)
     """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    threads: int = bounded(0, lo=0, hi=1024)
+    """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work when the
+    reconstruction starts; see sdfnet/runtime.py)."""
 
 
 RESOLUTION_MAX = 2048

@@ -20,6 +20,7 @@ from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, load_cloud, load_mesh, versions, write_json, write_mesh
 from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
+from sdfnet.runtime import configure_cpu_threads
 from sdfnet.scan import read_viewpoint, sidecar_path
 from sdfnet.shapes import FRAME_BOUNDS
 
@@ -211,6 +212,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         raise SdfnetError(f"{out}: unsupported mesh format '{Path(out).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
     notes: list[str] = []
     cloud, normals = load_cloud(cloud_path, column_normals, notes)
+    threads = configure_cpu_threads(infer_cfg.threads)
     if viewpoint is None:
         viewpoint = read_viewpoint(cloud_path)
     model = TrainedModel.load(run_dir, device)
@@ -237,7 +239,8 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         "warnings": notes + info["warnings"],
         "decoder_queries": res.queries, "dense_queries": res.dense_queries,
         "vertices": len(res.vertices), "faces": len(res.faces), "seconds": seconds,
-        "device": str(next(decoder.parameters()).device), "budget_plan": plan, "versions": versions(),
+        "device": str(next(decoder.parameters()).device), "threads": threads, "budget_plan": plan,
+        "versions": versions(),
     }
     if log:
         for w in report["warnings"]:
