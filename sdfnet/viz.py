@@ -1,9 +1,12 @@
-"""Views: pyvista windows, or off-screen renders to PNG (headless through EGL or OSMesa)."""
+"""Pictures: pyvista windows or off-screen PNG renders (headless through EGL), the exact
+distance used to colour errors, and the training-loss plot. Every PNG is written atomically."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import os
+import sys
 from pathlib import Path
 from typing import Sequence
 
@@ -12,9 +15,27 @@ import numpy as np
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path
 
+PALETTE = ("#d9c28f", "#8fb3d9", "#a3d98f", "#d98fb8")
+"""Colours of meshes without scalars, by grid column (+ mesh index): muted, so the red scan
+points and the viridis error colours stand out against them."""
+CLOUD_COLOR = "#c0392b"
 
-def _pyvista(off_screen: bool):
-    if off_screen and not os.environ.get("DISPLAY") and "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ:
+
+def has_display() -> bool:
+    """Whether a window can open: macOS and Windows always have a desktop; elsewhere X's $DISPLAY."""
+    return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY"))
+
+
+def require_display() -> None:
+    """One-line error, before any work, where an interactive window cannot open."""
+    if not has_display():
+        raise SdfnetError("no display to open a viewer window on ($DISPLAY is unset): "
+                          "pass --screenshot OUT.png to render to a file instead")
+
+
+def import_pyvista(off_screen: bool):
+    """pyvista, set up for off-screen rendering when asked (the one place that does so)."""
+    if off_screen and not has_display() and "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ:
         # no X server: ask VTK for an EGL context straight away (it otherwise tries X and warns)
         os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
     try:
@@ -24,7 +45,10 @@ def _pyvista(off_screen: bool):
     return pv
 
 
-def _polydata(pv, vertices: np.ndarray, faces: np.ndarray | None):
+def polydata(vertices: np.ndarray, faces: np.ndarray | None = None):
+    """A ``pyvista.PolyData`` from ``vertices (v, 3)`` and triangles ``faces (f, 3)`` (none: points)."""
+    import pyvista as pv
+
     v = np.asarray(vertices, dtype=np.float64)
     if faces is None or len(faces) == 0:
         return pv.PolyData(v)
@@ -40,52 +64,79 @@ def set_frame_camera(plotter) -> None:
 
 @dataclasses.dataclass
 class Panel:
-    """One view: meshes ``(vertices (v,3), faces (f,3))`` with optional per-vertex scalars, clouds
-    ``(n,3)`` and a title."""
+    """One view: meshes ``(vertices (v,3), faces (f,3))`` with optional per-vertex scalars
+    ``(v,)`` and colours (a missing or None entry takes the palette's), clouds ``(n,3)`` and a title."""
     meshes: list = dataclasses.field(default_factory=list)
     scalars: list = dataclasses.field(default_factory=list)
     clouds: list = dataclasses.field(default_factory=list)
     title: str = ""
     scalar_title: str = "error"
     clim: tuple[float, float] | None = None
+    colors: list = dataclasses.field(default_factory=list)
 
 
-def render_panels(panels: Sequence[Panel], screenshot: str | Path | None = None,
-                  panel_size=(600, 500)) -> None:
-    """Panels side by side with linked cameras, in a window or off-screen to a PNG (atomic)."""
-    if screenshot is not None and Path(screenshot).suffix.lower() != ".png":
-        raise SdfnetError(f"{screenshot}: screenshots are PNG files")
-    pv = _pyvista(off_screen=screenshot is not None)
-    n = max(len(panels), 1)
-    plotter = pv.Plotter(off_screen=screenshot is not None, shape=(1, n),
-                         window_size=[panel_size[0] * n, panel_size[1]], border=False)
-    colors = ["#d9c28f", "#8fb3d9", "#a3d98f", "#d98fb8"]
-    for k, panel in enumerate(panels):
-        plotter.subplot(0, k)
-        plotter.set_background("white")
-        for i, (v, f) in enumerate(panel.meshes):
-            pd = _polydata(pv, v, f)
-            sc = panel.scalars[i] if i < len(panel.scalars) else None
-            if sc is not None:
-                plotter.add_mesh(pd, scalars=np.asarray(sc), cmap="viridis", smooth_shading=True, clim=panel.clim,
-                                 scalar_bar_args={"title": panel.scalar_title, "color": "black", "n_labels": 3,
-                                                  "fmt": "%.3f"})
-            else:
-                plotter.add_mesh(pd, color=colors[(i + k) % len(colors)], smooth_shading=True)
-        for c in panel.clouds:
-            plotter.add_points(np.asarray(c, dtype=np.float64), color="#c0392b", point_size=4,
-                               render_points_as_spheres=True)
-        if panel.title:
-            plotter.add_text(panel.title, font_size=10, color="black")
-        set_frame_camera(plotter)
-    if n > 1:
-        plotter.link_views()
+def _as_grid(panels: Sequence[Panel] | Sequence[Sequence[Panel]]) -> list[list[Panel]]:
+    if all(isinstance(p, Panel) for p in panels):
+        return [list(panels)]
+    return [list(row) for row in panels] or [[]]
+
+
+def _draw_panel(plotter, panel: Panel, column: int) -> None:
+    for i, (v, f) in enumerate(panel.meshes):
+        sc = panel.scalars[i] if i < len(panel.scalars) else None
+        color = panel.colors[i] if i < len(panel.colors) and panel.colors[i] else PALETTE[(i + column) % len(PALETTE)]
+        # split_sharp_edges: smooth shading on curved parts without smearing the creases of CSG solids
+        if sc is not None:
+            # panels sharing a scalar_title share one bar (pyvista keys bars by title)
+            plotter.add_mesh(polydata(v, f), scalars=np.asarray(sc), cmap="viridis", smooth_shading=True,
+                             split_sharp_edges=True, clim=panel.clim,
+                             scalar_bar_args={"title": panel.scalar_title, "color": "black", "n_labels": 3,
+                                              "fmt": "%.2g", "position_x": 0.45, "width": 0.45})
+        else:
+            plotter.add_mesh(polydata(v, f), color=color, smooth_shading=True, split_sharp_edges=True)
+    for c in panel.clouds:
+        plotter.add_points(np.asarray(c, dtype=np.float64), color=CLOUD_COLOR, point_size=4,
+                           render_points_as_spheres=True)
+    if panel.title:
+        plotter.add_text(panel.title, font_size=10, color="black")
+
+
+def render_panels(panels: Sequence[Panel] | Sequence[Sequence[Panel]], screenshot: str | Path | None = None,
+                  panel_size: tuple[int, int] = (600, 500), camera: list | None = None) -> None:
+    """Panels with linked cameras, in a window or off-screen to a PNG (atomic).
+
+    ``panels`` is one row of panels, or a grid: a sequence of rows (short rows end blank). Each
+    panel is ``panel_size`` pixels. ``camera`` is a pyvista camera position for every panel
+    (default: ``set_frame_camera``). Without ``screenshot`` and without a display: one-line error.
+    """
+    grid = _as_grid(panels)
     if screenshot is None:
-        plotter.show()
-        return
-    with atomic_path(screenshot) as tmp:
-        plotter.screenshot(str(tmp))
-    plotter.close()
+        require_display()
+    elif Path(screenshot).suffix.lower() != ".png":
+        raise SdfnetError(f"{screenshot}: screenshots are PNG files")
+    pv = import_pyvista(off_screen=screenshot is not None)
+    rows, cols = len(grid), max(1, max(len(r) for r in grid))
+    plotter = pv.Plotter(off_screen=screenshot is not None, shape=(rows, cols),
+                         window_size=[panel_size[0] * cols, panel_size[1] * rows], border=False)
+    try:
+        plotter.set_background("white")
+        for r, row in enumerate(grid):
+            for c, panel in enumerate(row):
+                plotter.subplot(r, c)
+                _draw_panel(plotter, panel, c)
+                if camera is None:
+                    set_frame_camera(plotter)
+                else:
+                    plotter.camera_position = camera
+        if rows * cols > 1:
+            plotter.link_views()
+        if screenshot is None:
+            plotter.show()
+            return
+        with atomic_path(screenshot) as tmp:
+            plotter.screenshot(str(tmp))
+    finally:
+        plotter.close()
 
 
 def render(meshes: Sequence[tuple[np.ndarray, np.ndarray]] = (), clouds: Sequence[np.ndarray] = (),
@@ -124,9 +175,12 @@ def view_files(paths: Sequence[str | Path], compare: str | Path | None = None,
                screenshot: str | Path | None = None) -> None:
     """View mesh and point-cloud files: every mesh in its own panel (side by side, linked
     cameras), every cloud overlaid on each. With ``compare`` each mesh is coloured by its
-    distance to that ground-truth mesh (shared colour scale) and the ground truth is shown last."""
+    distance to that ground-truth mesh (shared colour scale) and the ground truth is shown last.
+    Without ``screenshot`` a window opens, which needs a display (one-line error otherwise)."""
     from sdfnet.files import load_cloud, load_mesh
 
+    if screenshot is None:
+        require_display()  # before loading anything: nothing could be shown
     paths = [Path(p) for p in paths]
     clouds = [load_cloud(p)[0] for p in paths if _is_cloud_file(p)]
     meshes = [(p, load_mesh(p)) for p in paths if not _is_cloud_file(p)]
@@ -143,3 +197,59 @@ def view_files(paths: Sequence[str | Path], compare: str | Path | None = None,
     if gt is not None:
         panels.append(Panel([(gt.vertices, gt.faces)], [], clouds, f"{Path(compare).name} (ground truth)"))
     render_panels(panels, screenshot)
+
+
+def save_figure(fig, path: str | Path, dpi: int = 100) -> Path:
+    """Write a matplotlib ``Figure`` to a PNG, atomically (one-line error for another suffix)."""
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise SdfnetError(f"{path}: plots are PNG files")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    return path
+
+
+def read_loss_log(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """``epochs (n,) int`` and ``loss (n,) float`` from a training ``log.csv``; one-line error
+    naming the file if it is missing, empty, not text or lacks numeric epoch/loss columns."""
+    path = Path(path)
+    if not path.is_file():
+        raise SdfnetError(f"{path}: no such file (is {path.parent} a training run?)")
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            rows, fields = list(reader), reader.fieldnames or []
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise SdfnetError(f"{path}: not a CSV training log ({type(e).__name__})") from None
+    if not fields:
+        raise SdfnetError(f"{path}: empty (no epochs logged yet)")
+    missing = [c for c in ("epoch", "loss") if c not in fields]
+    if missing:
+        raise SdfnetError(f"{path}: no {' or '.join(missing)} column (not a training log?)")
+    if not rows:
+        raise SdfnetError(f"{path}: no epochs logged yet")
+    epochs, losses = [], []
+    for line, r in enumerate(rows, start=2):  # line 1 is the header
+        try:
+            epochs.append(int(r["epoch"]))
+            losses.append(float(r["loss"]))
+        except (TypeError, ValueError):
+            got = ", ".join(repr(str(r[k])[:20]) for k in ("epoch", "loss"))  # a short quote, one line
+            raise SdfnetError(f"{path}: line {line}: epoch and loss must be numbers, got {got}") from None
+    return np.array(epochs), np.array(losses)
+
+
+def plot_loss(run_dir: str | Path, out: str | Path | None = None) -> Path:
+    """Plot a run's training loss (``RUN/log.csv``) against epoch, log-y, to a PNG (default
+    ``RUN/loss.png``). Returns the PNG's path; one-line error for a missing or garbled log."""
+    from matplotlib.figure import Figure  # no pyplot: no global backend, nothing left open
+
+    out = Path(out) if out is not None else Path(run_dir) / "loss.png"
+    if out.suffix.lower() != ".png":
+        raise SdfnetError(f"{out}: plots are PNG files")
+    epochs, losses = read_loss_log(Path(run_dir) / "log.csv")
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
+    ax.plot(epochs, losses)
+    ax.set(xlabel="epoch", ylabel="clamped L1 loss", yscale="log", title=str(run_dir))
+    return save_figure(fig, out)

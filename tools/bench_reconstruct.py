@@ -27,7 +27,6 @@ from sdfnet.data import read_manifest
 from sdfnet.extract import extract_mesh
 from sdfnet.files import load_mesh
 from sdfnet.metrics import evaluate_meshes
-from sdfnet.model import LatentField
 from sdfnet.model import TrainedModel
 from sdfnet.pipeline import deepsdf_protocol, reconstruct_cloud
 from sdfnet.scan import scan_mesh
@@ -54,13 +53,10 @@ def main() -> None:
         sec = time.perf_counter() - t0
         m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces), gt, iou=False)
         rows.append(("ours (default)", shape["id"], sec, m["chamfer_l1"], m["fscore@0.01"], res.queries))
-        r256 = extract_mesh(LatentField(decoder, torch.as_tensor(info["code"])), FRAME_BOUNDS,
-                            ExtractConfig(resolution=256))
+        r256 = extract_mesh(model.field(torch.as_tensor(info["code"])), FRAME_BOUNDS, ExtractConfig(resolution=256))
         ratios.append(r256.queries / r256.dense_queries)
         if k == 0:
-            first_sparse = r256
-        if k == 0:
-            first_code = info["code"]
+            first_code, first_sparse = info["code"], r256
             di, de = deepsdf_protocol()
             t0 = time.perf_counter()
             res, _ = reconstruct_cloud(decoder, codes, cloud, vp, dataclasses.replace(di, clamp=clamp), de)
@@ -79,7 +75,7 @@ def main() -> None:
     deep = next(r for r in rows if r[0].startswith("DeepSDF"))
     print(f"\nspeed-up on {deep[1]}: {deep[2] / ours0[2]:.1f}x; Chamfer-L1 ours / DeepSDF protocol = "
           f"{ours0[3] / deep[3]:.2f}")
-    field = LatentField(decoder, torch.as_tensor(first_code))
+    field = model.field(torch.as_tensor(first_code))
     d = extract_mesh(field, FRAME_BOUNDS, ExtractConfig(resolution=256, method="dense"))
     s = first_sparse  # the same code, grid and clean-up: compare the meshes the default writes
     same = d.faces.shape == s.faces.shape and np.array_equal(d.faces, s.faces)

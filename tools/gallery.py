@@ -4,36 +4,37 @@
     python tools/gallery.py --index 3 --out /tmp/g.png
 
 Shapes are drawn in the shared dataset frame with one camera for all panels, so their sizes
-compare directly (the floor is at y = FLOOR_Y, +y up). Off-screen: with no DISPLAY it uses EGL.
+compare directly (the floor is at y = FLOOR_Y, +y up). Off-screen: with no DISPLAY it uses EGL
+(set up by ``sdfnet.viz``).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
-if not os.environ.get("DISPLAY"):  # must be set before VTK is imported
-    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sdfnet.shapes import FAMILIES, FLOOR_Y, make_shape, shape_seed  # noqa: E402
+from sdfnet.viz import Panel, render_panels  # noqa: E402
 
 # One camera for every panel, looking at the frame centre from the open side (families put
 # backs at +z), +y up.
 CAMERA = [(2.2, 1.5, -2.9), (0.0, -0.1, 0.0), (0.0, 1.0, 0.0)]
+FLOOR_HALF = 0.95
+"""Half the side of the floor square: just inside the [-1, 1] frame, so it frames every family."""
+COLORS = ["#dddddd", "#6f9fd8"]
+"""Floor light grey, shape blue: the shape reads against both the floor and the white background."""
 
 
-def polydata(vertices: np.ndarray, faces: np.ndarray):
-    """A ``pyvista.PolyData`` from ``vertices (v, 3)`` and triangle ``faces (f, 3)``."""
-    import pyvista as pv
-
-    cells = np.hstack([np.full((len(faces), 1), 3), np.asarray(faces, np.int64)]).ravel()
-    return pv.PolyData(np.asarray(vertices, np.float64), cells)
+def floor() -> tuple[np.ndarray, np.ndarray]:
+    """The floor square at ``y = FLOOR_Y`` as ``(vertices (4, 3), faces (2, 3))``, facing +y."""
+    h = FLOOR_HALF
+    v = np.array([[-h, FLOOR_Y, -h], [h, FLOOR_Y, -h], [h, FLOOR_Y, h], [-h, FLOOR_Y, h]])
+    return v, np.array([[0, 2, 1], [0, 3, 2]])
 
 
 def family_shapes(dataset_seed: int = 0, index: int = 0, segments: int = 48) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -46,22 +47,12 @@ def family_shapes(dataset_seed: int = 0, index: int = 0, segments: int = 48) -> 
 
 
 def render(shapes: dict, out: Path, size: tuple[int, int] = (900, 600), cols: int = 3) -> Path:
-    """Draw each ``name -> (vertices, faces)`` in its own panel of a grid and save a PNG."""
-    import pyvista as pv
-
-    rows = -(-len(shapes) // cols)
-    pl = pv.Plotter(off_screen=True, shape=(rows, cols), window_size=list(size), border=False)
-    floor = pv.Plane(center=(0, FLOOR_Y, 0), direction=(0, 1, 0), i_size=1.9, j_size=1.9)
-    for k, (name, (v, f)) in enumerate(shapes.items()):
-        pl.subplot(k // cols, k % cols)
-        pl.set_background("white")
-        pl.add_mesh(floor, color="#dddddd")
-        pl.add_mesh(polydata(v, f), color="#6f9fd8", smooth_shading=False, specular=0.2)
-        pl.add_text(f"{name} ({len(f)} faces)", font_size=9, color="black", position="upper_edge")
-        pl.camera_position = CAMERA
-    out.parent.mkdir(parents=True, exist_ok=True)
-    pl.screenshot(str(out))
-    pl.close()
+    """Draw each ``name -> (vertices, faces)`` on the floor in its own panel of a grid, to a PNG
+    of ``size`` pixels (off-screen, written atomically by ``sdfnet.viz.render_panels``)."""
+    panels = [Panel([floor(), (v, f)], title=f"{name} ({len(f)} faces)", colors=COLORS)
+              for name, (v, f) in shapes.items()]
+    grid = [panels[k:k + cols] for k in range(0, len(panels), cols)]
+    render_panels(grid, out, panel_size=(size[0] // cols, size[1] // len(grid)), camera=CAMERA)
     return out
 
 
