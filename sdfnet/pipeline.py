@@ -291,8 +291,9 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     t0 = time.perf_counter()
     log(f"[3/6] training the auto-decoder for {cfg.epochs} epochs")
     samples = load_samples(out / "data", "train")
+    # the demo rebuilds its whole folder: a run left by an earlier demo there is replaced
     train(samples, out / "run", PRESETS["small"], TrainConfig(epochs=cfg.epochs, seed=cfg.seed, device=cfg.device),
-          extra={"dataset": str(out / "data")})
+          extra={"dataset": str(out / "data")}, force=True)
     timings["train"] = time.perf_counter() - t0
     test = [s for s in manifest["shapes"] if s["split"] == "test"]
     target = test[0]

@@ -99,3 +99,40 @@ def test_two_rank_run_and_resume_match_one_process(tiny_dataset, tmp_path):
                                    rtol=0, atol=ATOL_SDF)
     # the same RNG stream: the resumed run continues the single run's batch draws
     assert torch.equal(sa["rng"], sb["rng"])
+
+
+def test_a_busy_folder_stops_every_rank_with_the_same_message(tiny_dataset, tmp_path):
+    """Only rank 0 takes the folder's lock: refused, it must stop rank 1 too, which would
+    otherwise wait for it in the first collective until the process group's timeout. The ranks
+    are started by hand, not by torchrun: torchrun would kill a waiting rank and hide that."""
+    import fcntl
+
+    from conftest import assert_user_error
+
+    run = tmp_path / "busy"
+    run.mkdir()
+    fd = os.open(run / ".lock", os.O_RDWR | os.O_CREAT)
+    try:  # this test process is the other training
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
+        port = _free_port()
+        ranks = [subprocess.Popen([sys.executable, "-m", "sdfnet", "train", str(tiny_dataset), "--out", str(run),
+                                   "--epochs", "3", *_flags(MODEL), *_flags(TRAIN)],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  env={**os.environ, "OMP_NUM_THREADS": "1", "MASTER_ADDR": "127.0.0.1",
+                                       "MASTER_PORT": str(port), "WORLD_SIZE": "2", "RANK": str(r),
+                                       "LOCAL_RANK": str(r)})
+                 for r in range(2)]
+        try:
+            done = [(p, *p.communicate(timeout=90)) for p in ranks]
+        finally:
+            for p in ranks:
+                p.kill()
+                p.wait()
+    finally:
+        os.close(fd)
+    for p, stdout, stderr in done:
+        assert_user_error(subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr),
+                          f"{run} is in use by another training (pid {os.getpid()} on {socket.gethostname()}); "
+                          f"wait for it or choose another --out")
+    assert sorted(p.name for p in run.iterdir()) == [".lock"]

@@ -1,12 +1,13 @@
 import csv
 import dataclasses
+import os
 
 import numpy as np
 import pytest
 import torch
 
 from sdfnet.config import ModelConfig, TrainConfig
-from sdfnet.data import load_samples
+from sdfnet.data import SampleSet, load_samples
 from sdfnet.errors import SdfnetError
 from sdfnet.model import PRESETS, Decoder, LatentField
 from sdfnet.model import TrainedModel, load_checkpoint
@@ -69,7 +70,7 @@ def test_divergence_names_epoch_and_batch(tiny_dataset, tmp_path):
     s = load_samples(tiny_dataset)
     s.points[0, :] *= 1e36  # finite samples whose activations overflow float32 once weights grow
     with pytest.raises(SdfnetError, match=r"non-finite loss at epoch \d+, batch \d+"):
-        train(s, tmp_path, TINY, TrainConfig(epochs=5, lr_decoder=10.0, lr_codes=10.0, grad_clip=0, device="cpu"),
+        train(s, tmp_path, TINY, TrainConfig(epochs=5, lr_decoder=1.0, lr_codes=1.0, grad_clip=0, device="cpu"),
               progress=False)
 
 
@@ -83,14 +84,14 @@ def test_foreign_and_truncated_checkpoints_are_user_errors(tmp_path, tiny_run):
         load_checkpoint(tmp_path / "cut.pt")
 
 
-def test_eikonal_sum_is_zero_for_a_distance_and_counts_the_chosen_samples():
+def test_eikonal_sum_is_zero_for_a_distance_and_counts_every_sample():
     from sdfnet.train import _eikonal_sum
 
     x = torch.randn(2 * 10, 3, dtype=torch.float64, requires_grad=True)
     exact = x.norm(dim=-1) - 0.5  # a true distance: |grad| = 1
-    assert _eikonal_sum(exact, x, 10, 4).item() == pytest.approx(0.0, abs=1e-12)
-    doubled = 2 * exact  # |grad| = 2: (2 - 1)^2 per sample, 2 scenes x 4 samples
-    assert _eikonal_sum(doubled, x, 10, 4).item() == pytest.approx(8.0, rel=1e-12)
+    assert _eikonal_sum(exact, x).item() == pytest.approx(0.0, abs=1e-12)
+    doubled = 2 * exact  # |grad| = 2: (2 - 1)^2 per sample, 20 samples
+    assert _eikonal_sum(doubled, x).item() == pytest.approx(20.0, rel=1e-12)
 
 
 def _grad_norm_error(run, samples) -> float:
@@ -150,3 +151,187 @@ def test_sigkill_at_any_moment_resumes_to_the_uninterrupted_result(tiny_dataset,
         assert torch.allclose(a["decoder"][k], b["decoder"][k], atol=1e-5), k
     rows = list(csv.DictReader((run / "log.csv").open()))
     assert [int(r["epoch"]) for r in rows] == list(range(1, epochs + 1))
+
+
+# --- the run folder: refusals, --force, the lock, resume checks ---------------------------------
+
+QUICK = TrainConfig(epochs=2, scenes_per_batch=2, samples_per_scene=64, device="cpu", checkpoint_every=1)
+
+
+def _snapshot(run) -> dict:
+    """Every file of a run with its bytes and mtime (the lock file aside: whoever tries the folder
+    takes the lock and records itself in it)."""
+    return {p.relative_to(run): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(run.rglob("*")) if p.is_file() and p.name != ".lock"}
+
+
+def test_training_into_a_finished_run_is_refused_and_leaves_it_untouched(tiny_run, tiny_dataset):
+    before = _snapshot(tiny_run)
+    with pytest.raises(SdfnetError) as e:
+        train(load_samples(tiny_dataset), tiny_run, TINY, QUICK, progress=False)
+    assert str(e.value) == (f"{tiny_run} already holds a trained run (epoch 40); "
+                            f"pass --resume to continue it or --force to replace it")
+    assert _snapshot(tiny_run) == before
+
+
+def test_force_replaces_the_run(tiny_run, tiny_dataset, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    with pytest.raises(SdfnetError, match="not both"):
+        train(load_samples(tiny_dataset), run, TINY, QUICK, resume=True, force=True, progress=False)
+    r = train(load_samples(tiny_dataset), run, TINY, QUICK, force=True, progress=False)
+    assert r["epochs"] == 2 and load_checkpoint(run)["epoch"] == 2
+    assert [int(x["epoch"]) for x in csv.DictReader((run / "log.csv").open())] == [1, 2]  # no row of the old run
+    fresh = tmp_path / "fresh"
+    train(load_samples(tiny_dataset), fresh, TINY, QUICK, progress=False)
+    assert torch.equal(load_checkpoint(fresh)["codes"], load_checkpoint(run)["codes"])  # nothing carried over
+
+
+def test_a_second_training_into_a_busy_folder_is_refused_and_a_killed_one_leaves_no_lock(tiny_dataset, tmp_path):
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "sdfnet", "train", str(tiny_dataset), "--out", str(run),
+                             "--epochs", "100000", "--device", "cpu", "--latent-dim", "8", "--hidden", "64",
+                             "--layers", "3", "--skip", "2", "--scenes-per-batch", "2", "--samples-per-scene", "64",
+                             "--checkpoint-every", "1", "--threads", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while f'"pid": {proc.pid},' not in ((run / ".lock").read_text() if (run / ".lock").exists() else ""):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        with pytest.raises(SdfnetError) as e:
+            train(load_samples(tiny_dataset), run, TINY, QUICK, resume=True, progress=False)
+        assert str(e.value) == (f"{run} is in use by another training (pid {proc.pid} on {socket.gethostname()}); "
+                                f"wait for it or choose another --out")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    # the OS dropped the dead process's lock: resuming needs no clean-up
+    train(load_samples(tiny_dataset), run, TINY, dataclasses.replace(QUICK, epochs=1), resume=True, progress=False)
+    assert f'"pid": {os.getpid()},' in (run / ".lock").read_text()
+
+
+def test_resume_onto_other_samples_is_refused_naming_both(tiny_run, tiny_dataset):
+    samples = load_samples(tiny_dataset)
+    other = SampleSet(samples.ids, samples.points.copy(), samples.sdf.copy(), samples.families)
+    other.sdf[0, 0] += 1e-3
+    other = SampleSet(other.ids, other.points, other.sdf, other.families)  # as many shapes, other data
+    old = load_checkpoint(tiny_run)["dataset_id"]
+    assert old == samples.dataset_id != other.dataset_id
+    before = _snapshot(tiny_run)
+    with pytest.raises(SdfnetError) as e:
+        train(other, tiny_run, TINY, QUICK, resume=True, progress=False)
+    n = len(samples.ids)
+    assert str(e.value) == (f"{tiny_run / 'checkpoints' / 'latest.pt'}: cannot resume on other samples: trained on "
+                            f"dataset {old[:12]} ({n} shapes), given dataset {other.dataset_id[:12]} ({n} shapes)")
+    assert _snapshot(tiny_run) == before
+
+
+@pytest.mark.parametrize("model, fields", [
+    (dataclasses.replace(TINY, hidden=32), "the checkpoint has hidden=64, given hidden=32"),
+    (PRESETS["wide"], ("the checkpoint has hidden=64, latent_dim=8, layers=3, skip=[2], "
+                       "given hidden=512, latent_dim=64, layers=6, skip=[3]")),
+])
+def test_resume_with_another_model_config_is_refused_naming_the_fields(tiny_run, tiny_dataset, model, fields):
+    before = _snapshot(tiny_run)
+    with pytest.raises(SdfnetError) as e:
+        train(load_samples(tiny_dataset), tiny_run, model, QUICK, resume=True, progress=False)
+    assert str(e.value) == f"{tiny_run / 'checkpoints' / 'latest.pt'}: cannot resume with another model config: {fields}"
+    assert _snapshot(tiny_run) == before
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("config", ("decoder weights do not fit the recorded model config (size mismatch for linears.0.weight: "
+                "copying a param with shape torch.Size([64, 23]) from checkpoint, the shape in current model is "
+                "torch.Size([32, 23]).)")),
+    ("decoder", "checkpoint lacks decoder"),
+    ("optimizer", "cannot resume: the checkpoint lacks optimizer"),
+])
+def test_resuming_a_damaged_checkpoint_is_a_one_line_error(tiny_run, tiny_dataset, tmp_path, damage, message):
+    import json
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    ckpt = run / "checkpoints" / "latest.pt"
+    state = torch.load(ckpt, weights_only=True)
+    model = TINY
+    if damage == "config":  # the recorded config no longer describes the weights
+        model = dataclasses.replace(TINY, hidden=32)
+        state["model_config"] = json.dumps(dataclasses.asdict(model))
+    else:
+        del state[damage]
+    torch.save(state, ckpt)
+    before = _snapshot(run)
+    with pytest.raises(SdfnetError) as e:
+        train(load_samples(tiny_dataset), run, model, QUICK, resume=True, progress=False)
+    assert str(e.value) == f"{ckpt}: {message}"
+    assert _snapshot(run) == before
+
+
+def _bad_request(tiny_dataset, what):
+    """(samples, model, cfg, kw) of a request with one mistake."""
+    s, model, cfg, kw = load_samples(tiny_dataset), TINY, QUICK, {}
+    if what == "precision":  # TrainConfig refuses it when built: set after, as a caller may
+        cfg = dataclasses.replace(QUICK)
+        cfg.precision = "fp8"
+    elif what == "device":  # a valid name, not here
+        if torch.cuda.is_available():
+            pytest.skip("this machine has a CUDA GPU")
+        cfg = dataclasses.replace(QUICK, device="cuda")
+    elif what == "model":
+        model = dataclasses.replace(TINY, hidden=16)  # narrower than the decoder's input
+    elif what == "no shapes":
+        s = SampleSet([], np.zeros((0, 10, 3), np.float32), np.zeros((0, 10), np.float32))
+    elif what == "no samples":
+        s = SampleSet(s.ids, s.points[:, :0], s.sdf[:, :0])
+    elif what == "shapes":
+        s = SampleSet(s.ids, s.points, s.sdf[:, :-1])
+    elif what == "non-finite":
+        s.points[1, 3, 0] = np.inf
+    elif what == "resume and force":
+        kw = dict(resume=True, force=True)
+    return s, model, cfg, kw
+
+
+@pytest.mark.parametrize("what, message", [
+    ("precision", "unknown precision 'fp8'"), ("device", "device 'cuda' requested but torch sees no CUDA GPU"),
+    ("model", "bad model config: hidden=16"), ("no shapes", r"no training samples \(0 shapes x 10 samples\)"),
+    ("no samples", r"no training samples \(4 shapes x 0 samples\)"), ("shapes", "bad training samples"),
+    ("non-finite", "non-finite training sample"), ("resume and force", "not both"),
+])
+def test_bad_requests_fail_before_anything_is_written(tiny_dataset, tmp_path, what, message):
+    samples, model, cfg, kw = _bad_request(tiny_dataset, what)
+    with pytest.raises(SdfnetError, match=message) as e:
+        train(samples, tmp_path / "parent" / "run", model, cfg, progress=False, **kw)
+    assert "\n" not in str(e.value)
+    assert list(tmp_path.iterdir()) == []  # not even the run folder
+
+
+def test_step_is_one_adam_step_on_the_clamped_l1_loss():
+    """``step`` alone, as tools/bench_train.py calls it: the returned error is the batch's clamped
+    L1 sum, and exactly the decoder and the batch's codes moved."""
+    from sdfnet.train import step
+
+    torch.manual_seed(0)
+    dec, codes = Decoder(TINY), torch.nn.Embedding(5, TINY.latent_dim)
+    opt = torch.optim.Adam([*dec.parameters(), codes.weight], lr=1e-3)
+    cfg = TrainConfig(samples_per_scene=7, precision="fp32")
+    scene, xyz, target = torch.tensor([1, 3]), torch.rand(14, 3), torch.rand(14) * 0.3 - 0.15
+    with torch.no_grad():
+        pred = dec(codes(scene).repeat_interleave(7, 0), xyz)
+    err = (pred.clamp(-0.1, 0.1) - target.clamp(-0.1, 0.1)).abs().sum().item()
+    before = codes.weight.detach().clone()
+    stats = step(dec, codes, opt, scene, xyz, target, cfg)
+    assert stats["err"] == pytest.approx(err, rel=1e-6)
+    assert stats["loss"] == pytest.approx(err / 14 + 1e-4 * before[[1, 3]].pow(2).sum().item() / 2, rel=1e-6)
+    moved = (codes.weight.detach() != before).any(1).tolist()
+    assert moved == [False, True, False, True, False]

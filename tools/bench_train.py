@@ -11,10 +11,11 @@
    backward 4), as a fraction of the matmul roofline of the same precision and thread count.
 3. Data loading: one batch's gather (index draw + row gather of points/sdf, as the trainer does
    it, and the former advanced indexing in brackets) as a fraction of the loop's step time.
-4. Variants on a harness that repeats the trainer's step (gather, forward, clamped L1 + code
-   prior, backward, clip, Adam): batch layout and size, fused Adam, bf16 autocast, the cost of
-   dropout and weight norm, torch.compile (--compile). Each variant alternates step by step
-   with its baseline (this machine is shared, so load drifts); read the ratio.
+4. Variants on a harness that runs the trainer's own step (``sdfnet.train.step``: forward,
+   clamped L1 + code prior, backward, clip, Adam) on batches gathered as the trainer does:
+   batch layout and size, fused Adam, bf16 autocast, the cost of dropout and weight norm,
+   torch.compile (--compile). Each variant alternates step by step with its baseline (this
+   machine is shared, so load drifts); read the ratio.
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sdfnet.config import ModelConfig, TrainConfig  # noqa: E402
 from sdfnet.data import SampleSet  # noqa: E402
-from sdfnet.model import PRESETS, Decoder  # noqa: E402
-from sdfnet.train import _gather, train  # noqa: E402
+from sdfnet.model import PRESETS, Decoder, autocast_for  # noqa: E402
+from sdfnet.train import _gather, step, train  # noqa: E402
 
 SHAPES, PER_SHAPE = 16, 20_000
 
@@ -78,36 +79,33 @@ def loop_samples_per_s(samples: SampleSet, model: ModelConfig, cfg: TrainConfig)
 
 
 class Step:
-    """The trainer's inner step, standalone, for variants the loop has no switch for."""
+    """The trainer's own step (``sdfnet.train.step``) on a batch drawn and gathered as the trainer
+    does, for variants the loop has no switch for."""
 
     def __init__(self, samples: SampleSet, model: ModelConfig, B: int, M: int, bf16: bool = False,
                  compile: bool = False, fused: bool = False):
         torch.manual_seed(0)
+        # TrainConfig's loss, prior, clip and lrs; the code prior at full weight (past its warm-up)
+        self.cfg = TrainConfig(samples_per_scene=M, precision="bf16" if bf16 else "fp32")
         self.n_per = samples.sdf.shape[1]
         self.table = torch.cat([torch.from_numpy(samples.points), torch.from_numpy(samples.sdf)[..., None]],
                                -1).reshape(-1, 4)
         self.decoder = Decoder(model).train()
         self.fwd = torch.compile(self.decoder) if compile else self.decoder
         self.codes = torch.nn.Embedding(len(samples.ids), model.latent_dim)
-        self.opt = torch.optim.Adam([{"params": self.decoder.parameters(), "lr": 1e-3},
-                                     {"params": self.codes.parameters(), "lr": 5e-3}],
+        torch.nn.init.normal_(self.codes.weight, 0.0, self.cfg.code_init_std)
+        self.opt = torch.optim.Adam([{"params": self.decoder.parameters(), "lr": self.cfg.lr_decoder},
+                                     {"params": self.codes.parameters(), "lr": self.cfg.lr_codes}],
                                     fused=fused or None)
-        self.B, self.M, self.bf16 = B, M, bf16
+        self.autocast = autocast_for(torch.device("cpu"), self.cfg.precision)
+        self.B, self.M = B, M
         self.gen = torch.Generator().manual_seed(0)
 
     def __call__(self) -> None:
         scene = torch.randperm(len(self.codes.weight), generator=self.gen)[:self.B]
         idx = torch.randint(self.n_per, (self.B, self.M), generator=self.gen)
         xyz, target = _gather(self.table, scene, idx, self.n_per)
-        z = self.codes(scene)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            pred = self.fwd(z.repeat_interleave(self.M, dim=0), xyz).float()
-        loss = (pred.clamp(-0.1, 0.1) - target.clamp(-0.1, 0.1)).abs().mean() + 1e-4 * z.pow(2).sum(-1).mean()
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.decoder.parameters(), 1.0)
-        self.opt.step()
-
+        step(self.fwd, self.codes, self.opt, scene, xyz, target, self.cfg, autocast=self.autocast)
 
 
 def alternate(a: Step, b: Step, reps: int) -> tuple[float, float]:
@@ -116,9 +114,9 @@ def alternate(a: Step, b: Step, reps: int) -> tuple[float, float]:
     a(), b()
     ta, tb = [], []
     for _ in range(reps):
-        for step, ts in ((a, ta), (b, tb)):
+        for fn, ts in ((a, ta), (b, tb)):
             t0 = time.perf_counter()
-            step()
+            fn()
             ts.append(time.perf_counter() - t0)
     return a.B * a.M / min(ta), b.B * b.M / min(tb)
 
