@@ -82,8 +82,10 @@ def choose_plan(budget_s: float, seconds_per_iter: float, seconds_per_query: flo
 def measure_speeds(decoder: Decoder, infer_cfg: InferConfig,
                    clock: Callable[[], float] = time.perf_counter) -> tuple[float, float]:
     """``(seconds per optimisation step, seconds per extraction query)`` of this decoder here:
-    one step = forward + backward of ``infer_cfg.batch`` points (after two warm-up steps)."""
+    one step = forward + backward to the code of ``infer_cfg.batch`` points (after two warm-up
+    steps), in eval mode; leaves no gradients on the decoder."""
     device = next(decoder.parameters()).device
+    decoder.eval()
     z = torch.zeros(1, decoder.cfg.latent_dim, device=device, requires_grad=True)
     x = torch.rand(infer_cfg.batch, 3, device=device)
     autocast = autocast_for(device, infer_cfg.precision)
@@ -91,7 +93,7 @@ def measure_speeds(decoder: Decoder, infer_cfg: InferConfig,
         t0 = clock()
         with autocast:
             y = decoder(z.expand(len(x), -1), x).float()
-        y.sum().backward()
+        torch.autograd.grad(y.sum(), z)  # the fit differentiates the code only, as here
         t_iter = clock() - t0
     with torch.no_grad():
         xq = torch.rand(1 << 15, 3, device=device)
@@ -106,7 +108,7 @@ def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extra
                 ) -> tuple[InferConfig, ExtractConfig, dict]:
     """Choose iterations and resolution that fit ``budget_s`` seconds, from speeds measured now
     (``measure_speeds``) and the cost model above (``choose_plan``). The plan's ``warning`` is
-    set when even the cheapest setting is predicted to overrun the budget."""
+    set when even the cheapest setting is predicted to overrun ``BUDGET_SAFETY`` of the budget."""
     if not (isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0):
         raise SdfnetError(f"--budget must be a positive number of seconds, got {budget_s}")
     t_iter, t_query = measure_speeds(decoder, infer_cfg, clock)
@@ -114,8 +116,9 @@ def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extra
     plan = {"budget_s": budget_s, "iters": iters, "resolution": R, "predicted_s": cost,
             "seconds_per_iter": t_iter, "seconds_per_query": t_query, "warning": None}
     if not fits:
-        plan["warning"] = (f"--budget {budget_s:g} s is below the cheapest setting ({iters} iterations, "
-                           f"resolution {R}: about {cost:.1f} s here); running that")
+        plan["warning"] = (f"--budget {budget_s:g} s leaves no room for even the cheapest setting ({iters} "
+                           f"iterations, resolution {R}: about {cost:.1f} s here, planned within "
+                           f"{BUDGET_SAFETY:.0%} of the budget); running that")
     return (dataclasses.replace(infer_cfg, iters=iters),
             dataclasses.replace(extract_cfg, resolution=R, method="sparse"), plan)
 

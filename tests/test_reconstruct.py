@@ -61,51 +61,130 @@ def test_missing_viewpoint_warns_and_still_works(tiny_run, tiny_dataset, tmp_pat
     assert any("viewpoint" in w for w in rep["warnings"])
 
 
-def test_hard_clouds(tiny_run, tmp_path):
+def _train_shape(ds):
+    return ds / next(s["mesh"] for s in read_manifest(ds)["shapes"] if s["split"] == "train")
+
+
+def _distance_to_mesh(mesh, points):
+    """Exact distance from each point to the triangles of ``mesh`` (libigl)."""
+    import igl
+
+    d2 = igl.point_mesh_squared_distance(np.asarray(points, np.float64), np.asarray(mesh.vertices, np.float64),
+                                         np.asarray(mesh.faces, np.int64))[0]
+    return np.sqrt(d2)
+
+
+def test_hard_clouds_are_refused_in_one_line_and_leave_nothing(tiny_run, tmp_path):
     out = tmp_path / "rec.ply"
     cfg, ext = InferConfig(iters=5), ExtractConfig(resolution=16)
     one = tmp_path / "one.xyz"
     one.write_text("0 0 0\n")
-    with pytest.raises(SdfnetError, match="at least 3 distinct"):
+    with pytest.raises(SdfnetError, match="at least 3 distinct points, got 1"):
         reconstruct(tiny_run, one, out, infer_cfg=cfg, extract_cfg=ext)
     dup = tmp_path / "dup.npy"
-    np.save(dup, np.zeros((100, 3)))
-    with pytest.raises(SdfnetError, match="distinct"):
+    np.save(dup, np.zeros((100, 3)))  # 100 points, one place
+    with pytest.raises(SdfnetError, match="at least 3 distinct points, got 1"):
         reconstruct(tiny_run, dup, out, infer_cfg=cfg, extract_cfg=ext)
     far = tmp_path / "far.npy"
     np.save(far, np.random.default_rng(0).normal(size=(100, 3)) + 50)
     with pytest.raises(SdfnetError, match="outside the dataset frame"):
         reconstruct(tiny_run, far, out, infer_cfg=cfg, extract_cfg=ext)
+    assert not out.exists()
+    assert not any(p.name.startswith(".rec") for p in tmp_path.iterdir())  # no temporary left behind
+
+
+def test_a_million_point_scan_is_subsampled_to_max_points(tiny_run, tiny_dataset, tmp_path):
+    """A 1 M-point scan of a shape the tiny model was trained on: a surface exists, so the run
+    must succeed, and the report must say 10^6 points came in and exactly max_points were used."""
+    vp = np.array([1.5, 1.0, 2.0])
+    scan = scan_mesh(load_mesh(_train_shape(tiny_dataset)), vp, ScanConfig(points=20_000))
+    # 50 copies of the scan, each jittered by 1e-4 (far below the 16-grid's step 0.13, far above
+    # float32's 6e-8 at |x| < 1): 10^6 distinct points on the surface, for the cost of a 20 k scan
+    rng = np.random.default_rng(0)
+    big_cloud = (np.repeat(scan, 50, axis=0) + rng.normal(scale=1e-4, size=(1_000_000, 3))).astype(np.float32)
     big = tmp_path / "big.npy"
-    np.save(big, np.random.default_rng(0).uniform(-0.5, 0.5, (1_000_000, 3)).astype(np.float32))
-    try:
-        rep = reconstruct(tiny_run, big, out, infer_cfg=cfg, extract_cfg=ext)
-        assert rep["points_used"] == cfg.max_points and rep["points_in"] == 1_000_000
-    except SdfnetError as e:  # a tiny model may see no surface in a random cloud: a clear message
-        assert "no surface" in str(e)
-    assert not any(p.name.startswith(".rec") for p in tmp_path.iterdir())
+    np.save(big, big_cloud)
+    out = tmp_path / "rec.ply"
+    cfg = InferConfig(iters=5, max_points=2000)
+    rep = reconstruct(tiny_run, big, out, viewpoint=vp, infer_cfg=cfg, extract_cfg=ExtractConfig(resolution=16))
+    assert rep["points_in"] == 1_000_000 and rep["points_used"] == cfg.max_points
+    assert rep["infer"]["max_points"] == cfg.max_points and rep["warnings"] == []
+    m = load_mesh(out)
+    assert len(m.faces) == rep["faces"] > 0 and np.isfinite(m.vertices).all()
 
 
-def test_noisy_and_other_family_clouds_give_finite_meshes(tiny_run, tmp_path):
-    from sdfnet.shapes import make_shape
+def test_prepare_cloud_dedups_keeping_first_normals_and_subsamples():
+    from sdfnet.infer import prepare_cloud
+
+    rng = np.random.default_rng(1)
+    base = rng.uniform(-0.5, 0.5, (3000, 3))
+    normals = rng.normal(size=(3000, 3))
+    # every point of the first 1000 again, later, with another normal: the first normal must win
+    cloud = np.concatenate([base, base[:1000]])
+    nrm = np.concatenate([normals, -normals[:1000] + 0.5])
+    cfg = InferConfig(max_points=100_000)
+    pts, n = prepare_cloud(cloud, cfg, "c", nrm)
+    assert np.array_equal(pts, base) and np.array_equal(n, normals)  # first occurrences, in input order
+    pts, n = prepare_cloud(cloud, cfg)
+    assert np.array_equal(pts, base) and n is None
+
+    # subsampling: exactly max_points distinct input rows, each with its own normal, seeded
+    cfg = InferConfig(max_points=500, seed=4)
+    pts, n = prepare_cloud(cloud, cfg, "c", nrm)
+    assert pts.shape == n.shape == (500, 3) and len(np.unique(pts, axis=0)) == 500
+    row = {tuple(p): i for i, p in enumerate(base)}
+    idx = np.array([row[tuple(p)] for p in pts])  # KeyError if a point is not an input point
+    assert np.array_equal(n, normals[idx])
+    assert (np.diff(idx) > 0).all()  # input order kept
+    # a uniform draw of m = 500 of N = 3000 indices has mean (N-1)/2 and standard error about
+    # N / sqrt(12 m) = 38.7: a subsample taken from one end of the cloud misses by ~1250
+    assert abs(idx.mean() - 1499.5) < 5 * 3000 / np.sqrt(12 * 500)
+    again, _ = prepare_cloud(cloud, cfg, "c", nrm)
+    other, _ = prepare_cloud(cloud, InferConfig(max_points=500, seed=5), "c", nrm)
+    assert np.array_equal(again, pts) and not np.array_equal(other, pts)
+
+    # the distinct count, not the raw count, is what must reach 3
+    with pytest.raises(SdfnetError, match="at least 3 distinct points, got 2"):
+        prepare_cloud(np.repeat(base[:2], 50, axis=0), cfg)
+    assert len(prepare_cloud(np.repeat(base[:3], 50, axis=0), cfg)[0]) == 3
+    with pytest.raises(SdfnetError, match="normals"):
+        prepare_cloud(base, cfg, "c", normals[:10])
+
+
+def test_noisy_and_other_family_clouds_give_finite_meshes_near_the_cloud(tiny_run, tmp_path):
+    """A lamp (a family the tiny model never saw) and the same scan with 1 % noise: both must
+    give a finite mesh inside the frame that passes near the observed points."""
+    from sdfnet.shapes import FRAME_BOUNDS, make_shape
 
     rng = np.random.default_rng(0)
-    lamp = make_shape("lamp", 7, segments=24)  # a family the tiny model never saw
+    lamp = make_shape("lamp", 7, segments=24)
     mesh = trimesh.Trimesh(lamp.vertices, lamp.faces)
     vp = np.array([1.5, 1.0, 2.0])
     clean = scan_mesh(mesh, vp, ScanConfig(points=600))
-    noisy = clean + rng.normal(scale=0.01 * np.ptp(clean, axis=0).max(), size=clean.shape)  # sigma = 1 % of size
+    sigma = 0.01 * np.ptp(clean, axis=0).max()  # 1 % of the scan's size
+    noisy = clean + rng.normal(scale=sigma, size=clean.shape)
+    R = 24
+    h = 2.0 / (R - 1)  # grid step over the frame [-1, 1]
+    medians = {}
     for name, cloud in (("lamp", clean), ("noisy", noisy)):
         path = tmp_path / f"{name}.npy"
         np.save(path, cloud)
-        try:
-            reconstruct(tiny_run, path, tmp_path / f"{name}.ply", viewpoint=vp, infer_cfg=InferConfig(iters=20),
-                        extract_cfg=ExtractConfig(resolution=24))
-        except SdfnetError as e:  # a one-line "no surface" is a correct answer for a tiny model
-            assert "no surface" in str(e)
-            continue
+        rep = reconstruct(tiny_run, path, tmp_path / f"{name}.ply", viewpoint=vp, infer_cfg=InferConfig(iters=20),
+                          extract_cfg=ExtractConfig(resolution=R))
         m = load_mesh(tmp_path / f"{name}.ply")
-        assert len(m.faces) > 0 and np.isfinite(m.vertices).all()
+        assert len(m.faces) > 0 and np.isfinite(m.vertices).all() and np.isfinite(rep["final_loss"])
+        assert (m.vertices >= FRAME_BOUNDS[0] - 1e-9).all() and (m.vertices <= FRAME_BOUNDS[1] + 1e-9).all()
+        # where the fit makes the field vanish at a point, the grid cell holding it has a sign
+        # change and is triangulated, so the mesh passes within that cell's diagonal sqrt(3) h.
+        # A 20-step fit of a tiny model is not exact everywhere: ask it of 90 % of the points
+        # (measured: 98 %), and of the median to be within one step h (measured: 0.44 h).
+        d = _distance_to_mesh(m, clean)
+        assert (d < np.sqrt(3) * h).mean() >= 0.9, (name, np.percentile(d, [50, 90]))
+        medians[name] = np.median(d)
+        assert medians[name] < h, (name, medians[name], h)
+    # the fit is an L1 (median) fit: zero-mean noise of std sigma shifts the fitted surface by
+    # far less than sigma (measured: 0.02 sigma); a fit that follows the noise moves by ~sigma
+    assert abs(medians["noisy"] - medians["lamp"]) < sigma, (medians, sigma)
 
 
 def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
