@@ -159,9 +159,9 @@ def _bar(desc: str):
 
 
 def _print_json(obj: Any) -> None:
-    from sdfnet.files import _json_default
+    from sdfnet.files import json_default
 
-    print(json.dumps(obj, default=_json_default))
+    print(json.dumps(obj, default=json_default))
 
 
 # --- verbs -------------------------------------------------------------------------------------

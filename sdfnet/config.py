@@ -147,6 +147,15 @@ _BYTES_PER_GRID_POINT = 48
 _BYTES_PER_BATCH_ROW = 4 * 4096
 """A decoder batch row keeps about 8 layers x 512 activations x fp32 for the backward pass."""
 
+SCAN_MAX_GRID = 2048
+"""Largest pixel grid side of a virtual scan: 4.2 M rays per cast, ~1.4 s at embree's ~3 M
+rays/s (ANCHORS.md); so a scan keeps at most 2048^2 points."""
+RESOLUTION_MIN = 4
+"""Fewest grid points per axis: 3 cells, the least that can hold a closed surface off the bounds."""
+RESOLUTION_MAX = 2048
+"""Most grid points per axis: beyond, a grid (8.6 G points) outgrows any workstation; memory is
+checked too."""
+
 DEVICES = ("auto", "cpu", "cuda", "mps")
 PRECISIONS = ("auto", "bf16", "fp32")
 SEED_MAX = 2**32 - 1
@@ -177,8 +186,8 @@ class SampleConfig(Checked):
 @dataclasses.dataclass
 class ScanConfig(Checked):
     """A pinhole depth camera looking at the mesh's bounding-box centre."""
-    points: int = bounded(3000, lo=1, hi=4_000_000)
-    """Points kept (a random subset of the hit pixels; at most 2048^2, the largest pixel grid)."""
+    points: int = bounded(3000, lo=1, hi=SCAN_MAX_GRID ** 2)
+    """Points kept (a random subset of the hit pixels; at most SCAN_MAX_GRID^2)."""
     noise: float = bounded(0.0, lo=0.0, hi=1.0)
     """Std of Gaussian depth noise along each ray, in mesh units."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
@@ -317,14 +326,10 @@ class InferConfig(Checked):
     reconstruction starts; see sdfnet/runtime.py)."""
 
 
-RESOLUTION_MAX = 2048
-"""Beyond this a grid (8.6 G points) outgrows any workstation; memory is checked too."""
-
-
 @dataclasses.dataclass
 class ExtractConfig(Checked):
     """Grid and clean-up settings."""
-    resolution: int = bounded(128, lo=2, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
+    resolution: int = bounded(128, lo=RESOLUTION_MIN, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
     """Grid points per axis (the grid includes both bounds exactly)."""
     method: str = bounded("sparse", choices=("dense", "sparse"))
     """dense | sparse. sparse refines blocks from a coarse grid and gives the same mesh."""
@@ -358,8 +363,8 @@ class DemoConfig(Checked):
     """A recipe name in datasets/ (or a path to a TOML recipe)."""
     epochs: int = bounded(1500, lo=1, hi=10_000_000)
     viewpoint: tuple[float, float, float] = bounded((1.6, 1.2, 2.0), length=3)
-    scan_points: int = bounded(3000, lo=1, hi=4_000_000)
-    resolution: int = bounded(128, lo=2, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
+    scan_points: int = bounded(3000, lo=1, hi=SCAN_MAX_GRID ** 2)
+    resolution: int = bounded(128, lo=RESOLUTION_MIN, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
     device: str = bounded("auto", choices=DEVICES)
 
@@ -375,10 +380,10 @@ class BenchConfig(Checked):
     """Held-out shapes used (spread over the families; quick: 3)."""
     viewpoints: int = bounded(2, lo=1, hi=64)
     """Scans per shape, from viewpoints spread around it (quick: 1)."""
-    scan_points: int = bounded(3000, lo=1, hi=4_000_000)
+    scan_points: int = bounded(3000, lo=1, hi=SCAN_MAX_GRID ** 2)
     iters: tuple[int, ...] = bounded((50, 150, 300), lo=1, hi=1_000_000)
     """Inference iterations swept."""
-    resolutions: tuple[int, ...] = bounded((64, 128, 192), lo=2, hi=RESOLUTION_MAX,
+    resolutions: tuple[int, ...] = bounded((64, 128, 192), lo=RESOLUTION_MIN, hi=RESOLUTION_MAX,
                                            bytes_each=lambda v: max(v, default=0) ** 3 * _BYTES_PER_GRID_POINT)
     """Extraction resolutions swept (quick: 64, 128)."""
     budget: float = bounded(10.0, gt=0.0)

@@ -8,16 +8,21 @@ import time
 
 import numpy as np
 
-from sdfnet.config import ExtractConfig
+from sdfnet.config import RESOLUTION_MIN as MIN_RESOLUTION, ExtractConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.shapes import Field
 
 
+REFINE_CHUNK = 1 << 15
+"""Kept 2-blocks handled per pass at the finest sparse level: bounds the ``(chunk, 27, 8)``
+temporaries (the largest, ``slack``, is float64: 2^15 x 216 x 8 B = 57 MB). The size was not
+measured for speed."""
 
 
 @dataclasses.dataclass
 class ExtractResult:
-    """``vertices (v, 3) float64`` in world units, ``faces (f, 3) int64``, and cost figures."""
+    """``vertices (v, 3) float64`` in world units, ``faces (f, 3) int64``, and cost figures: field
+    ``queries`` made, wall ``seconds``, and ``dense_queries`` (R^3, what a dense grid makes)."""
     vertices: np.ndarray
     faces: np.ndarray
     queries: int
@@ -26,13 +31,15 @@ class ExtractResult:
 
 
 def grid_axes(bounds: np.ndarray, resolution: int) -> list[np.ndarray]:
-    """The three axis coordinate vectors; index 0 maps to ``bounds[0]``, index R-1 to ``bounds[1]``."""
+    """The three axis coordinate vectors ``(R,) float64`` of the grid over ``bounds (2, 3)`` (min,
+    max corner); index 0 maps to ``bounds[0]``, index R-1 to ``bounds[1]``."""
     b = np.asarray(bounds, dtype=np.float64)
     return [np.linspace(b[0, a], b[1, a], resolution) for a in range(3)]
 
 
 def _query(field: Field, axes, idx: np.ndarray, batch: int) -> np.ndarray:
-    """Field values at integer grid indices ``idx (k, 3)``."""
+    """Field values ``(k,) float64`` at integer grid indices ``idx (k, 3)`` on ``axes``, queried
+    ``batch`` points at a time; a wrong shape or a non-finite value is a one-line error."""
     out = np.empty(len(idx))
     for s in range(0, len(idx), batch):
         i = idx[s:s + batch]
@@ -46,8 +53,10 @@ def _query(field: Field, axes, idx: np.ndarray, batch: int) -> np.ndarray:
     return out
 
 
-def dense_volume(field: Field, bounds: np.ndarray, resolution: int, batch: int = 1 << 16) -> tuple[np.ndarray, int]:
-    """Field values on the full ``R^3`` grid: ``(R, R, R)`` float32 indexed [x, y, z]."""
+def dense_volume(field: Field, bounds: np.ndarray, resolution: int,
+                 batch: int = ExtractConfig.query_batch) -> tuple[np.ndarray, int]:
+    """Field values on the full ``R^3`` grid over ``bounds (2, 3)``. Returns ``(volume (R, R, R)
+    float32`` indexed [x, y, z], ``queries = R^3)``."""
     axes = grid_axes(bounds, resolution)
     R = resolution
     idx = np.stack(np.meshgrid(np.arange(R), np.arange(R), np.arange(R), indexing="ij"), -1).reshape(-1, 3)
@@ -89,6 +98,7 @@ class _SparseGrid:
         return (c[..., 0] * self.R + c[..., 1]) * self.R + c[..., 2]
 
     def evaluate(self, flat: np.ndarray) -> None:
+        """Query the field at the not yet known points among flat indices ``flat (k,)``."""
         need = np.unique(flat[~self.known[flat]])
         if len(need):
             ijk = np.stack(np.unravel_index(need, (self.R,) * 3), 1)
@@ -107,8 +117,9 @@ class _SparseGrid:
         self.sign = np.where((up != 0) & ~self.known, up, self.sign)
 
 
-def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stride: int = 16,
-                  safety: float = 1.5, batch: int = 1 << 16) -> tuple[np.ndarray, int]:
+def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stride: int = ExtractConfig.coarse_stride,
+                  safety: float = ExtractConfig.safety,
+                  batch: int = ExtractConfig.query_batch) -> tuple[np.ndarray, int]:
     """The same grid as ``dense_volume``, evaluated only where the surface can be.
 
     With ``L = safety`` a bound on the field's gradient norm, a block of stride s whose corner
@@ -118,7 +129,7 @@ def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stri
     is skipped when a corner q of its block proves its sign (``|sdf(q)| > L * |p - q|``), and
     finally every cell with a sign change gets all 8 corners evaluated. So marching cubes sees
     the same crossing cells with the same corner values as on the dense grid; points never
-    evaluated carry their proven sign. Returns (volume, queries).
+    evaluated carry their proven sign. Returns ``(volume (R, R, R) float32, queries)``.
     """
     R = resolution
     if coarse_stride < 2 or coarse_stride & (coarse_stride - 1):
@@ -151,12 +162,14 @@ def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stri
             g.paint(b, stride, signs)
     if len(blocks):
         _refine_points(g, blocks, cv, safety)
+    # never-evaluated points: their proven sign at the coarsest pruning bound (any non-zero
+    # magnitude would do: no cell marching cubes triangulates has such a corner)
     vol = np.where(g.known, g.vals, g.sign * np.float32(safety * coarse_stride * np.linalg.norm(g.h)))
     return vol.reshape(R, R, R), g.queries
 
 
 def _refine_points(g: _SparseGrid, blocks: np.ndarray, cv: np.ndarray, safety: float,
-                   chunk: int = 1 << 15) -> None:
+                   chunk: int = REFINE_CHUNK) -> None:
     """The finest level inside the kept 2-blocks ``(k, 3)`` with corner values ``cv (k, 8)``."""
     R = g.R
     # a block corner q proves the sign of grid point p when |sdf(q)| > L * |p - q|; only points
@@ -190,7 +203,8 @@ def _refine_points(g: _SparseGrid, blocks: np.ndarray, cv: np.ndarray, safety: f
 
 
 def marching_cubes(volume: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Zero level set of a grid volume as ``(vertices, faces)`` in world units, outward-facing."""
+    """Zero level set of a grid ``volume (R, R, R)`` over ``bounds (2, 3)`` as ``(vertices (v, 3)
+    float64`` in world units, ``faces (f, 3) int64)``, outward-facing."""
     from skimage import measure
 
     if volume.min() > 0:
@@ -205,7 +219,8 @@ def marching_cubes(volume: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, 
 
 
 def drop_small_components(vertices: np.ndarray, faces: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
-    """Remove connected components holding fewer than ``fraction`` of the faces."""
+    """Remove connected components holding fewer than ``fraction`` of the faces (the largest one
+    stays if none is that big). Returns ``(vertices (v', 3) float64, faces (f', 3) int64)``."""
     import trimesh
 
     parts = trimesh.Trimesh(vertices, faces, process=False).split(only_watertight=False)
@@ -218,8 +233,8 @@ def drop_small_components(vertices: np.ndarray, faces: np.ndarray, fraction: flo
 
 def extract_mesh(field: Field, bounds: np.ndarray, cfg: ExtractConfig = ExtractConfig()) -> ExtractResult:
     """Mesh the zero level set of ``field`` inside ``bounds (2, 3)`` on a ``cfg.resolution^3`` grid."""
-    if cfg.resolution < 4:
-        raise SdfnetError(f"resolution must be at least 4, got {cfg.resolution}")
+    if cfg.resolution < MIN_RESOLUTION:
+        raise SdfnetError(f"resolution must be at least {MIN_RESOLUTION}, got {cfg.resolution}")
     t0 = time.perf_counter()
     if cfg.method == "dense":
         vol, q = dense_volume(field, bounds, cfg.resolution, cfg.query_batch)

@@ -19,25 +19,92 @@ from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.model import Decoder, autocast_for
 
+NORMAL_LENGTH_FLOOR = 1e-12
+"""Divisor floor when normalising estimated normals: a zero-length normal stays zero instead of
+becoming NaN; a unit normal is far longer. Not measured."""
+
+FREE_SPACE_NEAR_ETAS = 2
+"""Free-space samples start this many ``eta`` in front of their observed point along its camera
+ray: the point's own +eta sample lies ``eta`` from it, so its free-space samples stay at least
+``eta`` away from that equality row. Not measured."""
+
+FREE_SPACE_FAR_CLAMPS = 4
+"""Free-space samples end at most this many ``clamp`` in front of their observed point. Past
+``clamp`` a row only asks for a non-negative prediction (the upper bound is clamped to ``clamp``
+in ``constraint_loss``); the factor 4 was not measured."""
+
+FREE_SPACE_RAY_FRACTION = 0.9
+"""Free-space samples also end at most this fraction of the way from their point to the
+viewpoint, so none reaches the camera (the ray is known empty only between the two). Not
+measured."""
+
+UPPER_CAP = 1e6
+"""Equality rows' upper bound (``inf``) enters the float32 tensors capped at this finite value.
+``constraint_loss`` clamps the upper bound to ``clamp`` (at most 2.0, ``InferConfig``'s bound),
+so any cap above 2 gives the same loss; the cap only keeps the tensor finite (that an ``inf``
+would do harm there was not measured)."""
+
+RANDOM_INIT_STD = 0.01
+"""Std of ``init = "random"`` codes: DeepSDF's reconstruction starts from N(0, 0.01^2)."""
+
+BEST_INIT_SUBSET = 1024
+"""Constraints (a fixed seeded subset) on which ``init = "best"`` scores every candidate code:
+one decoder forward of this many rows per training code. Not measured (a cost/noise trade-off)."""
+
+LR_DROP_FACTOR = 10
+"""The learning rate is divided by this at ``InferConfig.lr_drop_at``: DeepSDF's reconstruction
+multiplies it by 0.1."""
+
+IMPROVEMENT_RATIO = 0.999
+"""Early stopping: a step counts as an improvement when its loss is below this times the best so
+far (0.1 %, as ``InferConfig.patience`` documents). Not measured."""
+
+EARLY_STOP_AFTER = 4
+"""Early stopping is allowed only after ``iters // EARLY_STOP_AFTER`` iterations (the first
+quarter always runs). Not measured."""
+
+FINAL_LOSS_WINDOW = 10
+"""``stats["final_loss"]`` is the mean of the last this-many iterations' minibatch losses (one
+minibatch is noisy). Not measured."""
+
+VIEWPOINT_ON_POINT = 1e-9
+"""``check_viewpoint``: a viewpoint closer than this (frame units) to a cloud point lies on it;
+the direction to that point is then undefined. Not measured."""
+
+AXIS_DEGENERATE = 1e-6
+"""``check_viewpoint``: when the mean unit direction to the points is shorter than this, the
+directions cancel out (points all around the viewpoint) and every point counts as behind. Not
+measured."""
+
+BEHIND_FRACTION_MAX = 0.01
+"""``check_viewpoint``: the largest fraction of points allowed behind the plane through the
+viewpoint normal to the mean viewing direction. One depth view sees a cone narrower than a
+half-space, but the mean direction only estimates its axis, and noise adds strays: this slack
+was not measured."""
+
+MIN_DISTINCT_POINTS = 3
+"""``prepare_cloud`` refuses clouds with fewer distinct points: three are the fewest that fit a
+plane, hence a normal (``InferConfig.normals_k`` has the same floor)."""
 
 
-
-def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, k: int = 10) -> np.ndarray:
-    """Unit normals ``(n, 3)`` of a cloud, oriented toward ``viewpoint`` (pymeshlab's PCA fit)."""
+def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, k: int = InferConfig.normals_k) -> np.ndarray:
+    """Unit normals ``(n, 3) float64`` of a cloud ``points (n, 3)``, oriented toward ``viewpoint
+    (3,)`` (pymeshlab's PCA fit over ``k`` neighbours)."""
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(points, dtype=np.float64)))
     ms.compute_normal_for_point_clouds(k=k, flipflag=True, viewpos=np.asarray(viewpoint, dtype=np.float64))
     n = ms.current_mesh().vertex_normal_matrix().copy()
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), NORMAL_LENGTH_FLOOR)
     return n
 
 
 @dataclasses.dataclass
 class Constraints:
-    """Observations turned into supervision: points ``(m, 3)``, target sdf ``(m,)``, and for
-    free-space points an upper bound (``inf`` where the target is an equality)."""
+    """Observations turned into supervision: ``points (m, 3)``, target sdf ``target (m,)`` and,
+    for free-space rows, an upper bound ``upper (m,)`` (``inf`` where the target is an equality),
+    all in frame units; ``free (m,) bool`` marks the one-sided rows."""
     points: np.ndarray
     target: np.ndarray
     upper: np.ndarray
@@ -46,7 +113,9 @@ class Constraints:
 
 def build_constraints(cloud: np.ndarray, viewpoint: np.ndarray | None, cfg: InferConfig,
                       normals: np.ndarray | None = None) -> Constraints:
-    """Surface, +-eta and free-space constraints from a cloud (see the module docstring)."""
+    """Surface, +-eta and free-space constraints from ``cloud (n, 3)`` seen from ``viewpoint
+    (3,)`` (None: surface rows only), with optional ``normals (n, 3)`` (estimated when absent;
+    flipped toward the viewpoint when given). See the module docstring."""
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(cfg.seed)
@@ -66,7 +135,8 @@ def build_constraints(cloud: np.ndarray, viewpoint: np.ndarray | None, cfg: Infe
         rep = np.repeat(cloud, cfg.free_space, axis=0)
         ray = viewpoint - rep
         dist = np.linalg.norm(ray, axis=1, keepdims=True)
-        t = rng.uniform(2 * cfg.eta, np.minimum(4 * cfg.clamp, 0.9 * dist[:, 0]))[:, None]
+        far = np.minimum(FREE_SPACE_FAR_CLAMPS * cfg.clamp, FREE_SPACE_RAY_FRACTION * dist[:, 0])
+        t = rng.uniform(FREE_SPACE_NEAR_ETAS * cfg.eta, far)[:, None]
         free_pts = rep + ray / dist * t
     upper = np.full(len(eq_pts), np.inf)
     free_upper = cKDTree(cloud).query(free_pts)[0] if len(free_pts) else np.zeros(0)
@@ -76,17 +146,20 @@ def build_constraints(cloud: np.ndarray, viewpoint: np.ndarray | None, cfg: Infe
 
 
 def _tensors(constraints: Constraints, device: torch.device):
+    """The constraints as float32 tensors ``points (m, 3)``, ``target (m,)``, ``upper (m,)``
+    (capped at ``UPPER_CAP``) and the bool mask ``free (m,)``."""
     P = torch.as_tensor(constraints.points, dtype=torch.float32, device=device)
     T = torch.as_tensor(constraints.target, dtype=torch.float32, device=device)
-    U = torch.as_tensor(np.minimum(constraints.upper, 1e6), dtype=torch.float32, device=device)
+    U = torch.as_tensor(np.minimum(constraints.upper, UPPER_CAP), dtype=torch.float32, device=device)
     F = torch.as_tensor(constraints.free, device=device)
     return P, T, U, F
 
 
 def constraint_loss(pred: torch.Tensor, target: torch.Tensor, upper: torch.Tensor, free: torch.Tensor,
                     cfg: InferConfig) -> torch.Tensor:
-    """Per-row loss: clamped L1 on equality rows; on free-space rows, the distance of the
-    prediction from the interval [0, upper] (zero inside it)."""
+    """Per-row loss ``(b,)`` from predictions ``pred (b,)`` against ``target``, ``upper`` ``(b,)``
+    and the mask ``free (b,)``: clamped L1 on equality rows; on free-space rows, the distance of
+    the prediction from the interval [0, upper] (zero inside it)."""
     c = cfg.clamp
     pc = pred.clamp(-c, c)
     eq = (pc - target.clamp(-c, c)).abs()
@@ -96,30 +169,33 @@ def constraint_loss(pred: torch.Tensor, target: torch.Tensor, upper: torch.Tenso
 
 @torch.no_grad()
 def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, cfg: InferConfig) -> torch.Tensor:
-    """The starting code ``(latent_dim,)``: ``mean`` of the training codes, ``zero``, ``random``
-    (DeepSDF: N(0, 0.01^2)), or ``best``: the training code (or the mean) with the lowest loss on
-    a fixed subset of the constraints."""
+    """The starting code ``(latent_dim,)`` from the training ``codes (k, latent_dim)``: ``mean``
+    of them, ``zero``, ``random`` (DeepSDF: N(0, 0.01^2)), or ``best``: the training code (or the
+    mean) with the lowest loss on a fixed subset of ``BEST_INIT_SUBSET`` constraints."""
     if cfg.init == "mean":
         return codes.mean(0)
     if cfg.init == "zero":
         return torch.zeros(codes.shape[1], device=codes.device)
     if cfg.init == "random":
-        return torch.randn(codes.shape[1], generator=torch.Generator().manual_seed(cfg.seed)).to(codes.device) * 0.01
+        z = torch.randn(codes.shape[1], generator=torch.Generator().manual_seed(cfg.seed))
+        return z.to(codes.device) * RANDOM_INIT_STD
     if cfg.init != "best":
         raise SdfnetError(f"unknown init '{cfg.init}' (use mean, zero, random or best)")
     device = codes.device
     P, T, U, F = _tensors(constraints, device)
-    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:1024].to(device)
+    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:BEST_INIT_SUBSET].to(device)
     cands = torch.cat([codes.mean(0, keepdim=True), codes])
-    losses = torch.stack([constraint_loss(decoder(z.expand(len(idx), -1), P[idx]), T[idx], U[idx], F[idx], cfg).mean()
-                          for z in cands])
+    losses = torch.stack([constraint_loss(decoder(z.expand(len(idx), -1), P[idx]), T[idx], U[idx], F[idx],
+                                          cfg).mean() for z in cands])
     return cands[int(losses.argmin())]
 
 
 def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tensor,
                cfg: InferConfig = InferConfig(),
                progress: Callable[[int, int, float], None] | None = None) -> tuple[torch.Tensor, dict]:
-    """Optimise one code ``(latent_dim,)`` with the decoder frozen. Returns ``(code, stats)``.
+    """Optimise one code ``(latent_dim,)`` from ``init_code (latent_dim,)`` with the decoder
+    frozen. Returns ``(code (latent_dim,), stats)``: ``iters`` run, ``final_loss`` (mean of the
+    last ``FINAL_LOSS_WINDOW`` losses), ``seconds`` (wall time) and ``constraints`` (rows).
 
     ``progress(iteration, iters, loss)`` is called after every step (e.g. a progress bar)."""
     device = next(decoder.parameters()).device
@@ -138,7 +214,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
         for it in range(cfg.iters):
             if it == int(cfg.iters * cfg.lr_drop_at):
                 for grp in opt.param_groups:
-                    grp["lr"] = cfg.lr / 10
+                    grp["lr"] = cfg.lr / LR_DROP_FACTOR
             idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
             with autocast:
                 pred = decoder(code.expand(len(idx), -1), P[idx]).float()
@@ -152,16 +228,16 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
             losses.append(lv)
             if progress is not None:
                 progress(it + 1, cfg.iters, lv)
-            if lv < best * 0.999:
+            if lv < best * IMPROVEMENT_RATIO:
                 best, since = lv, 0
             else:
                 since += 1
-                if cfg.patience and since >= cfg.patience and it > cfg.iters // 4:
+                if cfg.patience and since >= cfg.patience and it > cfg.iters // EARLY_STOP_AFTER:
                     break
     finally:
         for p in decoder.parameters():
             p.requires_grad_(True)
-    return code.detach().reshape(-1), {"iters": it + 1, "final_loss": float(np.mean(losses[-10:])),
+    return code.detach().reshape(-1), {"iters": it + 1, "final_loss": float(np.mean(losses[-FINAL_LOSS_WINDOW:])),
                                        "seconds": time.perf_counter() - t0, "constraints": len(P)}
 
 
@@ -175,12 +251,12 @@ def check_viewpoint(cloud: np.ndarray, viewpoint: np.ndarray, name: str = "cloud
         raise SdfnetError(f"{name}: viewpoint must be 3 finite numbers, got {np.asarray(viewpoint).tolist()}")
     d = cloud - vp
     r = np.linalg.norm(d, axis=1)
-    if r.min() < 1e-9:
+    if r.min() < VIEWPOINT_ON_POINT:
         raise SdfnetError(f"{name}: viewpoint {vp.tolist()} lies on a point of the cloud")
     u = d / r[:, None]
     axis = u.mean(0)
-    behind = float((u @ axis <= 0).mean()) if np.linalg.norm(axis) > 1e-6 else 1.0
-    if behind > 0.01:
+    behind = float((u @ axis <= 0).mean()) if np.linalg.norm(axis) > AXIS_DEGENERATE else 1.0
+    if behind > BEHIND_FRACTION_MAX:
         raise SdfnetError(f"{name}: {behind:.0%} of the points lie behind viewpoint {vp.tolist()}: no single "
                           f"depth view sees all around itself (is the viewpoint inside the shape?)")
     return vp
@@ -197,10 +273,13 @@ def prepare_cloud(cloud: np.ndarray, cfg: InferConfig, name: str = "cloud",
         raise SdfnetError(f"{name}: point cloud has NaN or Inf coordinates")
     if normals is not None and np.shape(normals) != cloud.shape:
         raise SdfnetError(f"{name}: {len(normals)} normals for {len(cloud)} points")
-    _, keep = np.unique(cloud, axis=0, return_index=True)
+    # rows as opaque 24-byte keys: 4-7x faster than np.unique(axis=0) on 10^6 points
+    # (+ 0.0 turns -0.0 into 0.0, which np.unique(axis=0) counted as equal)
+    rows = np.ascontiguousarray(cloud + 0.0).view(np.dtype((np.void, cloud.dtype.itemsize * 3))).ravel()
+    _, keep = np.unique(rows, return_index=True)
     keep = np.sort(keep)
-    if len(keep) < 3:
-        raise SdfnetError(f"{name}: need at least 3 distinct points, got {len(keep)}")
+    if len(keep) < MIN_DISTINCT_POINTS:
+        raise SdfnetError(f"{name}: need at least {MIN_DISTINCT_POINTS} distinct points, got {len(keep)}")
     if len(keep) > cfg.max_points:
         keep = np.sort(np.random.default_rng(cfg.seed).choice(keep, cfg.max_points, replace=False))
     return cloud[keep], (None if normals is None else np.asarray(normals, np.float64)[keep])

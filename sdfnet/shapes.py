@@ -17,6 +17,9 @@ from sdfnet.errors import SdfnetError
 
 FLOOR_Y = -0.75
 FRAME_BOUNDS = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+INSIDE_WINDING = 0.5
+"""A point is inside a mesh when its generalized winding number exceeds this: the number is 1
+inside and 0 outside a closed mesh, and 0.5, half-way, still splits open meshes sensibly."""
 _FIT = 0.92  # every shape must lie within this half-extent so samples have room around it
 # Depth by which parts fused by a union overlap: parts that merely touch (a face on a face, a
 # ring on a wall) make the boolean cut slivers far below float32 resolution.
