@@ -137,8 +137,9 @@ CASES = [
 
 def _snapshot(*roots: Path) -> dict:
     """Every file and folder under ``roots`` with its size and mtime (folders: existence only,
-    since probing a folder for writability touches its mtime)."""
-    return {p: (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() else "dir"
+    since probing a folder for writability touches its mtime; a run's ``.lock``: existence only,
+    since whoever takes the lock, even to be refused, records its pid there)."""
+    return {p: (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() and p.name != ".lock" else "exists"
             for r in roots for p in Path(r).rglob("*")}
 
 
