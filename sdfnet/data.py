@@ -11,9 +11,10 @@ Layout of a dataset directory::
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import dataclasses
+import hashlib
 import os
+import re
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -24,7 +25,7 @@ import numpy as np
 from sdfnet.config import config_from_dict
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, versions, write_json, write_mesh
-from sdfnet.sampling import SampleConfig, sample_mesh, save_samples
+from sdfnet.sampling import Mesh, SampleConfig, sample_mesh, save_samples
 from sdfnet.shapes import FLOOR_Y, FRAME_BOUNDS, family, make_shape, shape_seed
 
 MANIFEST = "dataset.json"
@@ -74,23 +75,63 @@ def _split(count: int, test_fraction: float) -> list[str]:
     return ["train"] * (count - n_test) + ["test"] * n_test
 
 
+MESH_HASH = "mesh_sha256"
+"""Key of a mesh's SHA-256 (of its file bytes) in the manifest's shape entry and in its samples."""
+_SAMPLED = ("mesh_report", "sign", "samples", "points")
+"""Per-shape manifest fields that describe the shape's samples (written by ``sample_dataset``)."""
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _previous_manifest(out: Path) -> dict:
+    """The manifest already in ``out`` (empty when none or unreadable: it is being replaced)."""
+    try:
+        return read_manifest(out) if (out / MANIFEST).is_file() else {}
+    except SdfnetError:
+        return {}
+
+
+def _disown_samples(out: Path, old: dict) -> None:
+    """Rewrite an existing manifest with no mesh hashes and no sampling fields before any mesh is
+    replaced: if generation stops half way, no samples can pass as drawn from the new meshes."""
+    if not old:
+        return
+    stripped = {k: v for k, v in old.items() if k != "sampling"}
+    stripped["shapes"] = [{k: v for k, v in s.items() if k not in _SAMPLED and k != MESH_HASH}
+                          for s in old["shapes"]]
+    write_json(out / MANIFEST, stripped)
+
+
 def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None = None) -> dict:
     """Build every shape of ``recipe`` as a manifold3d solid and write meshes + manifest.
 
+    Each shape entry records its mesh file's SHA-256 (``mesh_sha256``). Generating into an
+    existing dataset keeps a shape's sampling fields only where its mesh came out byte-identical
+    (its samples still hold); the others are dropped and ``load_samples`` refuses their samples.
     Returns the manifest dict (also written to ``out/dataset.json``).
     """
     out = Path(out)
     (out / "meshes").mkdir(parents=True, exist_ok=True)
+    old = _previous_manifest(out)
+    before = {s.get("id"): s for s in old.get("shapes", [])}
+    _disown_samples(out, old)
     shapes = []
     jobs = [(fam, i, split) for fam, count in recipe.families.items()
             for i, split in enumerate(_split(count, recipe.test_fraction))]
     for k, (fam, i, split) in enumerate(jobs):
         s = make_shape(fam, shape_seed(recipe.seed, fam, i), recipe.segments)
         sid = f"{fam}_{i:03d}"
-        write_mesh(out / "meshes" / f"{sid}.ply", s.vertices, s.faces)
-        shapes.append({"id": sid, "family": fam, "index": i, "seed": s.seed, "draws": s.draws,
-                       "split": split, "params": s.params, "faces": int(len(s.faces)),
-                       "mesh": f"meshes/{sid}.ply"})
+        path = out / "meshes" / f"{sid}.ply"
+        write_mesh(path, s.vertices, s.faces)
+        entry = {"id": sid, "family": fam, "index": i, "seed": s.seed, "draws": s.draws,
+                 "split": split, "params": s.params, "faces": int(len(s.faces)),
+                 "mesh": f"meshes/{sid}.ply", MESH_HASH: _sha256(path.read_bytes())}
+        prev = before.get(sid, {})
+        if prev.get(MESH_HASH) == entry[MESH_HASH] and prev.get("seed") == entry["seed"]:
+            entry.update({f: prev[f] for f in _SAMPLED if f in prev})
+        shapes.append(entry)
         if progress:
             progress(k + 1, len(jobs), sid)
     manifest = {
@@ -102,6 +143,8 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
         "versions": versions(),
         "shapes": shapes,
     }
+    if "sampling" in old and any("samples" in s for s in shapes):
+        manifest["sampling"] = old["sampling"]
     write_json(out / MANIFEST, manifest)
     return manifest
 
@@ -117,14 +160,80 @@ def read_manifest(dataset_dir: str | Path) -> dict:
     return m
 
 
-def _sample_one(args) -> tuple[str, dict]:
-    mesh_path, out_path, cfg, seed, sid = args
-    from sdfnet.files import load_mesh
+# write_mesh's layout (trimesh's binary PLY): parsed with numpy in ~0.5 ms where trimesh.load
+# takes ~5 ms, and a pool worker that reads meshes this way never imports trimesh (0.4-0.7 s).
+_PLY = re.compile(rb"ply\nformat binary_little_endian 1\.0\n(?:comment [^\n]*\n)*"
+                  rb"element vertex (\d+)\nproperty (float|double) x\nproperty \2 y\nproperty \2 z\n"
+                  rb"element face (\d+)\nproperty list uchar (int|uint) vertex_indices\nend_header\n")
 
-    s = sample_mesh(load_mesh(mesh_path), cfg, seed, bounds=FRAME_BOUNDS, name=str(mesh_path))
+
+def _parse_ply(data: bytes) -> Mesh | None:
+    """The mesh in PLY bytes laid out exactly as ``write_mesh`` writes them; None for any other."""
+    m = _PLY.match(data)
+    if not m:
+        return None
+    nv, nf = int(m[1]), int(m[3])
+    vt = np.dtype("<f4" if m[2] == b"float" else "<f8")
+    ft = np.dtype([("n", "u1"), ("i", "<i4" if m[4] == b"int" else "<u4", (3,))])
+    at = m.end() + nv * 3 * vt.itemsize
+    if nf == 0 or len(data) != at + nf * ft.itemsize:
+        return None
+    faces = np.frombuffer(data, ft, nf, at)
+    if (faces["n"] != 3).any():
+        return None
+    vertices = np.frombuffer(data, vt, nv * 3, m.end()).reshape(nv, 3)
+    return Mesh(vertices.astype(np.float64), faces["i"].astype(np.int64))
+
+
+def _read_mesh(path: Path) -> tuple[Mesh, str]:
+    """A dataset mesh and the SHA-256 of the very bytes it was parsed from."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise SdfnetError(f"{path}: no such file; run `sdfnet generate` again") from None
+    mesh = _parse_ply(data)
+    if mesh is None:  # another layout (a hand-placed mesh, another trimesh version): trimesh reads it
+        from sdfnet.files import load_mesh
+
+        mesh = load_mesh(path)
+    return mesh, _sha256(data)
+
+
+def _sample_one(args) -> tuple[str, dict]:
+    mesh_path, out_path, cfg, seed, sid, want = args
+    mesh, sha = _read_mesh(mesh_path)
+    if want is not None and sha != want:
+        raise SdfnetError(f"{mesh_path}: changed since `sdfnet generate` wrote it (SHA-256 differs from "
+                          f"{MANIFEST}); run `sdfnet generate` again")
+    s = sample_mesh(mesh, cfg, seed, bounds=FRAME_BOUNDS, name=str(mesh_path))
+    s[MESH_HASH] = np.asarray(sha)  # a 0-d string array: save_samples stores arrays only
     save_samples(out_path, s)
     return sid, {"mesh_report": dataclasses.asdict(s["report"]), "sign": s["sign"],
-                 "samples": f"samples/{sid}.npz", "points": int(len(s["sdf"]))}
+                 "samples": f"samples/{sid}.npz", "points": int(len(s["sdf"])), MESH_HASH: sha}
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS
+        return os.cpu_count() or 1
+
+
+def _worker_init(threads: int) -> None:
+    # libigl sizes its thread pool once, at its first parallel call, from IGL_NUM_THREADS
+    # (default: every core). With a process per core more threads only contend: on 2 cores a
+    # 160 k-point MeshSDF call took 0.49 s wall / 0.83 s CPU with 2 threads, 0.56 s / 0.56 s with
+    # one. (A parent that already ran libigl passes its own size on to forked workers.)
+    os.environ.setdefault("IGL_NUM_THREADS", str(threads))
+
+
+def _pool(workers: int, cores: int) -> ProcessPoolExecutor:
+    # Forked workers inherit the modules loaded here, so import the sampler's libraries once
+    # rather than in every worker (scipy's csgraph alone is 0.3-0.6 s of each worker's start).
+    import igl  # noqa: F401
+    import scipy.sparse.csgraph  # noqa: F401
+
+    return ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(max(1, cores // workers),))
 
 
 def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, workers: int | None = None,
@@ -132,8 +241,10 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
     """Sample every mesh of a dataset (or shard ``i`` of ``n``) into ``samples/<id>.npz``.
 
     Samples use the dataset frame box, so Gaussian scales are the same for every shape. Meshes are
-    processed in a process pool (``workers`` defaults to the CPU count). The manifest records each
-    shape's mesh report and sign mode.
+    processed in a process pool (``workers`` defaults to the usable cores, each worker's libigl
+    then single-threaded). The manifest records each shape's mesh report, sign mode and mesh
+    SHA-256, which the samples file records too (``load_samples`` checks they agree). A mesh
+    whose bytes differ from the hash ``generate_dataset`` recorded is refused.
     """
     dataset_dir = Path(dataset_dir)
     manifest = read_manifest(dataset_dir)
@@ -144,20 +255,22 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
         raise SdfnetError(f"bad shard {i}/{n}: need 0 <= I < N")
     todo = [s for k, s in enumerate(manifest["shapes"]) if k % n == i]
     (dataset_dir / "samples").mkdir(exist_ok=True)
-    jobs = [(dataset_dir / s["mesh"], dataset_dir / "samples" / f"{s['id']}.npz", cfg, s["seed"], s["id"])
-            for s in todo]
-    workers = workers or os.cpu_count() or 1
+    jobs = [(dataset_dir / s["mesh"], dataset_dir / "samples" / f"{s['id']}.npz", cfg, s["seed"], s["id"],
+             s.get(MESH_HASH)) for s in todo]
+    cores = _usable_cores()
+    workers = max(1, min(workers or cores, len(jobs)))
     results = {}
-    serial = workers == 1 or len(jobs) == 1
-    with contextlib.nullcontext() if serial else ProcessPoolExecutor(workers) as pool:
-        for k, (sid, info) in enumerate((map if serial else pool.map)(_sample_one, jobs)):
+    with contextlib.nullcontext() if workers == 1 else _pool(workers, cores) as pool:
+        for k, (sid, info) in enumerate((map if workers == 1 else pool.map)(_sample_one, jobs)):
             results[sid] = info
             if progress:
                 progress(k + 1, len(jobs), sid)
     manifest = read_manifest(dataset_dir)  # re-read: other shards may have written meanwhile
     for s in manifest["shapes"]:
-        if s["id"] in results:
-            s.update(results[s["id"]])
+        got = results.get(s["id"])
+        # a mesh regenerated meanwhile has a new hash: leave it unsampled rather than vouch for it
+        if got and s.get(MESH_HASH, got[MESH_HASH]) == got[MESH_HASH]:
+            s.update(got)
     manifest["sampling"] = dataclasses.asdict(cfg)
     write_json(dataset_dir / MANIFEST, manifest)
     return manifest
@@ -185,8 +298,24 @@ class SampleSet:
             self.dataset_id = h.hexdigest()
 
 
+def _check_tied(path: Path, drawn_from: str | None, shape: dict, dataset_dir: Path) -> None:
+    """Refuse samples not drawn from the mesh the manifest lists for their shape."""
+    fix = f"run `sdfnet sample {dataset_dir}`"
+    if drawn_from is None:
+        raise SdfnetError(f"{path}: samples record no mesh hash (drawn before samples were tied to meshes); {fix}")
+    if shape.get(MESH_HASH) is None:
+        raise SdfnetError(f"{path}: {MANIFEST} records no hash for mesh {shape['mesh']}, so these samples "
+                          f"cannot be checked against it; {fix}")
+    if drawn_from != shape[MESH_HASH]:
+        raise SdfnetError(f"{path}: stale, drawn from another version of {shape['mesh']} (mesh SHA-256 "
+                          f"differs from {MANIFEST}); {fix}")
+
+
 def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:
-    """Read every shape's samples of ``split`` once into one array (no file access while training)."""
+    """Read every shape's samples of ``split`` once into one array (no file access while training).
+
+    Refuses any samples file whose recorded mesh hash is missing or is not the manifest's for its
+    shape (stale samples of a regenerated mesh)."""
     dataset_dir = Path(dataset_dir)
     manifest = read_manifest(dataset_dir)
     shapes = [s for s in manifest["shapes"] if split == "all" or s["split"] == split]
@@ -200,8 +329,10 @@ def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:
         try:
             with np.load(path, allow_pickle=False) as z:
                 p, d = z["points"].astype(np.float32), z["sdf"].astype(np.float32)
+                drawn_from = str(z[MESH_HASH]) if MESH_HASH in z.files else None
         except Exception as e:
             raise SdfnetError(f"{path}: cannot read samples ({type(e).__name__}: {e})") from None
+        _check_tied(path, drawn_from, s, dataset_dir)
         if p.ndim != 2 or p.shape[1] != 3 or d.shape != (len(p),) or not (np.isfinite(p).all() and np.isfinite(d).all()):
             raise SdfnetError(f"{path}: samples must be finite points (n,3) and sdf (n,)")
         pts.append(p)

@@ -13,14 +13,26 @@ slow methods run on a subset and are extrapolated (the table says so).
 
     python tools/bench_sampling.py            # ~60 s on 2 cores
     python tools/bench_sampling.py --extras   # also fcpw / warp-lang, if importable
+
+End to end (``--end-to-end``): the user's verb, ``python -m sdfnet sample DIR`` in a fresh process
+(start-up, worker pool, mesh reading, checks, surface points and writes included), on 48 copies
+of the CSG solid (each shape its own seed), against the ``MeshSDF`` calls alone and raw
+``igl.signed_distance`` on the very points the verb stored; rows alternate within each repeat.
+``--baseline CHECKOUT`` runs another checkout's verb alternated with this one, and a cProfile
+table shows where each serial verb's time goes, stage by stage:
+
+    python tools/bench_sampling.py --end-to-end --baseline /tmp/base   # ~6 min on 2 cores
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import resource
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -31,6 +43,7 @@ import igl  # noqa: E402
 import trimesh  # noqa: E402
 
 from sdfnet.config import SampleConfig  # noqa: E402
+from sdfnet.data import read_manifest  # noqa: E402
 from sdfnet.sampling import MeshSDF, auto_workers, check_and_clean, mesh_field, sample_mesh  # noqa: E402
 
 
@@ -163,6 +176,193 @@ def bench_mesh(mesh: trimesh.Trimesh, n: int, repeats: int, n_trimesh: int, n_fw
     return rows
 
 
+# ---------------------------------------------------------------------------------------------
+# End to end: the `sdfnet sample DIR` verb against its own kernel and raw libigl
+# ---------------------------------------------------------------------------------------------
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+
+# Where the serial verb's time goes (cProfile, cumulative): stage -> (file, function) pairs,
+# before and after the end-to-end work (names of either version, so one table fits both).
+STAGES = {
+    "read mesh file": [("files.py", "load_mesh"), ("data.py", "_read_mesh")],
+    "check + clean": [("sampling.py", "check_and_clean"), ("sampling.py", "_clean")],
+    "sign choice (parts overlap)": [("sampling.py", "bodies_overlap"), ("sampling.py", "_parts_overlap")],
+    "distance set-up (split, tree, normals)": [("sampling.py", "__init__")],
+    "surface sampling": [("sample.py", "sample_surface"), ("sampling.py", "_surface_samples")],
+    "distance queries (the kernel)": [("sampling.py", "__call__")],
+    "write samples": [("sampling.py", "save_samples")],
+    "manifest read/write": [("data.py", "read_manifest"), ("files.py", "write_json")],
+}
+
+
+def e2e_dataset(root: str, shapes: int) -> str:
+    """A dataset of ``shapes`` copies of ``csg_solid()`` (each its own seed, so its own points)."""
+    from sdfnet.data import MESH_HASH, Recipe, generate_dataset
+    from sdfnet.files import read_json, write_json, write_mesh
+
+    out = os.path.join(root, "data")
+    generate_dataset(Recipe(families={"shelf": shapes}, test_fraction=0.0), out)  # cheap stand-ins
+    m, solid = read_json(os.path.join(out, "dataset.json")), csg_solid()
+    for s in m["shapes"]:
+        path = os.path.join(out, s["mesh"])
+        write_mesh(path, solid.vertices, solid.faces)
+        with open(path, "rb") as f:
+            s[MESH_HASH] = hashlib.sha256(f.read()).hexdigest()
+        s["faces"] = len(solid.faces)
+    write_json(os.path.join(out, "dataset.json"), m)
+    return out
+
+
+def _run(root: str, args: list[str], **kw) -> subprocess.CompletedProcess:
+    """``python ARGS`` in a fresh process on the sdfnet of checkout ``root``."""
+    env = dict(os.environ, PYTHONPATH=root, **kw.pop("env", {}))
+    return subprocess.run([sys.executable, *args], cwd=root, env=env, check=True, **kw)
+
+
+def verb(data: str, workers: int | None, root: str = ROOT) -> tuple[float, float]:
+    """(wall s, CPU s) of ``python -m sdfnet sample DATA`` in a fresh process: the user's verb,
+    start-up and worker pool included (in-process, this bench's own libigl use would leak into it)."""
+    c, t = _cpu(), time.perf_counter()
+    _run(root, ["-m", "sdfnet", "sample", data] + ([] if workers is None else ["--workers", str(workers)]),
+         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t, _cpu() - c
+
+
+def kernel_and_raw(data: str) -> tuple[tuple[float, float], tuple[float, float], int, float]:
+    """Over every shape's stored points: (wall, CPU) of the ``MeshSDF`` calls alone (set-up
+    excluded) and of raw ``igl.signed_distance`` pseudonormal (set-up included, as it must),
+    the point count, and the worst |difference| between them."""
+    from sdfnet.files import load_mesh
+
+    k, r, n, err = np.zeros(2), np.zeros(2), 0, 0.0
+    for s in read_manifest(data)["shapes"]:
+        mesh = load_mesh(os.path.join(data, s["mesh"]))
+        with np.load(os.path.join(data, "samples", f"{s['id']}.npz")) as z:
+            p = z["points"].astype(np.float64)
+        field = mesh_field(check_and_clean(mesh)[0])
+        w, c, ours = timed(lambda field=field, p=p: field(p), 1)
+        k += (w, c)
+        v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+        w, c, raw = timed(lambda p=p, v=v, f=f: igl.signed_distance(p, v, f, igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)[0], 1)
+        r += (w, c)
+        n += len(p)
+        err = max(err, float(np.abs(ours - raw).max()))
+    return tuple(k), tuple(r), n, err
+
+
+_PROFILE = """import cProfile, sys
+from sdfnet.data import read_manifest, sample_dataset
+data, out = sys.argv[1:]
+sample_dataset(data, workers=1, shard=(0, len(read_manifest(data)["shapes"])))  # imports, warm-up
+cProfile.run("sample_dataset(data, workers=1)", out)
+"""
+
+
+def stages(data: str, root: str, tmp: str) -> tuple[dict[str, float], float]:
+    """Seconds per stage (``STAGES``) of a serial ``sample_dataset`` of checkout ``root`` under
+    cProfile after a one-shape warm-up (start-up is measured apart), and its total."""
+    import pstats
+
+    out = os.path.join(tmp, "profile.out")
+    _run(root, ["-c", _PROFILE, data, out])
+    st = pstats.Stats(out).stats  # (file, line, name) -> (calls, prim calls, tottime, cumtime, callers)
+
+    def cum(names):
+        return sum(v[3] for (file, _, fn), v in st.items()
+                   if any(file.endswith(os.sep + f) and fn == name for f, name in names))
+
+    return {stage: cum(names) for stage, names in STAGES.items()}, cum([("data.py", "sample_dataset")])
+
+
+_STARTUP = """import sys, time
+from sdfnet.data import read_manifest, sample_dataset
+data = sys.argv[1]; n = len(read_manifest(data)["shapes"]); t = []
+for _ in range(2):
+    a = time.perf_counter(); sample_dataset(data, workers=1, shard=(0, n)); t.append(time.perf_counter() - a)
+print(t[0] - t[1])
+"""
+
+
+def startup(data: str, root: str) -> float:
+    """Seconds a fresh worker-like process (libigl single-threaded) spends before its first shape
+    runs at full speed: its first one-shape ``sample_dataset`` minus its second."""
+    out = _run(root, ["-c", _STARTUP, data], env={"IGL_NUM_THREADS": "1"}, capture_output=True, text=True)
+    return float(out.stdout.split()[-1])
+
+
+def _profiles(data: str, roots: dict[str, str], tmp: str, repeats: int) -> dict:
+    """Per checkout: median seconds per stage and median total of ``stages``, alternated."""
+    runs: dict[str, list] = {tag: [] for tag in roots}
+    for _ in range(repeats):
+        for tag, root in roots.items():
+            runs[tag].append(stages(data, root, tmp))
+    return {tag: ({k: float(np.median([st[k] for st, _ in r])) for k in STAGES},
+                  float(np.median([total for _, total in r]))) for tag, r in runs.items()}
+
+
+def _measure(data: str, roots: dict[str, str], workers: int | None, repeats: int) -> dict:
+    """Median (wall, CPU) of every row, each repeat alternating all of them on the same dataset."""
+    rows: dict[str, list] = {}
+    for _ in range(repeats):
+        for tag, root in roots.items():
+            rows.setdefault(f"verb {tag}", []).append(verb(data, workers, root))
+        k, r, n, err = kernel_and_raw(data)
+        rows.setdefault("kernel", []).append(k)
+        rows.setdefault("raw", []).append(r)
+        for tag, root in roots.items():
+            rows.setdefault(f"verb 1 {tag}", []).append(verb(data, 1, root))
+    med = {key: tuple(np.median(np.array(v), axis=0)) for key, v in rows.items()}
+    return {"med": med, "n": n, "err": err}
+
+
+def end_to_end(a) -> None:
+    """Print verb vs kernel vs raw libigl rates on one dataset (and a baseline checkout's verb),
+    alternated per repeat, and where each verb's time goes."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    load0, t0 = os.getloadavg()[0], time.perf_counter()
+    roots = ({"baseline": os.path.abspath(a.baseline)} if a.baseline else {}) | {"this tree": ROOT}
+    with tempfile.TemporaryDirectory() as tmp:
+        data = a.dataset or e2e_dataset(tmp, a.shapes)
+        verb(data, 1)  # warm the file cache and write the samples the kernel rows read
+        m = _measure(data, roots, a.workers, a.repeats)
+        prof = _profiles(data, roots, tmp, a.repeats)
+        start = {tag: startup(data, root) for tag, root in roots.items()}
+        shapes = len(read_manifest(data)["shapes"])
+    print(f"\n{cores} cores, load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at end; "
+          f"{m['n']:,} points over {shapes} shapes; median of {a.repeats}, rows alternated\n")
+    _print_rates(m, roots, "all cores" if a.workers is None else f"--workers {a.workers}")
+    print(f"\nserial verb (`sample_dataset(workers=1)`) under cProfile, ms per shape, median of {a.repeats}:\n")
+    _print_stages(prof, start, shapes)
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+
+
+def _print_rates(m: dict, roots: dict[str, str], every: str) -> None:
+    n, med = m["n"], m["med"]
+    rate = {key: n / w for key, (w, _) in med.items()}
+    names = {f"verb {t}": f"{t}: `sdfnet sample DIR` ({every})" for t in roots}
+    names |= {f"verb 1 {t}": f"{t}: `sdfnet sample DIR --workers 1`" for t in roots}
+    names |= {"kernel": "MeshSDF call alone (set-up excluded; libigl threads)",
+              "raw": "raw igl.signed_distance pseudonormal (libigl threads)"}
+    print("| what | points/s | CPU µs/pt | / raw libigl | / kernel |\n|---|---|---|---|---|")
+    for key, name in names.items():
+        print(f"| {name} | {rate[key]:,.0f} | {med[key][1] / n * 1e6:.2f} | "
+              f"{rate[key] / rate['raw']:.2f}x | {rate[key] / rate['kernel']:.2f}x |")
+    print(f"\nmax |MeshSDF - raw libigl| = {m['err']:.1e}; the verb also draws and stores "
+          f"{SampleConfig().surface_points // 1000} k surface points per shape.")
+
+
+def _print_stages(prof: dict, start: dict, shapes: int) -> None:
+    print("| stage | " + " | ".join(prof) + " |\n" + "|---" * (1 + len(prof)) + "|")
+    for stage in list(STAGES) + ["rest (point arithmetic, pool, ...)", "total"]:
+        cells = []
+        for st, total in prof.values():
+            v = total if stage == "total" else st.get(stage, total - sum(st.values()))
+            cells.append(f"{v / shapes * 1e3:.1f} ({v / total:.0%})")
+        print(f"| {stage} | " + " | ".join(cells) + " |")
+    print("| fresh-process start-up (s, once per worker) | " + " | ".join(f"{s:.2f}" for s in start.values()) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--points", type=int, default=200_000)
@@ -170,7 +370,16 @@ def main() -> None:
     ap.add_argument("--trimesh-points", type=int, default=2000)
     ap.add_argument("--fwn-points", type=int, default=20_000)
     ap.add_argument("--extras", action="store_true", help="also fcpw and warp-lang when importable")
+    ap.add_argument("--end-to-end", action="store_true",
+                    help="the `sdfnet sample DIR` verb vs its MeshSDF kernel vs raw libigl, and its stages")
+    ap.add_argument("--shapes", type=int, default=48, help="end to end: copies of the CSG solid (default 48)")
+    ap.add_argument("--dataset", help="end to end: a generated dataset directory to use instead (it is resampled)")
+    ap.add_argument("--workers", type=int, default=None, help="end to end: the verb's --workers (default: all cores)")
+    ap.add_argument("--baseline", help="end to end: another checkout of sdfnet whose verb runs alternated with this one")
     a = ap.parse_args()
+    if a.end_to_end:
+        end_to_end(a)
+        return
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
