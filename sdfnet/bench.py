@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING, Callable, Iterator
 import numpy as np
 
 from sdfnet.baselines import METHODS as CLASSICAL, reconstruct_classical
-from sdfnet.config import BenchConfig, ExtractConfig, InferConfig, ScanConfig, TrainConfig
-from sdfnet.data import MANIFEST, Recipe, generate_dataset, load_recipe, load_samples, read_manifest, sample_dataset
+from sdfnet.config import BenchConfig, ExtractConfig, InferConfig, Recipe, ScanConfig, TrainConfig
+from sdfnet.data import MANIFEST, generate_dataset, load_recipe, load_samples, read_manifest, sample_dataset
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import load_mesh

@@ -15,14 +15,13 @@ import dataclasses
 import hashlib
 import os
 import re
-import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from sdfnet.config import config_from_dict
+from sdfnet.config import Recipe, config_from_dict, read_toml
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, versions, write_json, write_mesh
 from sdfnet.sampling import Mesh, SampleConfig, sample_mesh, save_samples
@@ -31,41 +30,19 @@ from sdfnet.shapes import FLOOR_Y, FRAME_BOUNDS, family, make_shape, shape_seed
 MANIFEST = "dataset.json"
 
 
-@dataclasses.dataclass
-class Recipe:
-    """Which shapes a dataset holds. Same recipe -> byte-identical meshes."""
-    families: dict[str, int]
-    """Shapes per family."""
-    seed: int = 0
-    test_fraction: float = 0.2
-    """Per family, the last round(count * test_fraction) shapes (at least one when count > 1) are test."""
-    segments: int = 48
-    """Circular segments of every round primitive (tessellation)."""
-    name: str = "custom"
-    sampling: SampleConfig = dataclasses.field(default_factory=SampleConfig)
-
-
 def load_recipe(path: str | Path) -> Recipe:
-    """Read a TOML recipe (see ``datasets/*.toml``) with one-line errors for mistakes."""
+    """Read a TOML recipe (see ``datasets/*.toml``): ``[families]`` name = count, optional
+    ``[sampling]`` (SampleConfig fields) and top-level ``seed``, ``test_fraction``, ``segments``,
+    ``name``. Unknown tables and keys, unknown families and bad values are one-line errors."""
     path = Path(path)
-    if not path.is_file():
-        raise SdfnetError(f"{path}: no such file")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise SdfnetError(f"{path}: not valid TOML ({e})") from None
-    fams = raw.pop("families", None)
+    raw = read_toml(path)
+    fams = raw.get("families")
     if not isinstance(fams, dict) or not fams:
         raise SdfnetError(f"{path}: needs a [families] table of name = count")
-    for name, count in fams.items():
+    for name in fams:
         family(name)
-        if not isinstance(count, int) or count < 1:
-            raise SdfnetError(f"{path}: family '{name}' count must be a positive integer")
-    samp = raw.pop("sampling", {})
-    try:
-        return Recipe(families=fams, sampling=config_from_dict(SampleConfig, samp), name=raw.pop("name", path.stem), **raw)
-    except (TypeError, SdfnetError) as e:
-        raise SdfnetError(f"{path}: {e}") from None
+    raw.setdefault("name", path.stem)
+    return config_from_dict(Recipe, raw, str(path))
 
 
 def _split(count: int, test_fraction: float) -> list[str]:

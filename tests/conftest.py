@@ -17,7 +17,8 @@ if not os.environ.get("DISPLAY"):  # headless: VTK's EGL window, no X server nee
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
     from sdfnet.config import SampleConfig
-    from sdfnet.data import Recipe, generate_dataset, sample_dataset
+    from sdfnet.config import Recipe
+    from sdfnet.data import generate_dataset, sample_dataset
 
     out = tmp_path_factory.mktemp("data")
     recipe = Recipe(families={"chair": 3, "mug": 3}, seed=3, test_fraction=0.34, segments=24,

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from sdfnet.data import Recipe, generate_dataset
+from sdfnet.config import Recipe
+from sdfnet.data import generate_dataset
 from sdfnet.errors import SdfnetError
 from sdfnet.shapes import FAMILIES, FLOOR_Y, make_shape, shape_seed
 

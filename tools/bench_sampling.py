@@ -198,7 +198,8 @@ STAGES = {
 
 def e2e_dataset(root: str, shapes: int) -> str:
     """A dataset of ``shapes`` copies of ``csg_solid()`` (each its own seed, so its own points)."""
-    from sdfnet.data import MESH_HASH, Recipe, generate_dataset
+    from sdfnet.config import Recipe
+    from sdfnet.data import MESH_HASH, generate_dataset
     from sdfnet.files import read_json, write_json, write_mesh
 
     out = os.path.join(root, "data")
