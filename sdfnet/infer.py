@@ -17,6 +17,7 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
+from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.model import Decoder, autocast_for
 
 NORMAL_LENGTH_FLOOR = 1e-12
@@ -55,6 +56,9 @@ LR_DROP_FACTOR = 10
 """The learning rate is divided by this at ``InferConfig.lr_drop_at``: DeepSDF's reconstruction
 multiplies it by 0.1."""
 
+ADAPT_THREADS_EVERY = 25
+"""Iterations between checks of the machine's load (sdfnet/runtime.py): ~0.25 s of fitting
+against ~0.1 ms for the check."""
 IMPROVEMENT_RATIO = 0.999
 """Early stopping: a step counts as an improvement when its loss is below this times the best so
 far (0.1 %, as ``InferConfig.patience`` documents). Not measured."""
@@ -212,6 +216,8 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     it = 0
     try:
         for it in range(cfg.iters):
+            if it % ADAPT_THREADS_EVERY == 0:
+                adapt_cpu_threads(cfg.threads)
             if it == int(cfg.iters * cfg.lr_drop_at):
                 for grp in opt.param_groups:
                     grp["lr"] = cfg.lr / LR_DROP_FACTOR

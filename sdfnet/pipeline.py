@@ -20,7 +20,7 @@ from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, load_cloud, load_mesh, versions, write_json, write_mesh
 from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
-from sdfnet.runtime import configure_cpu_threads
+from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.scan import read_viewpoint, sidecar_path
 from sdfnet.shapes import FRAME_BOUNDS
 
@@ -187,6 +187,7 @@ def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, 
         code, fit, t_cons = _fit(decoder, codes, cloud, None, None, infer_cfg, progress)
         seconds["constraints"] += t_cons
         seconds["optimise"] += fit["seconds"]
+    adapt_cpu_threads(infer_cfg.threads)
     res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"],
@@ -215,7 +216,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         raise SdfnetError(f"{out}: unsupported mesh format '{Path(out).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
     notes: list[str] = []
     cloud, normals = load_cloud(cloud_path, column_normals, notes)
-    threads = configure_cpu_threads(infer_cfg.threads)
+    threads = adapt_cpu_threads(infer_cfg.threads)
     if viewpoint is None:
         viewpoint = read_viewpoint(cloud_path)
     model = TrainedModel.load(run_dir, device)

@@ -2,16 +2,19 @@
 cores instead of stalling every process on it.
 
 Measured in ``tools/bench_busy.py`` (README, "Speed on a busy machine"): with torch's defaults
-(one intra-op thread per core, OpenMP threads that spin while they wait) three sdfnet processes
-on two cores starve each other far beyond their share. Two defaults fix that:
+(one intra-op thread per core; OpenMP threads that spin while they wait for work) three sdfnet
+processes on two cores starve each other far beyond their share (an epoch 13x slower beside two
+trainings). Making the threads sleep instead (``OMP_WAIT_POLICY=PASSIVE``) cures that but costs
+1.3-2.6x when the process is alone, since every small kernel then waits for threads to wake.
+One thread never spins (there is no one to wait for), so the policy here is:
 
-- ``OMP_WAIT_POLICY=PASSIVE`` (set in ``sdfnet/__init__.py`` before torch loads, unless the user
-  set it): an OpenMP thread waiting for work sleeps instead of spinning on a core another
-  process needs;
-- ``threads = 0`` (auto) takes the cores that are not running other work when a stage starts
-  (at least one), from the kernel's count of runnable threads.
+- ``threads = 0`` (auto): as many threads as there are cores not running other work; alone
+  that is every core (torch's spinning speed), beside other work it falls to one thread;
+- re-checked while the work runs (``adapt_cpu_threads``, every epoch and every few fit
+  iterations), so a process that started alone gives its cores back when others arrive.
 
-``SDFNET_THREADS=torch`` in the environment leaves both to torch (the former behaviour).
+``SDFNET_THREADS=torch`` in the environment leaves the thread count to torch (the former
+behaviour); a positive ``threads`` setting fixes it.
 """
 
 from __future__ import annotations
@@ -21,29 +24,47 @@ import os
 LEAVE_TO_TORCH = os.environ.get("SDFNET_THREADS", "") == "torch"
 
 
+def _running_threads(stat_paths) -> int:
+    n = 0
+    for path in stat_paths:
+        try:
+            with open(path) as f:
+                # the state follows the parenthesised command name, which may hold spaces
+                n += f.read().rsplit(")", 1)[1].split()[0] == "R"
+        except (OSError, IndexError):
+            pass
+    return n
+
+
 def runnable_elsewhere() -> int:
-    """Threads runnable right now other than this one (``/proc/loadavg``'s running count),
-    or 0 where the kernel does not say."""
+    """Threads of other processes runnable right now: the kernel's count (``/proc/loadavg``)
+    less this process's own running threads; 0 where the kernel does not say."""
     try:
         with open("/proc/loadavg") as f:
             running = int(f.read().split()[3].split("/")[0])
+        own = _running_threads(f"/proc/self/task/{t}/stat" for t in os.listdir("/proc/self/task"))
     except (OSError, ValueError, IndexError):
         return 0
-    return max(running - 1, 0)
+    return max(running - max(own, 1), 0)
+
+
+def cpu_cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def auto_threads() -> int:
     """Cores not busy with other work now (at least 1, at most the cores this process may use)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores - runnable_elsewhere())
+    return max(1, cpu_cores() - runnable_elsewhere())
 
 
-def configure_cpu_threads(threads: int = 0) -> int:
+def adapt_cpu_threads(threads: int = 0) -> int:
     """Set torch's intra-op threads: ``threads`` if positive, else ``auto_threads()``; returns
-    the count in use. Does nothing under ``SDFNET_THREADS=torch``."""
+    the count in use. Cheap (a few /proc reads): call it between units of work. Leaves torch
+    alone under ``SDFNET_THREADS=torch``."""
     import torch
 
     if LEAVE_TO_TORCH:
@@ -52,3 +73,4 @@ def configure_cpu_threads(threads: int = 0) -> int:
     if n != torch.get_num_threads():
         torch.set_num_threads(n)
     return n
+

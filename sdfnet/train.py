@@ -27,7 +27,7 @@ from sdfnet.config import ModelConfig, TrainConfig
 from sdfnet.data import SampleSet
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
-from sdfnet.runtime import configure_cpu_threads
+from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.model import (
     CKPT_FORMAT,
     Decoder,
@@ -92,7 +92,6 @@ def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelCon
 def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConfig, resume: bool, force: bool,
            progress: bool, extra: dict | None, device: torch.device, autocast: torch.autocast, rank: int,
            world: int) -> dict:
-    configure_cpu_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     run = _build(model_cfg, cfg, len(samples.ids), device)  # before the folder: a bad model config fails first
     with contextlib.ExitStack() as held:  # rank 0 holds the folder's lock to the end of the run
@@ -110,6 +109,7 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
         table = _table(samples, device)
         bar = _progress(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
         for epoch in bar:
+            adapt_cpu_threads(cfg.threads)  # give cores back when other work arrives (sdfnet/runtime.py)
             t0 = time.perf_counter()
             loss, n_samples = _epoch(run, epoch, table, n_per, cfg, autocast, rank, world)
             dt = time.perf_counter() - t0

@@ -12,7 +12,10 @@ situation, several sdfnet processes with the same defaults. Policies:
   sdfnet did before it chose its own.
 - ``passive``: as many threads, but ``OMP_WAIT_POLICY=PASSIVE`` (idle threads sleep at once).
 - ``one``: one intra-op thread.
+- ``spin=N``: ``GOMP_SPINCOUNT=N`` (libgomp spins N times before a waiting thread sleeps).
 - ``sdfnet``: whatever sdfnet's runtime picks by itself (``sdfnet.runtime``).
+
+Results: ``tools/results/bench_busy.md``.
 
 Run it on an otherwise idle machine: it makes its own load.
 """
@@ -46,6 +49,8 @@ def policy_env(policy: str) -> dict[str, str]:
         env.update(SDFNET_THREADS="torch", OMP_WAIT_POLICY="PASSIVE")
     elif policy == "one":
         env.update(SDFNET_THREADS="torch", OMP_NUM_THREADS="1")
+    elif policy.startswith("spin="):  # libgomp spins this many times before it sleeps
+        env.update(SDFNET_THREADS="torch", GOMP_SPINCOUNT=policy.split("=")[1])
     return env
 
 
@@ -124,10 +129,10 @@ def measure(work: str, policy: str, load: int, workdir: Path, epochs: int) -> fl
             b.wait()
 
 
-def table(results: dict) -> str:
+def table(results: dict, policies=POLICIES) -> str:
     lines = ["| policy | reconstruct alone | beside 1 | beside 2 | epoch alone | beside 1 | beside 2 |",
              "|---|---|---|---|---|---|---|"]
-    for policy in POLICIES:
+    for policy in policies:
         cells = []
         for work in ("reconstruct", "epoch"):
             alone = results.get((work, policy, 0))
@@ -147,6 +152,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", help="also write the markdown table here")
     ap.add_argument("--policies", default=",".join(POLICIES))
+    ap.add_argument("--loads", default="0,1,2", help="numbers of background trainings")
     ap.add_argument("--epochs", type=int, default=12, help="epochs per timed training (median per epoch)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--work", help=argparse.SUPPRESS)
@@ -162,10 +168,10 @@ def main() -> None:
         prepare(workdir)
         for policy in args.policies.split(","):
             for work in ("reconstruct", "epoch"):
-                for load in LOADS:
+                for load in map(int, args.loads.split(",")):
                     results[(work, policy, load)] = t = measure(work, policy, load, workdir, args.epochs)
                     print(f"{policy:8s} {work:11s} beside {load}: {t:.3f} s", file=sys.stderr, flush=True)
-    text = f"cores: {os.cpu_count()}, load average before: {os.getloadavg()[0]:.2f}\n\n{table(results)}\n"
+    text = f"cores: {os.cpu_count()}, load average before: {os.getloadavg()[0]:.2f}\n\n{table(results, args.policies.split(','))}\n"
     print(text)
     if args.out:
         Path(args.out).write_text(text)
