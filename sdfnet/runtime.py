@@ -36,16 +36,32 @@ def _running_threads(stat_paths) -> int:
     return n
 
 
+RUNNABLE_SAMPLES = 3
+"""Reads of the run queue per check; the least is kept. A single read races with this process's
+own threads going to sleep between the two files read, and sees transient kernel threads: one
+such misread dropped a lone training to one thread on ~1 epoch in 10 (149 k instead of 230 k
+samples/s in the demo)."""
+
+
+def _own_running() -> int:
+    return _running_threads(f"/proc/self/task/{t}/stat" for t in os.listdir("/proc/self/task"))
+
+
 def runnable_elsewhere() -> int:
     """Threads of other processes runnable right now: the kernel's count (``/proc/loadavg``)
-    less this process's own running threads; 0 where the kernel does not say."""
+    less this process's own running threads (the least of a few reads); 0 where the kernel does
+    not say."""
+    counts = []
     try:
-        with open("/proc/loadavg") as f:
-            running = int(f.read().split()[3].split("/")[0])
-        own = _running_threads(f"/proc/self/task/{t}/stat" for t in os.listdir("/proc/self/task"))
+        for _ in range(RUNNABLE_SAMPLES):
+            before = _own_running()
+            with open("/proc/loadavg") as f:
+                running = int(f.read().split()[3].split("/")[0])
+            own = max(before, _own_running(), 1)  # this thread runs while it reads
+            counts.append(max(running - own, 0))
     except (OSError, ValueError, IndexError):
         return 0
-    return max(running - max(own, 1), 0)
+    return min(counts)
 
 
 def cpu_cores() -> int:
@@ -61,16 +77,30 @@ def auto_threads() -> int:
     return max(1, cpu_cores() - runnable_elsewhere())
 
 
+LOWER_AFTER = 2
+"""Consecutive checks that must see fewer free cores before the thread count drops: a kernel
+thread or a short command caught running once (1 check in ~40 on an idle machine here) must not
+cost a lone process half its speed; real competitors are seen at every check."""
+_lower_votes = 0
+
+
 def adapt_cpu_threads(threads: int = 0) -> int:
-    """Set torch's intra-op threads: ``threads`` if positive, else ``auto_threads()``; returns
-    the count in use. Cheap (a few /proc reads): call it between units of work. Leaves torch
-    alone under ``SDFNET_THREADS=torch``."""
+    """Set torch's intra-op threads: ``threads`` if positive, else ``auto_threads()`` (lowered
+    only after ``LOWER_AFTER`` checks in a row agree); returns the count in use. Cheap (a few
+    /proc reads): call it between units of work. Leaves torch alone under
+    ``SDFNET_THREADS=torch``."""
+    global _lower_votes
     import torch
 
     if LEAVE_TO_TORCH:
         return torch.get_num_threads()
+    current = torch.get_num_threads()
     n = threads if threads > 0 else auto_threads()
-    if n != torch.get_num_threads():
+    if threads <= 0 and n < current:
+        _lower_votes += 1
+        if _lower_votes < LOWER_AFTER:
+            return current
+    _lower_votes = 0
+    if n != current:
         torch.set_num_threads(n)
     return n
-
