@@ -140,15 +140,14 @@ def ours(model: TrainedModel, scan: Scan, infer_cfg: InferConfig, extract_cfg: E
          ) -> tuple[trimesh.Trimesh, float, int, dict]:
     """Our reconstruction of a scan: ``(mesh, seconds, decoder queries, info)``."""
     t0 = time.perf_counter()
-    res, info = reconstruct_cloud(model.decoder, model.codes, scan.cloud, scan.viewpoint, infer_cfg, extract_cfg,
-                                  name=scan.shape["id"])
+    res, info = reconstruct_cloud(model, scan.cloud, scan.viewpoint, infer_cfg, extract_cfg, name=scan.shape["id"])
     return _trimesh(res.vertices, res.faces), time.perf_counter() - t0, res.queries, info
 
 
 def ours_sweep(model: TrainedModel, scan: Scan, cfg: BenchConfig) -> tuple[list[dict], trimesh.Trimesh]:
     """Rows for every (iterations, resolution) of the sweep, and the mesh of the largest (for the gallery)."""
     rows, best = [], None
-    base = InferConfig(clamp=model.clamp, seed=cfg.seed)
+    base = InferConfig(seed=cfg.seed)
     for iters in cfg.iters:
         for res in cfg.resolutions:
             mesh, sec, queries, _ = ours(model, scan, dataclasses.replace(base, iters=iters),
@@ -162,7 +161,7 @@ def ours_sweep(model: TrainedModel, scan: Scan, cfg: BenchConfig) -> tuple[list[
 def ours_budget(model: TrainedModel, scan: Scan, cfg: BenchConfig) -> dict:
     """The row of ``--budget`` mode: planning (it measures speeds now) counts in its seconds."""
     t0 = time.perf_counter()
-    base = InferConfig(clamp=model.clamp, seed=cfg.seed)
+    base = InferConfig(seed=cfg.seed)
     infer_cfg, extract_cfg, plan = plan_budget(model.decoder, cfg.budget, base, ExtractConfig())
     mesh, _, queries, _ = ours(model, scan, infer_cfg, extract_cfg)
     return scan.row("ours-budget", f"{cfg.budget:g}s", mesh, time.perf_counter() - t0, queries=queries,
@@ -192,7 +191,7 @@ def deepsdf(model: TrainedModel, scan: Scan, quick: bool, log: Callable[[str], N
     if quick:
         extract_cfg = dataclasses.replace(extract_cfg, resolution=128)
     log("    DeepSDF protocol (800 iterations, dense grid) ...")
-    mesh, sec, queries, info = ours(model, scan, dataclasses.replace(infer_cfg, clamp=model.clamp), extract_cfg)
+    mesh, sec, queries, info = ours(model, scan, infer_cfg, extract_cfg)
     if quick:
         return scan.row("deepsdf", "800it-dense128 (256 time extrapolated x8)", mesh,
                         sec + info["seconds"]["extract"] * 7, queries=queries)

@@ -158,16 +158,19 @@ def _fit(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np
     return code, fit, t_cons
 
 
-def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np.ndarray | None,
+def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       normals: np.ndarray | None = None, name: str = "cloud",
                       progress: Callable[[int, int, float], None] | None = None):
-    """Fit a code to ``cloud (n, 3)`` (dataset frame; optional ``normals (n, 3)``) and extract
-    its mesh. ``progress(iteration, iters, loss)`` follows the optimisation.
+    """Fit a code of ``model`` to ``cloud (n, 3)`` (dataset frame; optional ``normals (n, 3)``)
+    and extract its mesh. The loss clamp is always the one the model was trained with (whatever
+    ``infer_cfg.clamp`` says). ``progress(iteration, iters, loss)`` follows the optimisation.
 
-    Returns ``(ExtractResult, info)`` where info holds per-stage seconds, iterations, loss and
-    warnings. Raises SdfnetError for unusable clouds or an empty result.
+    Returns ``(ExtractResult, info)`` where info holds per-stage seconds, iterations, loss,
+    warnings and the settings used. Raises SdfnetError for unusable clouds or an empty result.
     """
+    decoder, codes = model.decoder, model.codes
+    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     n_in = len(cloud)
     cloud, normals = prepare_cloud(cloud, infer_cfg, name, normals)
     warnings = check_frame(cloud, name)
@@ -192,7 +195,7 @@ def reconstruct_cloud(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, 
     seconds["extract"] = res.seconds
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"],
             "final_loss": fit["final_loss"], "constraints": fit["constraints"], "seconds": seconds,
-            "warnings": warnings, "code": code.cpu().numpy()}
+            "warnings": warnings, "code": code.cpu().numpy(), "infer": infer_cfg}
     return res, info
 
 
@@ -220,17 +223,15 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     if viewpoint is None:
         viewpoint = read_viewpoint(cloud_path)
     model = TrainedModel.load(run_dir, device)
-    decoder, codes = model.decoder, model.codes
-    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     plan = None
     if budget is not None:
-        infer_cfg, extract_cfg, plan = plan_budget(decoder, budget, infer_cfg, extract_cfg)
+        infer_cfg, extract_cfg, plan = plan_budget(model.decoder, budget, infer_cfg, extract_cfg)
         notes += [plan["warning"]] if plan["warning"] else []
         if log:
             log(f"budget {budget:g} s: chose {plan['iters']} iterations, resolution {plan['resolution']}")
     load_s = time.perf_counter() - t_total
-    res, info = reconstruct_cloud(decoder, codes, cloud, viewpoint, infer_cfg, extract_cfg, normals,
-                                  str(cloud_path), progress)
+    res, info = reconstruct_cloud(model, cloud, viewpoint, infer_cfg, extract_cfg, normals, str(cloud_path), progress)
+    infer_cfg = info["infer"]
     t0 = time.perf_counter()
     write_mesh(out, res.vertices, res.faces)
     seconds = {"load": load_s, **info["seconds"], "write": time.perf_counter() - t0}
@@ -243,7 +244,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         "warnings": notes + info["warnings"],
         "decoder_queries": res.queries, "dense_queries": res.dense_queries,
         "vertices": len(res.vertices), "faces": len(res.faces), "seconds": seconds,
-        "device": str(next(decoder.parameters()).device), "threads": threads, "budget_plan": plan,
+        "device": str(model.device), "threads": threads, "budget_plan": plan,
         "versions": versions(),
     }
     if log:

@@ -210,10 +210,10 @@ def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
     from sdfnet.pipeline import reconstruct_cloud
 
     m = TrainedModel.load(tiny_run)
-    decoder, codes = m.decoder, m.codes
+    decoder = m.decoder
     cloud = scan_mesh(mesh, np.array([1.5, 1.0, 2.0]), ScanConfig(points=600))
     cfg, ext = InferConfig(iters=20), ExtractConfig(resolution=24)
-    _, info = reconstruct_cloud(decoder, codes, cloud, np.array([1.5, 1.0, 2.0]), cfg, ext)
+    _, info = reconstruct_cloud(m, cloud, np.array([1.5, 1.0, 2.0]), cfg, ext)
     field = LatentField(decoder, torch.as_tensor(info["code"]))
     candidates = np.random.default_rng(0).uniform(-0.9, 0.9, (4000, 3))
     inside = None
@@ -224,6 +224,6 @@ def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
         except SdfnetError:
             pass
     assert inside is not None
-    res, info = reconstruct_cloud(decoder, codes, cloud, inside, cfg, ext)
+    res, info = reconstruct_cloud(m, cloud, inside, cfg, ext)
     assert any("inside the fitted shape" in w and "surface points only" in w for w in info["warnings"])
     assert len(res.faces) > 0 and np.isfinite(res.vertices).all()

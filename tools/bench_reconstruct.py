@@ -13,7 +13,6 @@ for the first shape's fitted code: decoder queries, seconds, and the largest ver
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -42,14 +41,13 @@ def main() -> None:
     args = ap.parse_args()
     vp = np.array([float(x) for x in args.viewpoint.split(",")])
     model = TrainedModel.load(args.run, "cpu")
-    decoder, codes, clamp = model.decoder, model.codes, model.clamp
     tests = pick_shapes([s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"], args.shapes)
     rows, first_code, ratios = [], None, []
     for k, shape in enumerate(tests):
         gt = load_mesh(Path(args.dataset) / shape["mesh"])
         cloud = scan_mesh(gt, vp, ScanConfig())
         t0 = time.perf_counter()
-        res, info = reconstruct_cloud(decoder, codes, cloud, vp, InferConfig(clamp=clamp), ExtractConfig())
+        res, info = reconstruct_cloud(model, cloud, vp, InferConfig(), ExtractConfig())
         sec = time.perf_counter() - t0
         m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces), gt, iou=False)
         rows.append(("ours (default)", shape["id"], sec, m["chamfer_l1"], m["fscore@0.01"], res.queries))
@@ -59,7 +57,7 @@ def main() -> None:
             first_code, first_sparse = info["code"], r256
             di, de = deepsdf_protocol()
             t0 = time.perf_counter()
-            res, _ = reconstruct_cloud(decoder, codes, cloud, vp, dataclasses.replace(di, clamp=clamp), de)
+            res, _ = reconstruct_cloud(model, cloud, vp, di, de)
             dsec = time.perf_counter() - t0
             m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces), gt, iou=False)
             rows.append(("DeepSDF protocol", shape["id"], dsec, m["chamfer_l1"], m["fscore@0.01"], res.queries))
