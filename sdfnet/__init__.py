@@ -1,8 +1,8 @@
 """sdfnet: shape reconstruction from partial point clouds with a learned signed-distance prior.
 
 Stages, in data-flow order (each module imports only those before it):
-``errors`` → ``config`` → ``files`` → ``runtime`` → ``shapes`` → ``sampling`` → ``scan`` →
-``data`` → ``model`` → ``train`` → ``infer`` → ``extract`` → ``metrics`` → ``baselines`` →
+``errors`` → ``config`` → ``files`` → ``runtime`` → ``shapes`` → ``meshes`` → ``distance`` →
+``sampling`` → ``scan`` → ``data`` → ``model`` → ``train`` → ``infer`` → ``extract`` → ``metrics`` → ``baselines`` →
 ``viz`` → ``pipeline`` → ``report`` → ``bench`` → ``cli``.
 
 A *field* is any callable mapping ``points : (n, 3) float`` to ``sdf : (n,) float``

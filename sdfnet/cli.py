@@ -229,18 +229,36 @@ def cmd_sample(args) -> int:
     return 0
 
 
+def _recorded_configs(run: str | Path):
+    """A run's recorded ``(ModelConfig, TrainConfig)``, or None when it has no checkpoint yet."""
+    ckpt = Path(run) / "checkpoints" / "latest.pt"
+    if not ckpt.is_file():
+        return None
+    from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
+    from sdfnet.model import load_checkpoint
+
+    state = load_checkpoint(ckpt)
+    try:
+        return (config_from_dict(ModelConfig, json.loads(state["model_config"]), f"{ckpt} model_config"),
+                config_from_dict(TrainConfig, json.loads(state["train_config"]), f"{ckpt} train_config"))
+    except (TypeError, ValueError):
+        raise SdfnetError(f"{ckpt}: unreadable recorded configs") from None
+
+
 def cmd_train(args) -> int:
     from sdfnet.config import ModelConfig, TrainConfig, train_configs
 
     overrides = {**given_flags(ModelConfig, args), **given_flags(TrainConfig, args)}
-    model_cfg, train_cfg = train_configs(args.preset, args.config, overrides)
+    base = _recorded_configs(args.out) if args.resume else None  # resume continues the run as it was
+    model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
     check_writable(Path(args.out) / "config.json")
     from sdfnet.data import load_samples
     from sdfnet.train import train
 
     samples = load_samples(args.dataset, "train")
     r = train(samples, args.out, model_cfg, train_cfg, resume=args.resume, force=args.force,
-              extra={"dataset": str(Path(args.dataset).resolve()), "preset": args.preset})
+              extra={"dataset": str(Path(args.dataset).resolve()),
+                     "preset": args.preset or ("as recorded" if base else "small")})
     if r.get("rank", 0) == 0:
         print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
     return 0
@@ -398,8 +416,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("dataset", help="a sampled dataset directory (sdfnet generate + sdfnet sample)")
     s.add_argument("--out", required=True, help="run directory (config.json, log.csv, checkpoints/)")
     s.add_argument("--config", help="TOML with [model] and [train] tables (flags override it)")
-    s.add_argument("--preset", default="small", help=f"model preset: {' | '.join(PRESETS)} (default: small)")
-    s.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoints/latest.pt")
+    s.add_argument("--preset", default=None,
+                   help=f"model preset: {' | '.join(PRESETS)} (default: small; with --resume, the run's own)")
+    s.add_argument("--resume", action="store_true",
+                   help="continue from RUN/checkpoints/latest.pt with the run's recorded settings (flags "
+                        "override training settings; another model is refused)")
     s.add_argument("--force", action="store_true", help="replace a trained run already in --out")
     add_config_args(s, TrainConfig)
     add_config_args(s, ModelConfig)

@@ -465,15 +465,22 @@ def read_toml(path: str | Path) -> dict:
         raise SdfnetError(f"{p}: not valid TOML ({e})") from None
 
 
-def train_configs(preset: str = "small", toml: str | Path | None = None,
-                  overrides: dict[str, Any] | None = None) -> tuple[ModelConfig, TrainConfig]:
-    """The model and training configs of a run: ``preset``, then the ``[model]`` / ``[train]``
-    tables of a TOML file, then ``overrides`` (field name -> value, each field belonging to
-    ModelConfig or TrainConfig). Unknown presets, tables and keys are one-line errors."""
-    if preset not in PRESETS:
+def train_configs(preset: str | None = "small", toml: str | Path | None = None,
+                  overrides: dict[str, Any] | None = None,
+                  base: tuple[ModelConfig, TrainConfig] | None = None) -> tuple[ModelConfig, TrainConfig]:
+    """The model and training configs of a run: ``base`` (a resumed run's recorded configs) or
+    ``preset`` (``small`` when neither is given), then the ``[model]`` / ``[train]`` tables of a
+    TOML file, then ``overrides`` (field name -> value, each field belonging to ModelConfig or
+    TrainConfig). A ``preset`` given with a ``base`` replaces the base's model. Unknown presets,
+    tables and keys are one-line errors."""
+    if preset is not None and preset not in PRESETS:
         raise SdfnetError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)})")
-    model = dataclasses.asdict(PRESETS[preset])
-    train = dataclasses.asdict(TrainConfig())
+    if base is not None:
+        model, train = dataclasses.asdict(base[0]), dataclasses.asdict(base[1])
+        if preset is not None:
+            model = dataclasses.asdict(PRESETS[preset])
+    else:
+        model, train = dataclasses.asdict(PRESETS[preset or "small"]), dataclasses.asdict(TrainConfig())
     if toml is not None:
         raw = read_toml(toml)
         unknown = sorted(set(raw) - {"model", "train"})

@@ -21,10 +21,11 @@ from typing import Callable
 
 import numpy as np
 
-from sdfnet.config import Recipe, config_from_dict, read_toml
+from sdfnet.config import Recipe, SampleConfig, config_from_dict, read_toml
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, versions, write_json, write_mesh
-from sdfnet.sampling import Mesh, SampleConfig, sample_mesh, save_samples
+from sdfnet.meshes import Mesh
+from sdfnet.sampling import sample_mesh, save_samples
 from sdfnet.shapes import FLOOR_Y, FRAME_BOUNDS, family, make_shape, shape_seed
 
 MANIFEST = "dataset.json"

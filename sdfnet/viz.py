@@ -153,7 +153,7 @@ def render(meshes: Sequence[tuple[np.ndarray, np.ndarray]] = (), clouds: Sequenc
 
 def distance_to(mesh, points: np.ndarray) -> np.ndarray:
     """Exact unsigned distance ``(n,)`` from ``points (n, 3)`` to a trimesh (libigl AABB tree)."""
-    from sdfnet.sampling import MeshSDF
+    from sdfnet.distance import MeshSDF
 
     return np.abs(MeshSDF(mesh.vertices, mesh.faces, "winding")(points))
 

@@ -38,6 +38,11 @@ def test_whole_chain_through_the_cli(tmp_path):
     assert (run / "log.csv").read_text().splitlines()[0] == "epoch,loss,seconds,samples_per_s"
     conf = json.loads((run / "config.json").read_text())
     assert conf["model"]["hidden"] == 48 and conf["train"]["epochs"] == 5 and "torch" in conf["versions"]
+    # --resume without the TOML continues the run with its recorded model (not the default preset)
+    p = run_cli("train", d, "--out", run, "--resume", "--epochs", "7")
+    assert p.returncode == 0, p.stderr
+    conf = json.loads((run / "config.json").read_text())
+    assert conf["model"]["hidden"] == 48 and conf["train"]["epochs"] == 7 and conf["train"]["samples_per_scene"] == 256
     test_mesh = d / next(s["mesh"] for s in man["shapes"] if s["split"] == "test")
     cloud = tmp_path / "scan.ply"
     assert run_cli("scan", test_mesh, "--viewpoint", "1.5,1,2", "--out", cloud, "--points", "800").returncode == 0

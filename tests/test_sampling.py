@@ -4,7 +4,9 @@ import trimesh
 
 from sdfnet.config import SampleConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.sampling import MeshSDF, check_and_clean, sample_mesh
+from sdfnet.distance import MeshSDF
+from sdfnet.meshes import check_and_clean
+from sdfnet.sampling import sample_mesh
 from sdfnet.shapes import box_sdf, sphere_sdf, torus_sdf
 
 
@@ -100,7 +102,8 @@ def _meshes() -> dict[str, trimesh.Trimesh]:
 
 @pytest.mark.parametrize("name", list(_meshes()))
 def test_numpy_mesh_checks_agree_with_trimesh(name):
-    from sdfnet.sampling import _inspect, _part_labels
+    from sdfnet.distance import _part_labels
+    from sdfnet.meshes import _inspect
 
     mesh = _meshes()[name]
     got = _inspect(mesh.vertices, mesh.faces, name)
@@ -117,7 +120,8 @@ def test_numpy_mesh_checks_agree_with_trimesh(name):
 
 
 def test_surface_samples_and_normals_are_trimeshs_bit_for_bit():
-    from sdfnet.sampling import _face_normals, _inspect, _surface_samples
+    from sdfnet.meshes import _face_normals, _inspect
+    from sdfnet.sampling import _surface_samples
 
     for name, mesh in _meshes().items():
         got = _inspect(mesh.vertices, mesh.faces, name)
@@ -128,7 +132,8 @@ def test_surface_samples_and_normals_are_trimeshs_bit_for_bit():
 
 
 def test_surface_samples_are_area_uniform_on_the_surface():
-    from sdfnet.sampling import _inspect, _surface_samples
+    from sdfnet.meshes import _inspect
+    from sdfnet.sampling import _surface_samples
 
     box = trimesh.creation.box((1.0, 0.6, 0.8))
     n = 60_000
@@ -143,7 +148,7 @@ def test_surface_samples_are_area_uniform_on_the_surface():
 
 
 def test_edge_lengths_are_numpys_norms_bit_for_bit():
-    from sdfnet.sampling import _edge_lengths
+    from sdfnet.distance import _edge_lengths
 
     t = np.random.default_rng(0).normal(size=(1000, 3, 3)) * 10.0 ** np.arange(-3, 3, 0.006)[:, None, None]
     ref = np.stack([np.linalg.norm(t[:, i] - t[:, j], axis=1) for i, j in ((1, 2), (2, 0), (0, 1))], axis=1)

@@ -1,4 +1,4 @@
-"""Ground-truth SDF on hard meshes: real libigl through ``sdfnet.sampling``, no mocks.
+"""Ground-truth SDF on hard meshes: real libigl through ``sdfnet.distance``, no mocks.
 
 Every expected value comes from maths: analytic SDFs (box exact; sphere and torus within a
 faceting bound computed from the mesh itself) or exact distances to the triangles of a soup.
@@ -13,8 +13,9 @@ import trimesh
 
 import igl
 from sdfnet.config import SampleConfig
-from sdfnet.sampling import (MeshSDF, bodies_overlap, check_and_clean, mesh_field, sample_mesh,
-                             split_long_triangles)
+from sdfnet.distance import MeshSDF, bodies_overlap, mesh_field, split_long_triangles
+from sdfnet.meshes import check_and_clean
+from sdfnet.sampling import sample_mesh
 from sdfnet.shapes import box_sdf, sphere_sdf, torus_sdf
 
 EXACT = 1e-12  # relative: float64 distance arithmetic is good to ~1e-16; leave room for sqrt etc.

@@ -44,7 +44,9 @@ import trimesh  # noqa: E402
 
 from sdfnet.config import SampleConfig  # noqa: E402
 from sdfnet.data import read_manifest  # noqa: E402
-from sdfnet.sampling import MeshSDF, auto_workers, check_and_clean, mesh_field, sample_mesh  # noqa: E402
+from sdfnet.distance import MeshSDF, auto_workers, mesh_field  # noqa: E402
+from sdfnet.meshes import check_and_clean  # noqa: E402
+from sdfnet.sampling import sample_mesh  # noqa: E402
 
 
 def csg_solid(segments: int = 320) -> trimesh.Trimesh:
@@ -186,11 +188,13 @@ ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 # before and after the end-to-end work (names of either version, so one table fits both).
 STAGES = {
     "read mesh file": [("files.py", "load_mesh"), ("data.py", "_read_mesh")],
-    "check + clean": [("sampling.py", "check_and_clean"), ("sampling.py", "_clean")],
-    "sign choice (parts overlap)": [("sampling.py", "bodies_overlap"), ("sampling.py", "_parts_overlap")],
-    "distance set-up (split, tree, normals)": [("sampling.py", "__init__")],
+    "check + clean": [("sampling.py", "check_and_clean"), ("sampling.py", "_clean"),
+                      ("meshes.py", "check_and_clean"), ("meshes.py", "_clean")],
+    "sign choice (parts overlap)": [("sampling.py", "bodies_overlap"), ("sampling.py", "_parts_overlap"),
+                                    ("distance.py", "bodies_overlap"), ("distance.py", "_parts_overlap")],
+    "distance set-up (split, tree, normals)": [("sampling.py", "__init__"), ("distance.py", "__init__")],
     "surface sampling": [("sample.py", "sample_surface"), ("sampling.py", "_surface_samples")],
-    "distance queries (the kernel)": [("sampling.py", "__call__")],
+    "distance queries (the kernel)": [("sampling.py", "__call__"), ("distance.py", "__call__")],
     "write samples": [("sampling.py", "save_samples")],
     "manifest read/write": [("data.py", "read_manifest"), ("files.py", "write_json")],
 }
