@@ -119,7 +119,7 @@ def _gyroid(freq: float):
     return f
 
 
-@pytest.mark.parametrize("R, stride", [(64, 2), (100, 4), (64, 8), (100, 32)])  # 99 = 3^2 x 11: ragged
+@pytest.mark.parametrize("R, stride", [(64, 2), (70, 4), (64, 8), (70, 32)])  # 69 = 3 x 23 cells: ragged
 def test_sparse_gives_the_dense_mesh_at_any_stride_and_ragged_grids(stride, R):
     for field in (_gyroid(9.0), torus_sdf(0.5, 0.2)):
         cfg = dict(resolution=R, min_component=0)
