@@ -271,8 +271,8 @@ class TrainConfig(Checked):
     checkpoint_every: int = bounded(25, lo=1)
     """Epochs between checkpoints (and always at the end)."""
     threads: int = bounded(0, lo=0, hi=1024)
-    """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work when
-    training starts; see sdfnet/runtime.py)."""
+    """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work,
+    re-checked every epoch; see sdfnet/runtime.py)."""
     precision: str = bounded("auto", choices=PRECISIONS)
     """auto | bf16 | fp32 (autocast of the decoder's forward). auto = bf16 on CUDA and on CPUs
     with AMX tiles (2-3x faster here at the same loss), fp32 elsewhere."""
@@ -322,8 +322,8 @@ class InferConfig(Checked):
     """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
     threads: int = bounded(0, lo=0, hi=1024)
-    """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work when the
-    reconstruction starts; see sdfnet/runtime.py)."""
+    """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work,
+    re-checked every 25 fit iterations; see sdfnet/runtime.py)."""
 
 
 @dataclasses.dataclass
