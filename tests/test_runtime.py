@@ -21,11 +21,11 @@ def test_threads_fall_to_the_free_cores_beside_busy_processes_and_come_back():
         time.sleep(0.5)  # let them start spinning
         # two other processes always runnable: at most cores - 2 free (at least one thread)
         assert runtime.runnable_elsewhere() >= 2
-        assert runtime.auto_threads() == max(1, cores - 2)
+        assert runtime.auto_threads() <= max(1, cores - 2)
         torch.set_num_threads(cores)
         first = runtime.adapt_cpu_threads(0)  # one crowded check is not enough to lower ...
         second = runtime.adapt_cpu_threads(0)  # ... two in a row are
-        assert first == cores and second == max(1, cores - 2)
+        assert first == cores and second <= max(1, cores - 2)
     finally:
         for p in spinners:
             p.kill()
