@@ -101,7 +101,7 @@ def build_dataset(data: Path, recipe: Recipe, log: Callable[[str], None]) -> Non
 
 def train_default(run: Path, data: Path, cfg: BenchConfig, log: Callable[[str], None]) -> Path:
     """Train the default (small) model on ``data`` into ``run``, resuming a checkpoint there."""
-    from sdfnet.model import PRESETS
+    from sdfnet.config import PRESETS
     from sdfnet.train import train  # only here: reconstruction itself never needs the trainer
 
     tcfg = TrainConfig(seed=cfg.seed)

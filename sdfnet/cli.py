@@ -229,27 +229,16 @@ def cmd_sample(args) -> int:
     return 0
 
 
-def _recorded_configs(run: str | Path):
-    """A run's recorded ``(ModelConfig, TrainConfig)``, or None when it has no checkpoint yet."""
-    ckpt = Path(run) / "checkpoints" / "latest.pt"
-    if not ckpt.is_file():
-        return None
-    from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
-    from sdfnet.model import load_checkpoint
-
-    state = load_checkpoint(ckpt)
-    try:
-        return (config_from_dict(ModelConfig, json.loads(state["model_config"]), f"{ckpt} model_config"),
-                config_from_dict(TrainConfig, json.loads(state["train_config"]), f"{ckpt} train_config"))
-    except (TypeError, ValueError):
-        raise SdfnetError(f"{ckpt}: unreadable recorded configs") from None
-
-
 def cmd_train(args) -> int:
     from sdfnet.config import ModelConfig, TrainConfig, train_configs
 
     overrides = {**given_flags(ModelConfig, args), **given_flags(TrainConfig, args)}
-    base = _recorded_configs(args.out) if args.resume else None  # resume continues the run as it was
+    ckpt = Path(args.out) / "checkpoints" / "latest.pt"
+    base = None
+    if args.resume and ckpt.is_file():  # resume continues the run as it was
+        from sdfnet.model import load_checkpoint, recorded_configs
+
+        base = recorded_configs(load_checkpoint(ckpt))
     model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
     check_writable(Path(args.out) / "config.json")
     from sdfnet.data import load_samples
@@ -301,8 +290,6 @@ def cmd_reconstruct(args) -> int:
     from sdfnet.config import ExtractConfig, InferConfig
     from sdfnet.pipeline import deepsdf_protocol, reconstruct
 
-    if args.budget is not None and not (math.isfinite(args.budget) and args.budget > 0):
-        raise SdfnetError(f"--budget must be a positive number of seconds, got {args.budget:g}")
     infer_base, extract_base = deepsdf_protocol() if args.protocol == "deepsdf" else (InferConfig(), ExtractConfig())
     infer_cfg = config_from_args(InferConfig, args, infer_base)
     extract_cfg = config_from_args(ExtractConfig, args, extract_base)

@@ -51,6 +51,21 @@ def _fmt_bytes(n: float) -> str:
     return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
 
 
+ALWAYS_FITS = 256 * 2**20
+"""Sizes below this are never refused, so the common case reads no /proc file (configs are
+rebuilt by every ``dataclasses.replace``)."""
+
+
+def check_memory(what: str, need: float) -> None:
+    """Refuse (one line) an allocation of ``need`` bytes beyond half of the available memory."""
+    if need <= ALWAYS_FITS:
+        return
+    have = available_memory() / 2
+    if need > have:
+        raise SdfnetError(f"{what} would need about {_fmt_bytes(need)} of memory; "
+                          f"this machine has {_fmt_bytes(have)} to spare")
+
+
 def _coerce(name: str, value: Any, default: Any) -> Any:
     """``value`` as the type of ``default`` (ints are accepted for floats), or a one-line error."""
     flag = "--" + name.replace("_", "-")
@@ -105,10 +120,7 @@ def check_config(cfg: Any) -> None:
             v = _coerce(f.name, v, default)
             _check_rules(flag, v, meta)
         if "bytes_each" in meta:
-            need, have = meta["bytes_each"](v), available_memory() / 2
-            if need > have:
-                raise SdfnetError(f"{flag} {v} would need about {_fmt_bytes(need)} of memory; "
-                                  f"this machine has {_fmt_bytes(have)} to spare")
+            check_memory(f"{flag} {v}", meta["bytes_each"](v))
         object.__setattr__(cfg, f.name, v)
 
 
@@ -224,10 +236,7 @@ class ModelConfig(Checked):
         if bad:
             raise SdfnetError(f"--skip {bad[0]} must name a hidden layer below --layers {self.layers}")
         params = self.layers * self.hidden * (self.hidden + self.latent_dim + 3 + 6 * self.fourier)
-        need, have = params * 4 * 4, available_memory() / 2  # weights, grads, Adam's two moments
-        if need > have:
-            raise SdfnetError(f"a {self.layers} x {self.hidden} decoder would need about {_fmt_bytes(need)} "
-                              f"of memory; this machine has {_fmt_bytes(have)} to spare")
+        check_memory(f"a {self.layers} x {self.hidden} decoder", params * 4 * 4)  # weights, grads, Adam's moments
 
 
 @dataclasses.dataclass
@@ -280,10 +289,8 @@ class TrainConfig(Checked):
     def __post_init__(self) -> None:
         super().__post_init__()
         rows = self.scenes_per_batch * self.samples_per_scene
-        need, have = rows * _BYTES_PER_BATCH_ROW, available_memory() / 2
-        if need > have:
-            raise SdfnetError(f"a batch of {self.scenes_per_batch} x {self.samples_per_scene} samples would need "
-                              f"about {_fmt_bytes(need)} of memory; this machine has {_fmt_bytes(have)} to spare")
+        check_memory(f"a batch of {self.scenes_per_batch} x {self.samples_per_scene} samples",
+                     rows * _BYTES_PER_BATCH_ROW)
 
 
 @dataclasses.dataclass

@@ -25,6 +25,7 @@ from sdfnet.config import Recipe, SampleConfig, config_from_dict, read_toml
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, versions, write_json, write_mesh
 from sdfnet.meshes import Mesh
+from sdfnet.runtime import cpu_cores
 from sdfnet.sampling import sample_mesh, save_samples
 from sdfnet.shapes import FLOOR_Y, FRAME_BOUNDS, family, make_shape, shape_seed
 
@@ -190,13 +191,6 @@ def _sample_one(args) -> tuple[str, dict]:
                  "samples": f"samples/{sid}.npz", "points": int(len(s["sdf"])), MESH_HASH: sha}
 
 
-def _usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # macOS
-        return os.cpu_count() or 1
-
-
 def _worker_init(threads: int) -> None:
     # libigl sizes its thread pool once, at its first parallel call, from IGL_NUM_THREADS
     # (default: every core). With a process per core more threads only contend: on 2 cores a
@@ -235,7 +229,7 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
     (dataset_dir / "samples").mkdir(exist_ok=True)
     jobs = [(dataset_dir / s["mesh"], dataset_dir / "samples" / f"{s['id']}.npz", cfg, s["seed"], s["id"],
              s.get(MESH_HASH)) for s in todo]
-    cores = _usable_cores()
+    cores = cpu_cores()
     workers = max(1, min(workers or cores, len(jobs)))
     results = {}
     with contextlib.nullcontext() if workers == 1 else _pool(workers, cores) as pool:

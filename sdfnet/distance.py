@@ -24,7 +24,6 @@ pseudonormal. So every stored value is the exact signed distance.
 from __future__ import annotations
 
 import multiprocessing
-import os
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -32,6 +31,7 @@ import numpy as np
 
 from sdfnet.errors import SdfnetError
 from sdfnet.meshes import MeshReport, _face_normals, _inspect, _Inspected, _squared_norms
+from sdfnet.runtime import cpu_cores
 
 SIGN_MODES = ("auto", "pseudonormal", "winding")
 _BARY_EPS = 1e-12  # libigl's pseudonormal_test: a barycentric coordinate <= this is "on the edge"
@@ -290,10 +290,7 @@ def auto_workers(n_points: int) -> int:
     main process; 1 inside a worker process (``sample_dataset`` already runs one per core)."""
     if n_points < _PARALLEL_MIN or multiprocessing.parent_process() is not None:
         return 1
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # macOS
-        return os.cpu_count() or 1
+    return cpu_cores()
 
 
 def _part_labels(m: _Inspected) -> np.ndarray:

@@ -17,6 +17,14 @@ from sdfnet.errors import SdfnetError
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb")
 CLOUD_SUFFIXES = (".ply", ".xyz", ".npy", ".npz", ".txt")
+WRITE_CLOUD_SUFFIXES = (".ply", ".xyz", ".txt", ".npy")
+
+
+def check_suffix(path: str | os.PathLike, suffixes: tuple[str, ...], kind: str) -> None:
+    """Refuse (one line) a file name whose extension is none of ``suffixes``."""
+    suffix = Path(path).suffix
+    if suffix.lower() not in suffixes:
+        raise SdfnetError(f"{path}: unsupported {kind} format '{suffix}' (use one of {', '.join(suffixes)})")
 
 
 @contextlib.contextmanager
@@ -144,9 +152,7 @@ def load_mesh(path: str | os.PathLike):
     path = Path(path)
     if not path.is_file():
         raise SdfnetError(f"{path}: no such file")
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise SdfnetError(f"{path}: unsupported mesh format '{path.suffix}' "
-                          f"(use one of {', '.join(MESH_SUFFIXES)})")
+    check_suffix(path, MESH_SUFFIXES, "mesh")
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for corrupt files
@@ -239,9 +245,7 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray)
     import trimesh
 
     path = Path(path)
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise SdfnetError(f"{path}: unsupported mesh format '{path.suffix}' "
-                          f"(use one of {', '.join(MESH_SUFFIXES)})")
+    check_suffix(path, MESH_SUFFIXES, "mesh")
     mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
     with atomic_path(path) as tmp:
         mesh.export(tmp, file_type=path.suffix.lower().lstrip("."))
@@ -250,6 +254,7 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray)
 def write_cloud(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray | None = None) -> None:
     """Write a point cloud (PLY, XYZ or NPY by extension) atomically."""
     path = Path(path)
+    check_suffix(path, WRITE_CLOUD_SUFFIXES, "point-cloud")
     suffix = path.suffix.lower()
     data = points if normals is None else np.hstack([points, normals])
     with atomic_path(path) as tmp:
@@ -264,8 +269,6 @@ def write_cloud(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray
             tmp.write_bytes(ply)
         elif suffix in (".xyz", ".txt"):
             np.savetxt(tmp, data, fmt="%.7g")
-        elif suffix == ".npy":
+        else:  # .npy
             with open(tmp, "wb") as f:
                 np.save(f, data.astype(np.float32))
-        else:
-            raise SdfnetError(f"{path}: unsupported point-cloud format '{path.suffix}' (use .ply, .xyz, .npy)")

@@ -17,8 +17,8 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.model import Decoder, autocast_for
+from sdfnet.runtime import adapt_cpu_threads
 
 NORMAL_LENGTH_FLOOR = 1e-12
 """Divisor floor when normalising estimated normals: a zero-length normal stays zero instead of

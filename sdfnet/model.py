@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdfnet.config import PRESETS, ModelConfig, TrainConfig, config_from_dict  # noqa: F401 (PRESETS re-exported)
+from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path
 
@@ -160,6 +160,16 @@ def load_checkpoint(path: str | Path) -> dict:
     return state
 
 
+def recorded_configs(state: dict) -> tuple[ModelConfig, TrainConfig]:
+    """The ``(ModelConfig, TrainConfig)`` a checkpoint dict records (one-line error if unreadable)."""
+    where = state.get("path", "checkpoint")
+    try:
+        return (config_from_dict(ModelConfig, json.loads(state["model_config"]), f"{where} model_config"),
+                config_from_dict(TrainConfig, json.loads(state["train_config"]), f"{where} train_config"))
+    except (TypeError, ValueError, KeyError) as e:
+        raise SdfnetError(f"{where}: unreadable recorded configs ({type(e).__name__})") from None
+
+
 @dataclasses.dataclass
 class TrainedModel:
     """Everything inference needs from a training run: the frozen decoder, the training codes
@@ -197,8 +207,7 @@ class TrainedModel:
         """Rebuild from a checkpoint dict alone (one-line error if its parts do not fit)."""
         where = state.get("path", "checkpoint")
         try:
-            model_cfg = config_from_dict(ModelConfig, json.loads(state["model_config"]))
-            train_cfg = config_from_dict(TrainConfig, json.loads(state["train_config"]))
+            model_cfg, train_cfg = recorded_configs(state)
             decoder = Decoder(model_cfg)
             decoder.load_state_dict(state["decoder"])
         except (SdfnetError, RuntimeError, ValueError, TypeError, KeyError) as e:

@@ -17,7 +17,7 @@ import torch
 from sdfnet.config import DemoConfig, ExtractConfig, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
-from sdfnet.files import MESH_SUFFIXES, check_outputs, load_cloud, load_mesh, versions, write_json, write_mesh
+from sdfnet.files import MESH_SUFFIXES, check_outputs, check_suffix, load_cloud, load_mesh, versions, write_json, write_mesh
 from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
@@ -103,14 +103,19 @@ def measure_speeds(decoder: Decoder, infer_cfg: InferConfig,
     return t_iter, t_query
 
 
+def check_budget(budget_s: float) -> None:
+    """Refuse (one line) a budget that is not a positive, finite number of seconds."""
+    if not (isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0):
+        raise SdfnetError(f"--budget must be a positive number of seconds, got {budget_s!r}")
+
+
 def plan_budget(decoder: Decoder, budget_s: float, infer_cfg: InferConfig, extract_cfg: ExtractConfig,
                 n_constraints: int = 12_000, clock: Callable[[], float] = time.perf_counter
                 ) -> tuple[InferConfig, ExtractConfig, dict]:
     """Choose iterations and resolution that fit ``budget_s`` seconds, from speeds measured now
     (``measure_speeds``) and the cost model above (``choose_plan``). The plan's ``warning`` is
     set when even the cheapest setting is predicted to overrun ``BUDGET_SAFETY`` of the budget."""
-    if not (isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0):
-        raise SdfnetError(f"--budget must be a positive number of seconds, got {budget_s}")
+    check_budget(budget_s)
     t_iter, t_query = measure_speeds(decoder, infer_cfg, clock)
     iters, R, cost, fits = choose_plan(budget_s, t_iter, t_query, n_constraints)
     plan = {"budget_s": budget_s, "iters": iters, "resolution": R, "predicted_s": cost,
@@ -214,9 +219,10 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     per-stage seconds, decoder queries, iterations, loss and warnings.
     """
     t_total = time.perf_counter()
+    if budget is not None:
+        check_budget(budget)
     check_outputs([out], [cloud_path, sidecar_path(cloud_path), run_dir])
-    if Path(out).suffix.lower() not in MESH_SUFFIXES:
-        raise SdfnetError(f"{out}: unsupported mesh format '{Path(out).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
+    check_suffix(out, MESH_SUFFIXES, "mesh")
     notes: list[str] = []
     cloud, normals = load_cloud(cloud_path, column_normals, notes)
     threads = adapt_cpu_threads(infer_cfg.threads)

@@ -20,6 +20,7 @@ behaviour); a positive ``threads`` setting fixes it.
 from __future__ import annotations
 
 import os
+import time
 
 LEAVE_TO_TORCH = os.environ.get("SDFNET_THREADS", "") == "torch"
 
@@ -82,25 +83,34 @@ LOWER_AFTER = 2
 thread or a short command caught running once (1 check in ~40 on an idle machine here) must not
 cost a lone process half its speed; real competitors are seen at every check."""
 _lower_votes = 0
+_last_check = -float("inf")
 
 
-def adapt_cpu_threads(threads: int = 0) -> int:
+def adapt_cpu_threads(threads: int = 0, min_interval_s: float = 0.0) -> int:
     """Set torch's intra-op threads: ``threads`` if positive, else ``auto_threads()`` (lowered
-    only after ``LOWER_AFTER`` checks in a row agree); returns the count in use. Cheap (a few
-    /proc reads): call it between units of work. Leaves torch alone under
+    only after ``LOWER_AFTER`` checks in a row agree); returns the count in use. A check costs
+    ~0.2 ms of /proc reads: callers in a loop pass ``min_interval_s`` and calls sooner than that
+    after the last check keep the current count. Leaves torch alone under
     ``SDFNET_THREADS=torch``."""
-    global _lower_votes
+    global _lower_votes, _last_check
     import torch
 
-    if LEAVE_TO_TORCH:
-        return torch.get_num_threads()
     current = torch.get_num_threads()
-    n = threads if threads > 0 else auto_threads()
-    if threads <= 0 and n < current:
-        _lower_votes += 1
-        if _lower_votes < LOWER_AFTER:
+    if LEAVE_TO_TORCH:
+        return current
+    if threads > 0:  # a fixed count: no check needed
+        n = threads
+    else:
+        now = time.monotonic()
+        if now - _last_check < min_interval_s:
             return current
-    _lower_votes = 0
+        _last_check = now
+        n = auto_threads()
+        if n < current:
+            _lower_votes += 1
+            if _lower_votes < LOWER_AFTER:
+                return current
+        _lower_votes = 0
     if n != current:
         torch.set_num_threads(n)
     return n

@@ -105,11 +105,10 @@ def scan_file(mesh_path: str | Path, viewpoint, out: str | Path, cfg: ScanConfig
     """Scan a mesh file into a point cloud file (``.ply``, ``.xyz``, ``.txt`` or ``.npy``), writing
     the viewpoint, mesh path, config and point count beside it (``sidecar_path``). Returns the
     points ``(n, 3) float64``."""
-    from sdfnet.files import check_outputs, load_mesh
+    from sdfnet.files import WRITE_CLOUD_SUFFIXES, check_outputs, check_suffix, load_mesh
 
     check_outputs([out, sidecar_path(out)], [mesh_path])
-    if Path(out).suffix.lower() not in (".ply", ".xyz", ".txt", ".npy"):
-        raise SdfnetError(f"{out}: unsupported point-cloud format '{Path(out).suffix}' (use .ply, .xyz, .txt or .npy)")
+    check_suffix(out, WRITE_CLOUD_SUFFIXES, "point-cloud")
     mesh = load_mesh(mesh_path)
     pts = scan_mesh(mesh, viewpoint, cfg)
     write_cloud(out, pts)

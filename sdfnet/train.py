@@ -27,7 +27,6 @@ from sdfnet.config import ModelConfig, TrainConfig
 from sdfnet.data import SampleSet
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
-from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.model import (
     CKPT_FORMAT,
     Decoder,
@@ -36,6 +35,7 @@ from sdfnet.model import (
     resolve_device,
     save_checkpoint,
 )
+from sdfnet.runtime import adapt_cpu_threads
 
 LOCK_FILE = ".lock"
 """In the run folder: flocked by the training that owns the folder, holds its pid and host."""
@@ -50,6 +50,10 @@ class _Run:
     opt: torch.optim.Optimizer
     gen: torch.Generator
     """Draws the batches; checkpointed, so a resumed run draws what the uninterrupted one would."""
+
+
+THREAD_CHECK_S = 0.5
+"""Least seconds between load checks (~0.2 ms each): an epoch of a small dataset takes a few ms."""
 
 
 def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelConfig(),
@@ -109,7 +113,7 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
         table = _table(samples, device)
         bar = _progress(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
         for epoch in bar:
-            adapt_cpu_threads(cfg.threads)  # give cores back when other work arrives (sdfnet/runtime.py)
+            adapt_cpu_threads(cfg.threads, THREAD_CHECK_S)  # give cores back when others arrive (runtime.py)
             t0 = time.perf_counter()
             loss, n_samples = _epoch(run, epoch, table, n_per, cfg, autocast, rank, world)
             dt = time.perf_counter() - t0

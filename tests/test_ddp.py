@@ -15,7 +15,8 @@ import torch
 
 from sdfnet.config import TrainConfig
 from sdfnet.data import load_samples
-from sdfnet.model import PRESETS, LatentField
+from sdfnet.config import PRESETS
+from sdfnet.model import LatentField
 from sdfnet.model import TrainedModel, load_checkpoint
 from sdfnet.train import train
 

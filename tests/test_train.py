@@ -9,7 +9,8 @@ import torch
 from sdfnet.config import ModelConfig, TrainConfig
 from sdfnet.data import SampleSet, load_samples
 from sdfnet.errors import SdfnetError
-from sdfnet.model import PRESETS, Decoder, LatentField
+from sdfnet.config import PRESETS
+from sdfnet.model import Decoder, LatentField
 from sdfnet.model import TrainedModel, load_checkpoint
 from sdfnet.train import train
 

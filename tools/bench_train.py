@@ -35,7 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sdfnet.config import ModelConfig, TrainConfig  # noqa: E402
 from sdfnet.data import SampleSet  # noqa: E402
-from sdfnet.model import PRESETS, Decoder, autocast_for  # noqa: E402
+from sdfnet.config import PRESETS  # noqa: E402
+from sdfnet.model import Decoder, autocast_for  # noqa: E402
 from sdfnet.train import _gather, step, train  # noqa: E402
 
 SHAPES, PER_SHAPE = 16, 20_000
