@@ -203,6 +203,32 @@ def cmd_generate(args) -> int:
     return 0
 
 
+def cmd_import(args) -> int:
+    from tqdm import tqdm
+
+    from sdfnet.config import ImportConfig
+    from sdfnet.ingest import import_meshes, summary_line
+
+    cfg = config_from_args(ImportConfig, args)
+    bar = None
+
+    def progress(k: int, n: int, name: str) -> None:
+        nonlocal bar
+        if bar is None:  # cleared when closed (leave=False): a refusal after some files stays one line
+            bar = tqdm(total=n, desc="import", unit="file", dynamic_ncols=True, leave=False)
+        bar.set_postfix_str(name, refresh=False)
+        bar.update(1)
+    try:
+        m = import_meshes(args.dir, args.out, cfg, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    for r in m["import"]["rejected"]:
+        print(f"warning: {Path(args.dir) / r['source']}: rejected ({r['reason']}): {r['message']}", file=sys.stderr)
+    print(f"{summary_line(m)} -> {Path(args.out) / 'dataset.json'}")
+    return 0
+
+
 def cmd_sample(args) -> int:
     from sdfnet.config import SampleConfig, config_from_dict
 
@@ -258,7 +284,10 @@ def cmd_scan(args) -> int:
     from sdfnet.scan import scan_file
 
     pts = scan_file(args.mesh, args.viewpoint, args.out, config_from_args(ScanConfig, args))
-    print(f"wrote {len(pts)} points seen from {args.viewpoint} to {args.out}")
+    what = "a depth capture (camera in " + str(Path(args.out).with_suffix(".json")) + ")" \
+        if Path(args.out).suffix.lower() == ".png" else "points"
+    print(f"wrote {len(pts)} {'points seen' if what == 'points' else 'pixels seen, as ' + what} from "
+          f"{args.viewpoint} to {args.out}")
     return 0
 
 
@@ -287,7 +316,7 @@ def _fit_bar():
 
 
 def cmd_reconstruct(args) -> int:
-    from sdfnet.config import ExtractConfig, InferConfig
+    from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig
     from sdfnet.pipeline import deepsdf_protocol, reconstruct
 
     infer_base, extract_base = deepsdf_protocol() if args.protocol == "deepsdf" else (InferConfig(), ExtractConfig())
@@ -295,12 +324,13 @@ def cmd_reconstruct(args) -> int:
     extract_cfg = config_from_args(ExtractConfig, args, extract_base)
     if args.extract:
         extract_cfg = dataclasses.replace(extract_cfg, method=args.extract)
+    capture_cfg = config_from_args(CaptureConfig, args, CaptureConfig(seed=infer_cfg.seed), skip=("seed",))
     log = None if args.json else (lambda s: print(s))
     bar = None if args.json else _fit_bar()
     try:
         rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
                           device=args.device, log=log, budget=args.budget, column_normals=args.column_normals,
-                          progress=bar)
+                          progress=bar, camera=args.camera, capture_cfg=capture_cfg)
     finally:
         if bar is not None:
             bar.close()
@@ -371,8 +401,8 @@ FRAME_HELP = ("The dataset frame: right-handed, +y up, the floor at y = -0.75, e
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sdfnet.config import (BenchConfig, DemoConfig, EvalConfig, ExtractConfig, GenerateConfig, InferConfig,
-                               ModelConfig, PRESETS, Recipe, SampleConfig, ScanConfig, TrainConfig)
+    from sdfnet.config import (BenchConfig, CaptureConfig, DemoConfig, EvalConfig, ExtractConfig, GenerateConfig, ImportConfig,
+                               InferConfig, ModelConfig, PRESETS, Recipe, SampleConfig, ScanConfig, TrainConfig)
 
     p = _Parser(prog="sdfnet", description="Reconstruct 3D shapes from partial point clouds with a learned SDF prior.")
     p.add_argument("--version", action="version", version=f"sdfnet {__version__}")
@@ -388,6 +418,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(s, GenerateConfig)
     add_config_args(s, Recipe, skip=RECIPE_FILE_ONLY)
     s.set_defaults(func=cmd_generate)
+
+    s = sub.add_parser("import", help="turn a folder of meshes (OBJ/PLY/STL/OFF/GLB) into a dataset like generate's",
+                       description=FRAME_HELP)
+    s.add_argument("dir", help="folder of mesh files, searched recursively (families from sub-folders or names)")
+    s.add_argument("--out", required=True, help="output dataset directory (meshes/ + dataset.json)")
+    add_config_args(s, ImportConfig)
+    s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("sample", help="sample (point, sdf) pairs from a dataset directory or one mesh file")
     s.add_argument("target", help="a dataset directory, or a mesh file (PLY/OBJ/STL/OFF)")
@@ -416,13 +453,20 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scan", help="virtual depth scan of a mesh from one viewpoint", description=FRAME_HELP)
     s.add_argument("mesh", help="mesh to scan (PLY/OBJ/STL/OFF), in its own frame")
     s.add_argument("--viewpoint", type=_vec3, required=True, help="camera position X,Y,Z (negative values fine)")
-    s.add_argument("--out", required=True, help="output cloud (.ply/.xyz/.npy); viewpoint goes to CLOUD.json")
+    s.add_argument("--out", required=True,
+                   help="output cloud (.ply/.xyz/.txt/.npy; the viewpoint goes to CLOUD.json) or depth capture "
+                        "(.png: 16-bit depth x --depth-scale, with its Open3D camera file CAP.json)")
     add_config_args(s, ScanConfig)
     s.set_defaults(func=cmd_scan)
 
-    s = sub.add_parser("reconstruct", help="fit a latent code to a cloud and extract a mesh", description=FRAME_HELP)
+    s = sub.add_parser("reconstruct", help="fit a latent code to a cloud or depth capture and extract a mesh",
+                       description=FRAME_HELP)
     s.add_argument("run", help="training run directory (or a checkpoint file)")
-    s.add_argument("cloud", help="point cloud in the dataset frame (.ply/.xyz/.txt/.npy/.npz)")
+    s.add_argument("cloud", metavar="CLOUD_OR_CAPTURE",
+                   help="point cloud in the dataset frame (.ply/.xyz/.txt/.npy/.npz) or depth capture (16-bit .png, "
+                        "or float .npy with a camera file) whose camera's world is the dataset frame")
+    s.add_argument("--camera", default=None, metavar="CAM.json",
+                   help="Open3D camera file of a depth capture (default: CAP.json beside the image)")
     s.add_argument("--out", required=True, help="output mesh (.ply/.obj/.stl/.off/.glb)")
     s.add_argument("--viewpoint", type=_vec3, default=None, help="sensor position X,Y,Z (default: from CLOUD.json)")
     s.add_argument("--column-normals", action="store_true",
@@ -437,6 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="choose iterations and resolution to finish within this wall time")
     add_config_args(s, InferConfig, skip=("clamp",))
     add_config_args(s, ExtractConfig, skip=("method",))
+    add_config_args(s, CaptureConfig, skip=("seed",))
     s.set_defaults(func=cmd_reconstruct)
 
     s = sub.add_parser("evaluate", help="Chamfer, F-score and normal consistency of a mesh against ground truth")

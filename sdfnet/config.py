@@ -203,6 +203,18 @@ class ScanConfig(Checked):
     noise: float = bounded(0.0, lo=0.0, hi=1.0)
     """Std of Gaussian depth noise along each ray, in mesh units."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    width: int = bounded(160, lo=8, hi=SCAN_MAX_GRID)
+    """Depth-image outputs (.png/.npy): image width in pixels (4:3 like most depth sensors)."""
+    height: int = bounded(120, lo=8, hi=SCAN_MAX_GRID)
+    """Depth-image outputs: image height in pixels."""
+    fov: float = bounded(0.0, lo=0.0, lt=170.0)
+    """Depth-image outputs: vertical field of view in degrees (0 = just contain the mesh's
+    bounding sphere, as cloud scans do)."""
+    floor: bool = False
+    """Depth-image outputs: also see the floor the mesh stands on (the plane y = its lowest y),
+    as a real capture does."""
+    depth_scale: float = bounded(1000.0, gt=0.0, hi=1e6)
+    """Depth-image outputs: PNG value per unit of depth (Open3D's default 1000: millimetres)."""
 
 
 @dataclasses.dataclass
@@ -312,6 +324,9 @@ class InferConfig(Checked):
     """Free-space samples per observed point, on its camera ray."""
     free_weight: float = bounded(1.0, lo=0.0)
     """Weight of the free-space loss."""
+    empty_rays: int = bounded(1, lo=0, hi=100)
+    """Depth captures: samples on rays a pixel proves empty end to end (no return, or the floor
+    or background behind the object) per object point; 0 = none."""
     max_points: int = bounded(20_000, lo=3, hi=10_000_000)
     """Clouds with more points are subsampled (at random, seeded) to this many."""
     normals_k: int = bounded(10, lo=3, hi=1000)
@@ -331,6 +346,28 @@ class InferConfig(Checked):
     threads: int = bounded(0, lo=0, hi=1024)
     """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work,
     re-checked every 25 fit iterations; see sdfnet/runtime.py)."""
+
+
+@dataclasses.dataclass
+class CaptureConfig(Checked):
+    """Reading a depth capture: scale, which pixels count as evidence, the support plane."""
+    depth_scale: float = bounded(1000.0, gt=0.0, hi=1e6)
+    """PNG depth value per unit (Open3D's default 1000: millimetres; TUM RGB-D 5000). A .npy
+    holds depth in units."""
+    misses: str = bounded("free", choices=("free", "ignore"))
+    """Pixels without a return: free (the ray saw nothing, so it is empty) | ignore (real sensors
+    also return 0 on dark, shiny or too-near surfaces)."""
+    flying_jump: float = bounded(0.03, gt=0.0, hi=1.0)
+    """A pixel more than this fraction of its depth behind its nearest and in front of its
+    farthest neighbour is a flying pixel (mixed foreground and background) and is dropped."""
+    plane_threshold: float = bounded(0.01, gt=0.0, hi=1.0)
+    """Support-plane inlier distance (units): above the depth noise of a sensor at 1-3 m (~1 cm
+    at 1000 units per metre) and below the thinnest part the families have off the floor."""
+    floor_tolerance: float = bounded(0.05, gt=0.0, hi=10.0)
+    """A support plane farther than this from the dataset floor (y = -0.75) is reported as a
+    sign of a wrong extrinsic or depth scale, and its points are kept."""
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    """RANSAC seed."""
 
 
 @dataclasses.dataclass
@@ -356,10 +393,11 @@ class ExtractConfig(Checked):
 
 @dataclasses.dataclass
 class EvalConfig(Checked):
-    """``sdfnet evaluate``: surface samples per mesh (ConvONet uses 100 k, DeepSDF 30 k)."""
-    samples: int = bounded(30_000, lo=100, bytes_each=lambda v: v * 400)
-    """Points sampled on each surface (at least 100 so an F-score means something; each point
-    costs ~400 bytes across trimesh sampling, two KD-trees and winding-number IoU)."""
+    """``sdfnet evaluate``: ConvONet's protocol (``sdfnet.metrics``), its sample counts included."""
+    samples: int = bounded(100_000, lo=100, bytes_each=lambda v: v * 400)
+    """Points sampled area-uniformly on each surface: ONet/ConvONet's 100 000 (DeepSDF used
+    30 000). At least 100 so an F-score means something; each point costs ~400 bytes across
+    trimesh sampling, two KD-trees and winding-number IoU."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
 
 
@@ -417,6 +455,38 @@ class GenerateConfig(Checked):
     """Comma-separated family names (see ``sdfnet families``)."""
     count: int = bounded(10, lo=1, hi=100_000)
     """Shapes per family."""
+
+
+_BYTES_PER_FACE = 1024
+"""Loading and cleaning a mesh held 640-850 bytes a face (pymeshlab's sample meshes, peak RSS)."""
+_BYTES_PER_FILE_BYTE = 32
+"""trimesh's parse plus cleaning held 10-27 bytes per byte of mesh file (same meshes)."""
+_BYTES_PER_ENTRY = 4096
+"""A shape's manifest entry (reports, 4x4 transform) as Python objects and as JSON."""
+
+
+@dataclasses.dataclass
+class ImportConfig(Checked):
+    """``sdfnet import DIR --out D``: a folder of meshes turned into a dataset like generate's."""
+    up: str = bounded("y", choices=("y", "z"))
+    """The meshes' up axis: y (kept) | z (rotated about x to +y, right-handed: +z -> +y, +y -> -z)."""
+    family_from: str = bounded("folder", choices=("folder", "name"))
+    """folder: the top-level folder under DIR (files directly in DIR: the stem's leading letters,
+    else 'mesh') | name: the file stem's leading letters (chair_012.obj -> chair)."""
+    scale: str = bounded("shape", choices=("set", "shape"))
+    """shape: each mesh scaled to fit the frame box | set: one scale for all (the largest mesh
+    fits; relative sizes kept)."""
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    """Seeds the train/test split and each shape's sampling seed."""
+    test_fraction: float = bounded(0.2, lo=0.0, lt=1.0)
+    """Per family, round(count * test_fraction) shapes (at least one when count > 1), drawn with
+    --seed, are test."""
+    max_meshes: int = bounded(100_000, lo=1, hi=1_000_000, bytes_each=lambda v: v * _BYTES_PER_ENTRY)
+    """Most mesh files under DIR (more is refused before any is read)."""
+    max_faces: int = bounded(1_000_000, lo=1, hi=100_000_000, bytes_each=lambda v: v * _BYTES_PER_FACE)
+    """A mesh with more faces is rejected (skipped with a warning)."""
+    max_file_mib: int = bounded(64, lo=1, hi=65_536, bytes_each=lambda v: v * 2**20 * _BYTES_PER_FILE_BYTE)
+    """A mesh file larger than this (MiB) is rejected without being read."""
 
 
 @dataclasses.dataclass

@@ -4,6 +4,8 @@ Constraints follow the DeepSDF paper's shape-completion recipe:
 surface points (sdf = 0); points at +-eta along normals oriented toward the viewpoint
 (sdf = +-eta); free-space points on the camera rays in front of each observed point, where the
 sdf must lie in [0, distance to the nearest observed point] (a one-sided loss, both bounds exact).
+Depth captures add the same one-sided rows on every ray a pixel proves empty end to end (no return,
+or a background hit behind the object): ``evidence.EmptyRays``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 import torch
 
 from sdfnet.config import InferConfig
+from sdfnet.evidence import EmptyRays
 from sdfnet.errors import SdfnetError
 from sdfnet.model import Decoder, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
@@ -44,6 +47,15 @@ UPPER_CAP = 1e6
 ``constraint_loss`` clamps the upper bound to ``clamp`` (at most 2.0, ``InferConfig``'s bound),
 so any cap above 2 gives the same loss; the cap only keeps the tensor finite (that an ``inf``
 would do harm there was not measured)."""
+
+EMPTY_CANDIDATES = 8
+"""``empty_ray_points`` draws this many candidates per row it keeps, so the near-silhouette
+share can be met even when most of the empty rays pass far from the object. Not measured."""
+
+EMPTY_NEAR_SHARE, EMPTY_NEAR_CLAMPS = 0.75, 4
+"""Three quarters of the empty-ray rows lie within 4 clamps of an observed point (there the
+bound [0, d] and the sign both bite: a square corner where the truth is round), the rest
+anywhere on the rays (floaters far from the object). Not measured."""
 
 RANDOM_INIT_STD = 0.01
 """Std of ``init = "random"`` codes: DeepSDF's reconstruction starts from N(0, 0.01^2)."""
@@ -115,11 +127,34 @@ class Constraints:
     free: np.ndarray  # bool mask: one-sided rows
 
 
+def empty_ray_points(empty: EmptyRays, count: int, cloud_tree, clamp: float,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` points on the ``empty`` rays and their exact sdf upper bounds (distance to the
+    nearest observed point, from ``cloud_tree``, a cKDTree of the cloud): ``(points (m, 3),
+    upper (m,))``. ``EMPTY_CANDIDATES`` x count candidates are drawn uniformly over rays and
+    along them; ``EMPTY_NEAR_SHARE`` of the rows come from those within ``EMPTY_NEAR_CLAMPS``
+    clamps of the cloud (silhouettes: where an empty ray decides the shape), the rest from all."""
+    m = len(empty.near)
+    if count == 0 or m == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    k = EMPTY_CANDIDATES * count
+    ray = rng.integers(m, size=k)
+    t = rng.uniform(empty.near[ray], empty.far[ray])
+    pts = empty.origin + empty.directions[ray] * t[:, None]
+    upper = cloud_tree.query(pts)[0]
+    near = np.flatnonzero(upper < EMPTY_NEAR_CLAMPS * clamp)
+    n_near = min(len(near), int(round(EMPTY_NEAR_SHARE * count)))
+    pick = np.concatenate([rng.choice(near, n_near, replace=False),
+                           rng.choice(k, count - n_near, replace=False)])
+    return pts[pick], upper[pick]
+
+
 def build_constraints(cloud: np.ndarray, viewpoint: np.ndarray | None, cfg: InferConfig,
-                      normals: np.ndarray | None = None) -> Constraints:
+                      normals: np.ndarray | None = None, empty: EmptyRays | None = None) -> Constraints:
     """Surface, +-eta and free-space constraints from ``cloud (n, 3)`` seen from ``viewpoint
     (3,)`` (None: surface rows only), with optional ``normals (n, 3)`` (estimated when absent;
-    flipped toward the viewpoint when given). See the module docstring."""
+    flipped toward the viewpoint when given), plus ``cfg.empty_rays`` x n rows on the rays a
+    depth capture proves ``empty`` (``empty_ray_points``). See the module docstring."""
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(cfg.seed)
@@ -143,7 +178,11 @@ def build_constraints(cloud: np.ndarray, viewpoint: np.ndarray | None, cfg: Infe
         t = rng.uniform(FREE_SPACE_NEAR_ETAS * cfg.eta, far)[:, None]
         free_pts = rep + ray / dist * t
     upper = np.full(len(eq_pts), np.inf)
-    free_upper = cKDTree(cloud).query(free_pts)[0] if len(free_pts) else np.zeros(0)
+    tree = cKDTree(cloud)
+    free_upper = tree.query(free_pts)[0] if len(free_pts) else np.zeros(0)
+    if empty is not None:
+        e_pts, e_upper = empty_ray_points(empty, cfg.empty_rays * len(cloud), tree, cfg.clamp, rng)
+        free_pts, free_upper = np.concatenate([free_pts, e_pts]), np.concatenate([free_upper, e_upper])
     return Constraints(np.concatenate([eq_pts, free_pts]), np.concatenate([eq_tgt, np.zeros(len(free_pts))]),
                        np.concatenate([upper, free_upper]),
                        np.concatenate([np.zeros(len(eq_pts), bool), np.ones(len(free_pts), bool)]))

@@ -6,6 +6,7 @@ Imports every stage; only the CLI and the benchmark import it.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from pathlib import Path
@@ -14,10 +15,12 @@ from typing import Callable
 import numpy as np
 import torch
 
-from sdfnet.config import DemoConfig, ExtractConfig, InferConfig
+from sdfnet.config import CaptureConfig, DemoConfig, ExtractConfig, InferConfig
+from sdfnet.capture import Camera, read_camera, read_depth
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, check_suffix, load_cloud, load_mesh, versions, write_json, write_mesh
+from sdfnet.evidence import EmptyRays, observe
 from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
@@ -153,10 +156,11 @@ def check_frame(cloud: np.ndarray, name: str = "cloud") -> list[str]:
 
 
 def _fit(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np.ndarray | None,
-         normals: np.ndarray | None, cfg: InferConfig, progress=None) -> tuple[torch.Tensor, dict, float]:
+         normals: np.ndarray | None, cfg: InferConfig, progress=None,
+         empty: EmptyRays | None = None) -> tuple[torch.Tensor, dict, float]:
     """Constraints, initial code and latent fit: ``(code, fit stats, constraint seconds)``."""
     t0 = time.perf_counter()
-    cons = build_constraints(cloud, viewpoint, cfg, normals)
+    cons = build_constraints(cloud, viewpoint, cfg, normals, empty)
     init = initial_code(decoder, codes, cons, cfg)
     t_cons = time.perf_counter() - t0
     code, fit = fit_latent(decoder, cons, init, cfg, progress)
@@ -166,10 +170,12 @@ def _fit(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np
 def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       normals: np.ndarray | None = None, name: str = "cloud",
-                      progress: Callable[[int, int, float], None] | None = None):
+                      progress: Callable[[int, int, float], None] | None = None,
+                      empty: EmptyRays | None = None):
     """Fit a code of ``model`` to ``cloud (n, 3)`` (dataset frame; optional ``normals (n, 3)``)
     and extract its mesh. The loss clamp is always the one the model was trained with (whatever
-    ``infer_cfg.clamp`` says). ``progress(iteration, iters, loss)`` follows the optimisation.
+    ``infer_cfg.clamp`` says). ``progress(iteration, iters, loss)`` follows the optimisation;
+    ``empty``: rays a depth capture proves empty (``evidence.observe``).
 
     Returns ``(ExtractResult, info)`` where info holds per-stage seconds, iterations, loss,
     warnings and the settings used. Raises SdfnetError for unusable clouds or an empty result.
@@ -183,7 +189,7 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         warnings.append("no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)")
     else:
         viewpoint = check_viewpoint(cloud, viewpoint, name)
-    code, fit, t_cons = _fit(decoder, codes, cloud, viewpoint, normals, infer_cfg, progress)
+    code, fit, t_cons = _fit(decoder, codes, cloud, viewpoint, normals, infer_cfg, progress, empty)
     seconds = {"constraints": t_cons, "optimise": fit["seconds"]}
     lo, hi = FRAME_BOUNDS
     if viewpoint is not None and ((viewpoint >= lo) & (viewpoint <= hi)).all() \
@@ -204,29 +210,90 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     return res, info
 
 
+def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
+                        capture_cfg: CaptureConfig = CaptureConfig(), infer_cfg: InferConfig = InferConfig(),
+                        extract_cfg: ExtractConfig = ExtractConfig(), name: str = "capture",
+                        progress: Callable[[int, int, float], None] | None = None):
+    """``reconstruct_cloud`` on a depth capture ``depth (h, w)`` (units, NaN = no return) seen by
+    ``camera`` (extrinsic into the dataset frame): the object's pixels as the cloud, the camera
+    centre as the viewpoint, and every empty ray as evidence (``evidence.observe``). Returns
+    ``(ExtractResult, info)``; info adds ``plane`` (the support plane or None) and ``pixels``
+    (counts per kind)."""
+    t0 = time.perf_counter()
+    obs = observe(depth, camera, capture_cfg, name)
+    t_obs = time.perf_counter() - t0
+    res, info = reconstruct_cloud(model, obs.points, obs.viewpoint, infer_cfg, extract_cfg, name=name,
+                                  progress=progress, empty=obs.empty)
+    info["seconds"] = {"observe": t_obs, **info["seconds"]}
+    info["warnings"] = obs.warnings + info["warnings"]
+    info.update(plane=obs.plane, pixels=obs.counts, empty_rays=0 if obs.empty is None else len(obs.empty.near))
+    return res, info
+
+
+def is_capture(path: str | Path, camera_path: str | Path | None = None) -> bool:
+    """Whether ``path`` is a depth capture: a ``.png``, or a ``.npy`` with a camera file (given,
+    or an Open3D camera JSON beside it); other files are point clouds."""
+    path = Path(path)
+    if path.suffix.lower() == ".png":
+        return True
+    if path.suffix.lower() != ".npy":
+        return False
+    if camera_path is not None:
+        return True
+    side = sidecar_path(path)
+    if not side.is_file():
+        return False
+    try:
+        meta = json.loads(side.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        return False
+    return isinstance(meta, dict) and ("intrinsic" in meta or "intrinsic_matrix" in meta)
+
+
+def _load_input(input_path: Path, camera_path: Path | None, capture_cfg: CaptureConfig, column_normals: bool,
+                notes: list[str]):
+    """``("capture", depth, camera)`` or ``("cloud", cloud, normals)`` from the input file."""
+    if not is_capture(input_path, camera_path):
+        return ("cloud", *load_cloud(input_path, column_normals, notes))
+    cam_path = camera_path or sidecar_path(input_path)
+    if not Path(cam_path).is_file():
+        raise SdfnetError(f"{input_path}: no camera file: pass --camera CAM.json (Open3D's PinholeCameraParameters) "
+                          f"or put {Path(cam_path).name} beside the image")
+    camera = read_camera(cam_path)
+    return "capture", read_depth(input_path, capture_cfg.depth_scale), camera
+
+
 def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
                 viewpoint: np.ndarray | None = None, infer_cfg: InferConfig = InferConfig(),
                 extract_cfg: ExtractConfig = ExtractConfig(), device: str = "auto",
                 log: Callable[[str], None] | None = None, budget: float | None = None,
-                column_normals: bool = False, progress: Callable[[int, int, float], None] | None = None) -> dict:
-    """Fit a fresh latent code to the cloud at ``cloud_path`` (dataset frame) with the frozen
-    decoder of ``run_dir`` and write the extracted mesh to ``out`` (format from the extension).
+                column_normals: bool = False, progress: Callable[[int, int, float], None] | None = None,
+                camera: str | Path | None = None, capture_cfg: CaptureConfig = CaptureConfig()) -> dict:
+    """Fit a fresh latent code with the frozen decoder of ``run_dir`` to the observation at
+    ``cloud_path`` and write the extracted mesh to ``out`` (format from the extension).
 
-    The viewpoint comes from ``viewpoint`` or, if None, from the scan's side-car file; without
-    one only the surface constraints are used (weaker: nothing says which side is empty).
+    The observation is a point cloud in the dataset frame, or a depth capture (``is_capture``:
+    a 16-bit ``.png`` or a float ``.npy``) with its Open3D camera file (``camera``, default
+    ``CAP.json`` beside it), whose world frame is the dataset frame; the mesh is written in it.
+    A cloud's viewpoint comes from ``viewpoint`` or, if None, from the scan's side-car file;
+    without one only the surface constraints are used (weaker: nothing says which side is empty).
     With ``budget`` (seconds) iterations and resolution are chosen by ``plan_budget``.
     ``column_normals``: columns 4-6 of a text/NPY cloud are normals. Returns a report: settings,
-    per-stage seconds, decoder queries, iterations, loss and warnings.
+    per-stage seconds, decoder queries, iterations, loss and warnings (and, for a capture, the
+    support plane and the pixel counts).
     """
     t_total = time.perf_counter()
     if budget is not None:
         check_budget(budget)
-    check_outputs([out], [cloud_path, sidecar_path(cloud_path), run_dir])
+    cloud_path = Path(cloud_path)
+    check_outputs([out], [cloud_path, sidecar_path(cloud_path), run_dir] + ([camera] if camera else []))
     check_suffix(out, MESH_SUFFIXES, "mesh")
     notes: list[str] = []
-    cloud, normals = load_cloud(cloud_path, column_normals, notes)
+    kind, obs, extra = _load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
+    if kind == "capture" and viewpoint is not None:
+        raise SdfnetError(f"{cloud_path}: a depth capture's viewpoint is its camera's position; drop --viewpoint")
     threads = adapt_cpu_threads(infer_cfg.threads)
-    if viewpoint is None:
+    if kind == "cloud" and viewpoint is None:
         viewpoint = read_viewpoint(cloud_path)
     model = TrainedModel.load(run_dir, device)
     plan = None
@@ -236,16 +303,19 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         if log:
             log(f"budget {budget:g} s: chose {plan['iters']} iterations, resolution {plan['resolution']}")
     load_s = time.perf_counter() - t_total
-    res, info = reconstruct_cloud(model, cloud, viewpoint, infer_cfg, extract_cfg, normals, str(cloud_path), progress)
-    infer_cfg = info["infer"]
+    if kind == "capture":
+        res, info = reconstruct_capture(model, obs, extra, capture_cfg, infer_cfg, extract_cfg, str(cloud_path), progress)
+        viewpoint = extra.centre()
+    else:
+        res, info = reconstruct_cloud(model, obs, viewpoint, infer_cfg, extract_cfg, extra, str(cloud_path), progress)
     t0 = time.perf_counter()
     write_mesh(out, res.vertices, res.faces)
     seconds = {"load": load_s, **info["seconds"], "write": time.perf_counter() - t0}
     seconds["total"] = time.perf_counter() - t_total
     report = {
-        "run": str(run_dir), "cloud": str(cloud_path), "out": str(out),
+        "run": str(run_dir), "cloud": str(cloud_path), "out": str(out), "input": kind,
         "viewpoint": None if viewpoint is None else [float(x) for x in viewpoint],
-        "infer": dataclasses.asdict(infer_cfg), "extract": dataclasses.asdict(extract_cfg),
+        "infer": dataclasses.asdict(info["infer"]), "extract": dataclasses.asdict(extract_cfg),
         **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints")},
         "warnings": notes + info["warnings"],
         "decoder_queries": res.queries, "dense_queries": res.dense_queries,
@@ -253,6 +323,9 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         "device": str(model.device), "threads": threads, "budget_plan": plan,
         "versions": versions(),
     }
+    if kind == "capture":
+        report.update(camera=str(camera or sidecar_path(cloud_path)), capture=dataclasses.asdict(capture_cfg),
+                      plane=info["plane"], pixels=info["pixels"], empty_rays=info["empty_rays"])
     if log:
         for w in report["warnings"]:
             log(f"warning: {w}")

@@ -7,15 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
+from sdfnet.capture import look_at_rotation
 from sdfnet.config import SCAN_MAX_GRID, ScanConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, write_cloud, write_json
 from sdfnet.shapes import INSIDE_WINDING
-
-UP_SWITCH_COS = 0.99
-"""The camera's up is world +y unless the view direction is within arccos(0.99) ~ 8.1 degrees of
-+-y, where its cross product with +y would be short and ill-conditioned; then it is +z. Not
-measured."""
 
 EYE_AT_CENTRE = 1e-9
 """An eye closer than this (mesh units) to the bounding-box centre has no look direction (the
@@ -44,13 +40,9 @@ MAX_GRID = SCAN_MAX_GRID  # see config.SCAN_MAX_GRID
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Rows of a ``(3, 3)`` rotation: camera right, up, forward (unit vectors), looking from
-    ``eye (3,)`` at ``target (3,)``."""
-    fwd = target - eye
-    fwd /= np.linalg.norm(fwd)
-    up = np.array([0.0, 1.0, 0.0]) if abs(fwd[1]) < UP_SWITCH_COS else np.array([0.0, 0.0, 1.0])
-    right = np.cross(fwd, up)
-    right /= np.linalg.norm(right)
-    return np.stack([right, np.cross(right, fwd), fwd])
+    ``eye (3,)`` at ``target (3,)`` (``capture.look_at_rotation`` with up for down)."""
+    rot = look_at_rotation(eye, target)
+    return np.stack([rot[0], -rot[1], rot[2]])
 
 
 def scan_mesh(mesh, viewpoint, cfg: ScanConfig = ScanConfig()) -> np.ndarray:
@@ -61,18 +53,11 @@ def scan_mesh(mesh, viewpoint, cfg: ScanConfig = ScanConfig()) -> np.ndarray:
     ``MAX_HALF_ANGLE``); the pixel grid is refined until at least ``cfg.points`` rays hit (or its
     side reaches ``MAX_GRID``), then ``cfg.points`` hits are kept at random.
     """
-    import igl
-
     eye = np.asarray(viewpoint, dtype=np.float64).reshape(3)
-    if not np.isfinite(eye).all():
-        raise SdfnetError(f"viewpoint {viewpoint} is not finite")
+    _check_eye(mesh, eye)
     lo, hi = mesh.bounds
     centre, radius = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
     dist = np.linalg.norm(eye - centre)
-    w = igl.fast_winding_number(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64),
-                                eye[None])
-    if dist < EYE_AT_CENTRE or w[0] > INSIDE_WINDING:
-        raise SdfnetError(f"viewpoint {eye.tolist()} is inside the shape; place the camera outside it")
     half_angle = min(np.arcsin(radius / dist) * FOV_MARGIN, MAX_HALF_ANGLE) if dist > radius else MAX_HALF_ANGLE
     rot = _look_at(eye, centre)
     rng = np.random.default_rng(cfg.seed)
@@ -96,25 +81,108 @@ def scan_mesh(mesh, viewpoint, cfg: ScanConfig = ScanConfig()) -> np.ndarray:
     return pts
 
 
+FLOOR_HALF_SIZE = 3.0
+"""With ``ScanConfig.floor`` the floor is a square of this half-size (units) around the mesh's
+centre: a room three frame cubes wide, so its far corners stay within a 16-bit PNG's depth range
+(65.5 units at scale 1000) from any viewpoint near the object. Not measured."""
+
+
+def _auto_fy(mesh, eye: np.ndarray, height: int, fov_deg: float) -> float:
+    """Focal length (pixels) of a ``height``-pixel image: ``fov_deg`` vertical, or (0) just
+    containing the mesh's bounding sphere as ``scan_mesh`` does."""
+    if fov_deg > 0:
+        half = np.deg2rad(fov_deg) / 2
+    else:
+        lo, hi = mesh.bounds
+        radius, dist = np.linalg.norm(hi - lo) / 2, np.linalg.norm(eye - (lo + hi) / 2)
+        half = min(np.arcsin(radius / dist) * FOV_MARGIN, MAX_HALF_ANGLE) if dist > radius else MAX_HALF_ANGLE
+    return (height / 2) / np.tan(half)
+
+
+def scan_depth(mesh, viewpoint, cfg: ScanConfig = ScanConfig()):
+    """A depth capture of trimesh ``mesh`` from ``viewpoint (3,)``: ``(depth (h, w) float64,
+    camera)`` with NaN where a pixel's ray meets nothing, ``camera`` a ``capture.Camera`` whose
+    extrinsic maps the mesh's frame to the camera's (OpenCV axes), looking at the bounding-box
+    centre. Pixel (u, v)'s ray passes through (u, v) itself, so back-projecting its depth gives
+    the hit point exactly. ``cfg.floor`` adds the floor the mesh stands on; ``cfg.noise`` is the
+    std of Gaussian noise on each pixel's depth."""
+    from sdfnet.capture import look_at
+
+    eye = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    _check_eye(mesh, eye)
+    lo, hi = mesh.bounds
+    cam = look_at(eye, (lo + hi) / 2, cfg.width, cfg.height, _auto_fy(mesh, eye, cfg.height, cfg.fov))
+    rays = cam.pixel_rays().reshape(-1, 3)
+    dirs = cam.directions_to_world(rays / np.linalg.norm(rays, axis=1, keepdims=True))
+    loc, ray_idx, _ = mesh.ray.intersects_location(np.broadcast_to(eye, dirs.shape), dirs, multiple_hits=False)
+    depth = np.full(len(dirs), np.inf)
+    depth[ray_idx] = (loc - eye) @ cam.extrinsic[2, :3]  # z-depth: along the camera's forward axis
+    if cfg.floor:
+        depth = np.minimum(depth, _floor_depth(eye, dirs, rays, lo, hi))
+    depth = np.where(np.isfinite(depth), depth, np.nan)
+    if np.isnan(depth).all():
+        raise SdfnetError(f"camera at {eye.tolist()} sees nothing of the mesh")
+    if cfg.noise > 0:
+        depth = depth + np.random.default_rng(cfg.seed).normal(scale=cfg.noise, size=depth.shape)
+        depth = np.where(depth > 0, depth, np.nan)
+    return depth.reshape(cfg.height, cfg.width), cam
+
+
+def _floor_depth(eye, dirs, rays, lo, hi) -> np.ndarray:
+    """z-depth ``(n,)`` at which unit ``dirs (n, 3)`` (camera-frame ``rays (n, 3)``, z = 1) meet
+    the floor square under the mesh (y = its lowest y, ``FLOOR_HALF_SIZE``), inf elsewhere."""
+    floor_y, centre = lo[1], (lo + hi) / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (floor_y - eye[1]) / dirs[:, 1]
+    t = np.where(t > 0, t, np.inf)
+    p = eye + dirs * np.where(np.isfinite(t), t, 0)[:, None]
+    on = np.isfinite(t) & (np.abs(p[:, [0, 2]] - centre[[0, 2]]) <= FLOOR_HALF_SIZE).all(1)
+    return np.where(on, t / np.linalg.norm(rays, axis=1), np.inf)  # ray length -> z-depth
+
+
+def _check_eye(mesh, eye: np.ndarray) -> None:
+    import igl
+
+    if not np.isfinite(eye).all():
+        raise SdfnetError(f"viewpoint {eye.tolist()} is not finite")
+    lo, hi = mesh.bounds
+    w = igl.fast_winding_number(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64), eye[None])
+    if np.linalg.norm(eye - (lo + hi) / 2) < EYE_AT_CENTRE or w[0] > INSIDE_WINDING:
+        raise SdfnetError(f"viewpoint {eye.tolist()} is inside the shape; place the camera outside it")
+
+
 def sidecar_path(cloud_path: str | Path) -> Path:
-    """Where a scan's metadata (viewpoint, noise, seed) is kept: ``CLOUD.json`` beside the cloud."""
+    """Where a scan's metadata (viewpoint, noise, seed) is kept: ``CLOUD.json`` beside the cloud;
+    for a depth capture, its Open3D camera file ``CAP.json``."""
     return Path(cloud_path).with_suffix(".json")
 
 
 def scan_file(mesh_path: str | Path, viewpoint, out: str | Path, cfg: ScanConfig = ScanConfig()) -> np.ndarray:
     """Scan a mesh file into a point cloud file (``.ply``, ``.xyz``, ``.txt`` or ``.npy``), writing
-    the viewpoint, mesh path, config and point count beside it (``sidecar_path``). Returns the
-    points ``(n, 3) float64``."""
-    from sdfnet.files import WRITE_CLOUD_SUFFIXES, check_outputs, check_suffix, load_mesh
+    the viewpoint, mesh path, config and point count beside it (``sidecar_path``), or, for a
+    ``.png`` output, into a 16-bit depth capture and its Open3D camera file ``CAP.json`` (world =
+    the mesh's frame; the scan's provenance under the key ``"sdfnet"``). Returns the points seen
+    ``(n, 3) float64``."""
+    from sdfnet.files import WRITE_CLOUD_SUFFIXES, check_outputs, check_suffix, load_mesh, versions
 
     check_outputs([out, sidecar_path(out)], [mesh_path])
-    check_suffix(out, WRITE_CLOUD_SUFFIXES, "point-cloud")
+    check_suffix(out, WRITE_CLOUD_SUFFIXES + (".png",), "point-cloud or depth-image")
     mesh = load_mesh(mesh_path)
-    pts = scan_mesh(mesh, viewpoint, cfg)
-    write_cloud(out, pts)
-    write_json(sidecar_path(out), {"viewpoint": [float(x) for x in np.asarray(viewpoint).ravel()],
-                                   "mesh": str(mesh_path), "config": dataclasses.asdict(cfg),
-                                   "points": len(pts)})
+    meta = {"viewpoint": [float(x) for x in np.asarray(viewpoint, dtype=np.float64).ravel()],
+            "mesh": str(mesh_path), "config": dataclasses.asdict(cfg), "versions": versions()}
+    if Path(out).suffix.lower() != ".png":
+        pts = scan_mesh(mesh, viewpoint, cfg)
+        write_cloud(out, pts)
+        write_json(sidecar_path(out), {**meta, "points": len(pts)})
+        return pts
+    from sdfnet.capture import camera_json, write_depth
+
+    depth, cam = scan_depth(mesh, viewpoint, cfg)
+    hit = np.isfinite(depth)
+    pts = cam.to_world((cam.pixel_rays() * np.nan_to_num(depth)[..., None])[hit])
+    write_json(sidecar_path(out), {**camera_json(cam), "sdfnet": {**meta, "depth_scale": cfg.depth_scale,
+                                                                  "pixels_hit": int(hit.sum())}})
+    write_depth(out, depth, cfg.depth_scale)
     return pts
 
 

@@ -1,0 +1,233 @@
+"""What a depth capture says about the object in it: the points on the object, the support plane
+it stands on, and every stretch of camera ray that a pixel proves empty.
+
+A pixel whose ray hit the object gives a surface point (and, in front of it, the free space that
+``infer`` samples as the cloud path does). A pixel that saw nothing (depth 0) or something beyond
+the object (the floor, a wall) proves its whole ray empty across the frame cube up to that depth:
+the evidence DeepSDF's completion recipe leaves out and depth-rendering methods (NodeSLAM,
+DSP-SLAM) use. Pixels at depth discontinuities mix foreground and background ("flying pixels")
+and are used for neither.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sdfnet.capture import Camera
+from sdfnet.config import CaptureConfig
+from sdfnet.errors import SdfnetError
+from sdfnet.shapes import FLOOR_Y, FRAME_BOUNDS
+
+PLANE_SUBSET = 20_000
+"""RANSAC scores plane hypotheses on at most this many points (a seeded subset); the final plane
+is refitted to all of them. 200 trials x 20 k residuals ~ 40 ms. Not measured further."""
+
+PLANE_TRIALS = 200
+"""RANSAC hypotheses per plane: with 30 % of the points on the floor, 3-point samples all on it
+come up with probability 0.027, so 200 trials miss it with probability (1 - 0.027)^200 < 0.5 %."""
+
+PLANE_MAX_TILT_DEG = 15.0
+"""A support plane's normal lies within this angle of world up: a floor or table seen through a
+slightly wrong extrinsic still counts, a wall (90 degrees) never. Not measured."""
+
+PLANE_MIN_POINTS, PLANE_MIN_FRACTION = 50, 0.05
+"""A plane needs this many inliers and this fraction of the seen points to count as a support
+(fewer is a patch of the object, e.g. a seat). Not measured."""
+
+BELOW_FRACTION_MAX = 0.02
+"""A support has at most this fraction of the other seen points below it (beyond 3 inlier
+thresholds); a table top has its legs and the floor below it. Noise strays stay far under 2 %.
+Not measured."""
+
+PLANE_ROUNDS = 3
+"""Horizontal planes tried from the top down (floor under a table top under a shelf board)."""
+
+MIN_OBJECT_POINTS = 20
+"""Fewer object pixels than this cannot support normals (k = 10 neighbours would span the whole
+object) and leave the shape to the prior alone: refused."""
+
+BACKGROUND_MARGIN_THRESHOLDS = 2
+"""An empty stretch in front of a background hit stops this many plane thresholds (the depth
+noise scale) short of it, so depth noise never puts an "empty" sample under the floor."""
+
+
+@dataclasses.dataclass
+class EmptyRays:
+    """Camera rays known empty between ``near (m,)`` and ``far (m,)`` (distances along the unit
+    ``directions (m, 3)`` from ``origin (3,)``), world frame."""
+    origin: np.ndarray
+    directions: np.ndarray
+    near: np.ndarray
+    far: np.ndarray
+
+
+@dataclasses.dataclass
+class Observation:
+    """A capture read for reconstruction: object ``points (n, 3)`` (world), the camera position
+    ``viewpoint (3,)``, the ``empty`` rays (None with ``misses = "ignore"`` and no background),
+    the support ``plane`` (a dict, or None) and per-kind pixel ``counts``; ``warnings``."""
+    points: np.ndarray
+    viewpoint: np.ndarray
+    empty: EmptyRays | None
+    plane: dict | None
+    counts: dict
+    warnings: list[str]
+
+
+def flying_pixels(depth: np.ndarray, jump: float) -> np.ndarray:
+    """``(h, w) bool``: pixels whose depth lies more than ``jump`` x their depth both in front of
+    their farthest and behind their nearest 8-neighbour (a no-return neighbour counts as
+    infinitely far): the mixed foreground/background depths sensors return at silhouettes. The
+    object's and the background's own edge pixels agree with one side and are kept."""
+    z = np.where(np.isnan(depth), np.inf, depth)
+    pad = np.pad(z, 1, mode="edge")
+    h, w = z.shape
+    nbrs = np.stack([pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+                     for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx])
+    gap = jump * z
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(z) & (z - nbrs.min(0) > gap) & (nbrs.max(0) - z > gap)
+
+
+class _Plane:
+    """A plane through ``centre (3,)`` with unit ``normal (3,)``: the model skimage's RANSAC fits."""
+
+    def __init__(self, centre: np.ndarray, normal: np.ndarray):
+        self.centre, self.normal = centre, normal
+
+    @classmethod
+    def from_estimate(cls, points: np.ndarray) -> "_Plane":
+        centre = points.mean(0)
+        normal = np.linalg.svd(points - centre, full_matrices=False)[2][-1]  # least-squares normal
+        return cls(centre, normal)
+
+    def __bool__(self) -> bool:
+        return bool(np.isfinite(self.normal).all())
+
+    def residuals(self, points: np.ndarray) -> np.ndarray:
+        return np.abs((points - self.centre) @ self.normal)
+
+
+def _horizontal_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int):
+    """The RANSAC plane ``(_Plane with normal toward up, inlier mask)`` among ``points (n, 3)``
+    whose normal is within ``PLANE_MAX_TILT_DEG`` of ``up``, or None."""
+    from skimage.measure import ransac
+
+    if len(points) < max(3, PLANE_MIN_POINTS):
+        return None
+    rng = np.random.default_rng(seed)
+    sub = points if len(points) <= PLANE_SUBSET else points[rng.choice(len(points), PLANE_SUBSET, replace=False)]
+    cos_max = np.cos(np.deg2rad(PLANE_MAX_TILT_DEG))
+    model, _ = ransac(sub, _Plane, min_samples=3, residual_threshold=threshold, max_trials=PLANE_TRIALS,
+                      is_model_valid=lambda m, *_: abs(m.normal @ up) >= cos_max, rng=rng)
+    if model is None or abs(model.normal @ up) < cos_max:
+        return None
+    inliers = model.residuals(points) < threshold
+    if inliers.sum() >= 3:
+        model = _Plane.from_estimate(points[inliers])
+        inliers = model.residuals(points) < threshold
+    if model.normal @ up < 0:
+        model.normal = -model.normal
+    return model, inliers
+
+
+def support_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int = 0):
+    """The plane the scene stands on among ``points (n, 3)``: the highest horizontal RANSAC
+    plane (normal within ``PLANE_MAX_TILT_DEG`` of ``up (3,)``) with enough inliers and almost
+    nothing below it, tried from the top down (a table top has its legs below it). Returns
+    ``(plane dict, inlier mask (n,))`` or ``(None, all-False mask)``."""
+    candidates = np.ones(len(points), bool)
+    for _ in range(PLANE_ROUNDS):
+        found = _horizontal_plane(points[candidates], up, threshold, seed)
+        if found is None:
+            break
+        model, inl = found
+        inliers = np.zeros(len(points), bool)
+        inliers[np.flatnonzero(candidates)[inl]] = True
+        height = (points - model.centre) @ model.normal
+        below = (height < -3 * threshold) & ~inliers
+        if inliers.sum() < max(PLANE_MIN_POINTS, PLANE_MIN_FRACTION * len(points)):
+            break
+        if below.sum() <= BELOW_FRACTION_MAX * max(1, (~inliers).sum()):
+            tilt = float(np.degrees(np.arccos(np.clip(model.normal @ up, -1, 1))))
+            return {"normal": model.normal.tolist(), "offset": float(model.normal @ model.centre),
+                    "inliers": int(inliers.sum()), "tilt_deg": tilt,
+                    "height": float(model.centre @ up)}, inliers
+        candidates = below  # the support lies under everything: look below this plane
+    return None, np.zeros(len(points), bool)
+
+
+def cube_segments(origin: np.ndarray, directions: np.ndarray, bounds: np.ndarray = FRAME_BOUNDS):
+    """``(near (m,), far (m,))``: where rays ``origin (3,) + t directions (m, 3)`` (t >= 0) cross
+    the box ``bounds (2, 3)`` (slab method); ``near > far`` where a ray misses it."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / directions
+        t0, t1 = (bounds[0] - origin) * inv, (bounds[1] - origin) * inv
+    lo, hi = np.nan_to_num(np.minimum(t0, t1), nan=-np.inf), np.nan_to_num(np.maximum(t0, t1), nan=np.inf)
+    return np.maximum(lo.max(1), 0.0), hi.min(1)
+
+
+def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(), name: str = "capture") -> Observation:
+    """Read a depth capture ``depth (h, w)`` (units, NaN = no return) seen by ``camera`` (with an
+    extrinsic into the dataset frame) into an ``Observation``: flying pixels dropped, the support
+    plane found and removed (when it lies near the dataset floor), object points = the other hits
+    inside the frame cube, empty rays from the misses (``cfg.misses == "free"``) and from hits
+    beyond the object (support plane, outside the cube)."""
+    if depth.shape != (camera.height, camera.width):
+        raise SdfnetError(f"{name}: the image is {depth.shape[1]}x{depth.shape[0]} pixels but its camera file "
+                          f"describes {camera.width}x{camera.height}")
+    if camera.extrinsic is None:
+        raise SdfnetError(f"{name}: the camera file has no extrinsic, so the object's pose in the model's frame "
+                          f"is unknown; pose estimation does not exist yet: pass a PinholeCameraParameters file "
+                          f"with the world->camera extrinsic")
+    warnings: list[str] = []
+    fly = flying_pixels(depth, cfg.flying_jump)
+    hit = np.isfinite(depth) & ~fly
+    rays = camera.pixel_rays()
+    world = camera.to_world((rays * np.nan_to_num(depth)[..., None])[hit])
+    up = np.array([0.0, 1.0, 0.0])
+    plane, on_plane = support_plane(world, up, cfg.plane_threshold, cfg.seed)
+    if plane is not None and abs(plane["height"] - FLOOR_Y) > cfg.floor_tolerance:
+        warnings.append(f"the support plane lies at y = {plane['height']:.3f}, not on the dataset floor y = {FLOOR_Y} "
+                        f"(tolerance {cfg.floor_tolerance:g}): is the extrinsic or --depth-scale wrong? Its "
+                        f"points are kept as object points")
+        plane["removed"], on_plane = False, np.zeros(len(world), bool)
+    elif plane is not None:
+        plane["removed"] = True
+    lo, hi = FRAME_BOUNDS
+    inside = ((world >= lo) & (world <= hi)).all(1)
+    is_object = inside & ~on_plane
+    counts = {"pixels": int(depth.size), "no_return": int(np.isnan(depth).sum()), "flying": int(fly.sum()),
+              "plane": int(on_plane.sum()), "outside_frame": int((~inside & ~on_plane).sum()),
+              "object": int(is_object.sum())}
+    if counts["object"] == 0:
+        what = "only the support plane" if plane is not None and plane["removed"] else "nothing"
+        raise SdfnetError(f"{name}: the capture shows {what} inside the dataset frame cube {FRAME_BOUNDS.tolist()}, "
+                          f"where the object should stand: no object in view, or a wrong --depth-scale or extrinsic")
+    if counts["object"] < MIN_OBJECT_POINTS:
+        raise SdfnetError(f"{name}: only {counts['object']} pixels see an object inside the dataset frame cube (need "
+                          f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")
+    eye = camera.centre()
+    empty = _empty_rays(depth, hit, is_object, rays, camera, eye, cfg)
+    return Observation(world[is_object], eye, empty, plane, counts, warnings)
+
+
+def _empty_rays(depth, hit, is_object, rays, camera, eye, cfg) -> EmptyRays | None:
+    """The rays of misses (when ``cfg.misses == "free"``) and of background hits, each clipped to
+    the frame cube and, for hits, to ``BACKGROUND_MARGIN_THRESHOLDS`` plane thresholds before it."""
+    background = np.zeros(depth.shape, bool)
+    background[hit] = ~is_object
+    miss = np.isnan(depth) if cfg.misses == "free" else np.zeros(depth.shape, bool)
+    use = background | miss
+    if not use.any():
+        return None
+    cam_dirs = rays[use]
+    length = np.linalg.norm(cam_dirs, axis=1)  # ray length per unit of z-depth
+    dirs = camera.directions_to_world(cam_dirs / length[:, None])
+    near, far = cube_segments(eye, dirs)
+    hit_dist = np.where(background[use], np.nan_to_num(depth[use]) * length, np.inf)
+    far = np.minimum(far, hit_dist - BACKGROUND_MARGIN_THRESHOLDS * cfg.plane_threshold)
+    keep = far > near
+    return EmptyRays(eye, dirs[keep], near[keep], far[keep]) if keep.any() else None
