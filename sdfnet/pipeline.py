@@ -312,17 +312,11 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     write_mesh(out, res.vertices, res.faces)
     seconds = {"load": load_s, **info["seconds"], "write": time.perf_counter() - t0}
     seconds["total"] = time.perf_counter() - t_total
-    report = {
-        "run": str(run_dir), "cloud": str(cloud_path), "out": str(out), "input": kind,
-        "viewpoint": None if viewpoint is None else [float(x) for x in viewpoint],
-        "infer": dataclasses.asdict(info["infer"]), "extract": dataclasses.asdict(extract_cfg),
-        **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints")},
-        "warnings": notes + info["warnings"],
-        "decoder_queries": res.queries, "dense_queries": res.dense_queries,
-        "vertices": len(res.vertices), "faces": len(res.faces), "seconds": seconds,
-        "device": str(model.device), "threads": threads, "budget_plan": plan,
-        "versions": versions(),
-    }
+    report = {"run": str(run_dir), "cloud": str(cloud_path), "out": str(out), "input": kind,
+              "viewpoint": None if viewpoint is None else [float(x) for x in viewpoint],
+              "extract": dataclasses.asdict(extract_cfg), **_fit_report(info, res), "seconds": seconds,
+              "device": str(model.device), "threads": threads, "budget_plan": plan, "versions": versions()}
+    report["warnings"] = notes + report["warnings"]
     if kind == "capture":
         report.update(camera=str(camera or sidecar_path(cloud_path)), capture=dataclasses.asdict(capture_cfg),
                       plane=info["plane"], pixels=info["pixels"], empty_rays=info["empty_rays"])
@@ -331,6 +325,14 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
             log(f"warning: {w}")
         log("  ".join(f"{k} {v:.2f}s" for k, v in seconds.items()))
     return report
+
+
+def _fit_report(info: dict, res) -> dict:
+    """The JSON-ready part of a report that describes the fit and the mesh."""
+    return {"infer": dataclasses.asdict(info["infer"]),
+            **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints", "warnings")},
+            "decoder_queries": res.queries, "dense_queries": res.dense_queries,
+            "vertices": len(res.vertices), "faces": len(res.faces)}
 
 
 def recipe_path(name_or_path: str) -> Path:
