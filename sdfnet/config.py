@@ -457,12 +457,12 @@ class GenerateConfig(Checked):
     """Shapes per family."""
 
 
-_BYTES_PER_FACE = 1024
-"""Loading and cleaning a mesh held 640-850 bytes a face (pymeshlab's sample meshes, peak RSS)."""
-_BYTES_PER_FILE_BYTE = 32
-"""trimesh's parse plus cleaning held 10-27 bytes per byte of mesh file (same meshes)."""
 _BYTES_PER_ENTRY = 4096
 """A shape's manifest entry (reports, 4x4 transform) as Python objects and as JSON."""
+BYTES_PER_MESH_FILE_BYTE = 32
+"""Reading a mesh file with trimesh and cleaning it held 10-27 bytes per byte of file (peak RSS
+on pymeshlab's sample meshes): ``sdfnet import`` rejects a file that would need more than half of
+the memory to spare, before reading it."""
 
 
 @dataclasses.dataclass
@@ -483,10 +483,12 @@ class ImportConfig(Checked):
     --seed, are test."""
     max_meshes: int = bounded(100_000, lo=1, hi=1_000_000, bytes_each=lambda v: v * _BYTES_PER_ENTRY)
     """Most mesh files under DIR (more is refused before any is read)."""
-    max_faces: int = bounded(1_000_000, lo=1, hi=100_000_000, bytes_each=lambda v: v * _BYTES_PER_FACE)
-    """A mesh with more faces is rejected (skipped with a warning)."""
-    max_file_mib: int = bounded(64, lo=1, hi=65_536, bytes_each=lambda v: v * 2**20 * _BYTES_PER_FILE_BYTE)
-    """A mesh file larger than this (MiB) is rejected without being read."""
+    max_faces: int = bounded(1_000_000, lo=1, hi=100_000_000)
+    """A mesh with more faces is rejected (skipped with a warning): sampling builds a distance
+    tree and normals per face."""
+    max_file_mib: int = bounded(256, lo=1, hi=65_536)
+    """A mesh file larger than this (MiB) is rejected without being read; so is one that would
+    need more than half the free memory to read (about 32 bytes per byte of file)."""
 
 
 @dataclasses.dataclass

@@ -60,6 +60,18 @@ _SAMPLED = ("mesh_report", "sign", "samples", "points")
 """Per-shape manifest fields that describe the shape's samples (written by ``sample_dataset``)."""
 
 
+SIGN_MODE = "sign_mode"
+"""Per-shape manifest key: a sign mode the shape's mesh needs, used over the sampling config's
+(``sdfnet import`` writes "winding" for open or self-intersecting meshes, whose pseudonormal
+signs are wrong)."""
+
+
+def _shape_config(cfg: SampleConfig, shape: dict) -> SampleConfig:
+    """``cfg`` with the sign mode the shape's manifest entry asks for, if it names one."""
+    mode = shape.get(SIGN_MODE)
+    return cfg if mode is None or mode == cfg.sign else dataclasses.replace(cfg, sign=mode)
+
+
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -216,7 +228,8 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
     processed in a process pool (``workers`` defaults to the usable cores, each worker's libigl
     then single-threaded). The manifest records each shape's mesh report, sign mode and mesh
     SHA-256, which the samples file records too (``load_samples`` checks they agree). A mesh
-    whose bytes differ from the hash ``generate_dataset`` recorded is refused.
+    whose bytes differ from the hash ``generate_dataset`` recorded is refused. A shape whose
+    entry names a sign mode (``SIGN_MODE``) is sampled with that one.
     """
     dataset_dir = Path(dataset_dir)
     manifest = read_manifest(dataset_dir)
@@ -227,8 +240,8 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
         raise SdfnetError(f"bad shard {i}/{n}: need 0 <= I < N")
     todo = [s for k, s in enumerate(manifest["shapes"]) if k % n == i]
     (dataset_dir / "samples").mkdir(exist_ok=True)
-    jobs = [(dataset_dir / s["mesh"], dataset_dir / "samples" / f"{s['id']}.npz", cfg, s["seed"], s["id"],
-             s.get(MESH_HASH)) for s in todo]
+    jobs = [(dataset_dir / s["mesh"], dataset_dir / "samples" / f"{s['id']}.npz", _shape_config(cfg, s), s["seed"],
+             s["id"], s.get(MESH_HASH)) for s in todo]
     cores = cpu_cores()
     workers = max(1, min(workers or cores, len(jobs)))
     results = {}

@@ -305,3 +305,29 @@ def test_noisy_capture_keeps_the_floor_out_of_the_object():
     obs = observe(depth, cam, CaptureConfig(plane_threshold=0.03))
     assert obs.plane["removed"] and abs(obs.plane["height"] - FLOOR_Y) < 0.01
     assert (obs.points[:, 1] > FLOOR_Y + 0.01).mean() > 0.97
+
+
+def test_object_cut_by_the_image_border_is_not_carved():
+    """A narrow field of view cuts the sphere at the image border: pixels outside the image are
+    no evidence, so no empty-ray row lands in the unseen part (all lie outside the true shape)."""
+    from scipy.spatial import cKDTree
+
+    from sdfnet.infer import empty_ray_points
+
+    mesh = _sphere_mesh()
+    depth, cam = scan_depth(mesh, (1.5, 1.0, 2.0), ScanConfig(floor=True, width=64, height=48, fov=20.0))
+    border = np.zeros(depth.shape, bool)
+    border[[0, -1]], border[:, [0, -1]] = True, True
+    pts = cam.to_world((cam.pixel_rays() * np.nan_to_num(depth)[..., None])[border & np.isfinite(depth)])
+    assert (np.abs(MeshSDF(mesh.vertices, mesh.faces)(pts)) < 1e-9).sum() > 20  # the sphere meets the border
+    obs = observe(depth, cam, CaptureConfig())
+    pts, upper = empty_ray_points(obs.empty, 1000, cKDTree(obs.points), 0.1, np.random.default_rng(0))
+    assert (MeshSDF(mesh.vertices, mesh.faces)(pts) >= -1e-9).all()
+
+
+def test_nan_in_a_float_depth_is_no_return(tmp_path):
+    d = np.full((4, 5), 2.0, np.float32)
+    d[1, 2], d[2, 3] = np.nan, 0.0
+    np.save(tmp_path / "d.npy", d)
+    back = read_depth(tmp_path / "d.npy")
+    assert np.isnan(back).sum() == 2 and np.nanmin(back) == 2.0
