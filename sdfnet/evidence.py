@@ -133,28 +133,61 @@ def _horizontal_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed
     return model, inliers
 
 
+NOISE_SIGMAS = 3
+"""The support plane's inliers lie within 3 sigma of it, sigma its points' depth noise (robust
+estimate), but never closer than ``CaptureConfig.plane_threshold``: a noisy floor (sigma = 1 %
+of an object's size is 1.5 cm here) is removed whole instead of leaving a layer of "object"."""
+
+
+BAND_MAX_THRESHOLDS = 5
+"""The band never exceeds 5 plane thresholds (5 cm at the default): structure beside a plane
+(legs meeting it) must not pass for noise. Not measured."""
+
+
+FLOOR_LAYER_BANDS = 2
+"""Everything below twice the inlier band above the support plane is floor, not object: objects
+stand on it, and a depth noise tail (a noisy floor's points 3-6 sigma up) must not become a slab
+of "surface" at floor level; the object loses at most 2 bands (2-5 cm) of its feet. Not
+measured."""
+
+
+def noise_band(height: np.ndarray, threshold: float) -> float:
+    """Inlier half-width of a plane: ``max(threshold, NOISE_SIGMAS x sigma)``, sigma = 1.4826 x
+    the median |height| (Gaussian MAD) of the points within 4 half-widths, re-estimated twice as
+    the band widens, at most ``BAND_MAX_THRESHOLDS`` thresholds. ``height (n,)``: signed
+    distances of the points to the plane."""
+    band = threshold
+    for _ in range(2):
+        near = np.abs(height[np.abs(height) < 4 * band])
+        if len(near) == 0:
+            break
+        band = max(threshold, NOISE_SIGMAS * 1.4826 * float(np.median(near)))
+    return min(band, BAND_MAX_THRESHOLDS * threshold)
+
+
 def support_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int = 0):
     """The plane the scene stands on among ``points (n, 3)``: the highest horizontal RANSAC
     plane (normal within ``PLANE_MAX_TILT_DEG`` of ``up (3,)``) with enough inliers and almost
     nothing below it, tried from the top down (a table top has its legs below it). Returns
-    ``(plane dict, inlier mask (n,))`` or ``(None, all-False mask)``."""
+    ``(plane dict, floor-layer mask (n,))``: the points under ``FLOOR_LAYER_BANDS`` noise bands
+    above the plane, including the few strays below it; or ``(None, all-False mask)``."""
     candidates = np.ones(len(points), bool)
     for _ in range(PLANE_ROUNDS):
         found = _horizontal_plane(points[candidates], up, threshold, seed)
         if found is None:
             break
-        model, inl = found
-        inliers = np.zeros(len(points), bool)
-        inliers[np.flatnonzero(candidates)[inl]] = True
+        model = found[0]
         height = (points - model.centre) @ model.normal
-        below = (height < -3 * threshold) & ~inliers
+        band = noise_band(height[candidates], threshold)
+        inliers = candidates & (np.abs(height) < band)
+        below = (height < -2 * band) & ~inliers  # beyond 6 sigma of the plane's noise
         if inliers.sum() < max(PLANE_MIN_POINTS, PLANE_MIN_FRACTION * len(points)):
             break
         if below.sum() <= BELOW_FRACTION_MAX * max(1, (~inliers).sum()):
             tilt = float(np.degrees(np.arccos(np.clip(model.normal @ up, -1, 1))))
             return {"normal": model.normal.tolist(), "offset": float(model.normal @ model.centre),
-                    "inliers": int(inliers.sum()), "tilt_deg": tilt,
-                    "height": float(model.centre @ up)}, inliers
+                    "inliers": int(inliers.sum()), "band": float(band), "tilt_deg": tilt,
+                    "height": float(model.centre @ up)}, height < FLOOR_LAYER_BANDS * band
         candidates = below  # the support lies under everything: look below this plane
     return None, np.zeros(len(points), bool)
 

@@ -302,7 +302,7 @@ def test_noisy_capture_keeps_the_floor_out_of_the_object():
     """Depth noise sigma = 1 % of the object's size: the floor is still found and removed."""
     mesh = _sphere_mesh()
     depth, cam = scan_depth(mesh, (1.5, 1.0, 2.0), ScanConfig(floor=True, width=64, height=48, noise=0.01))
-    obs = observe(depth, cam, CaptureConfig(plane_threshold=0.03))
+    obs = observe(depth, cam, CaptureConfig())  # the default threshold: the band widens to the noise
     assert obs.plane["removed"] and abs(obs.plane["height"] - FLOOR_Y) < 0.01
     assert (obs.points[:, 1] > FLOOR_Y + 0.01).mean() > 0.97
 
