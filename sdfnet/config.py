@@ -335,6 +335,11 @@ class InferConfig(Checked):
     """Initial code: best (the training code, or their mean, that fits the cloud best at the
     start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against mean) | mean | zero |
     random (DeepSDF's N(0, 0.01^2))."""
+    starts: int = bounded(1, lo=1, hi=64)
+    """With init = best: fit this many of the best-fitting training codes at once, sharing each
+    iteration's batch (the same cost as one), until prune_at; then the best continues alone."""
+    prune_at: float = bounded(0.2, lo=0.0, hi=1.0)
+    """Fraction of the iterations after which only the start with the lowest loss continues."""
     clamp: float = bounded(0.1, gt=0.0, hi=2.0)
     """Clamp of the L1 loss; reconstruct takes the training value from the run."""
     precision: str = bounded("auto", choices=PRECISIONS)

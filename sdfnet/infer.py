@@ -212,15 +212,16 @@ def constraint_loss(pred: torch.Tensor, target: torch.Tensor, upper: torch.Tenso
 
 @torch.no_grad()
 def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, cfg: InferConfig) -> torch.Tensor:
-    """The starting code ``(latent_dim,)`` from the training ``codes (k, latent_dim)``: ``mean``
-    of them, ``zero``, ``random`` (DeepSDF: N(0, 0.01^2)), or ``best``: the training code (or the
-    mean) with the lowest loss on a fixed subset of ``BEST_INIT_SUBSET`` constraints."""
+    """The starting codes ``(k, latent_dim)`` from the training ``codes (c, latent_dim)``: ``mean``
+    of them, ``zero``, ``random`` (DeepSDF: N(0, 0.01^2)) (k = 1), or ``best``: the
+    ``cfg.starts`` training codes (or the mean) with the lowest loss on a fixed subset of
+    ``BEST_INIT_SUBSET`` constraints, best first."""
     if cfg.init == "mean":
-        return codes.mean(0)
+        return codes.mean(0, keepdim=True)
     if cfg.init == "zero":
-        return torch.zeros(codes.shape[1], device=codes.device)
+        return torch.zeros(1, codes.shape[1], device=codes.device)
     if cfg.init == "random":
-        z = torch.randn(codes.shape[1], generator=torch.Generator().manual_seed(cfg.seed))
+        z = torch.randn(1, codes.shape[1], generator=torch.Generator().manual_seed(cfg.seed))
         return z.to(codes.device) * RANDOM_INIT_STD
     if cfg.init != "best":
         raise SdfnetError(f"unknown init '{cfg.init}' (use mean, zero, random or best)")
@@ -230,15 +231,28 @@ def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
     cands = torch.cat([codes.mean(0, keepdim=True), codes])
     losses = torch.stack([constraint_loss(decoder(z.expand(len(idx), -1), P[idx]), T[idx], U[idx], F[idx],
                                           cfg).mean() for z in cands])
-    return cands[int(losses.argmin())]
+    return cands[losses.argsort()[:cfg.starts]]
+
+
+def _keep_start(opt: torch.optim.Adam, code: torch.Tensor, k: int) -> torch.Tensor:
+    """Continue with start ``k`` alone: a new leaf ``(1, d)`` that inherits its Adam moments."""
+    state = opt.state.pop(code)
+    kept = code.detach()[k:k + 1].clone().requires_grad_(True)
+    opt.param_groups[0]["params"] = [kept]
+    opt.state[kept] = {"step": state["step"], "exp_avg": state["exp_avg"][k:k + 1].clone(),
+                       "exp_avg_sq": state["exp_avg_sq"][k:k + 1].clone()}
+    return kept
 
 
 def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tensor,
                cfg: InferConfig = InferConfig(),
                progress: Callable[[int, int, float], None] | None = None) -> tuple[torch.Tensor, dict]:
-    """Optimise one code ``(latent_dim,)`` from ``init_code (latent_dim,)`` with the decoder
-    frozen. Returns ``(code (latent_dim,), stats)``: ``iters`` run, ``final_loss`` (mean of the
-    last ``FINAL_LOSS_WINDOW`` losses), ``seconds`` (wall time) and ``constraints`` (rows).
+    """Optimise a code from ``init_code`` (``(latent_dim,)``, or ``(k, latent_dim)``: k starts)
+    with the decoder frozen. Several starts share each iteration's ``cfg.batch`` rows (one
+    decoder forward, the same FLOPs as one start) until ``cfg.prune_at`` of the iterations, when
+    the start with the lowest recent loss continues alone. Returns ``(code (latent_dim,),
+    stats)``: ``iters`` run, ``final_loss`` (mean of the last ``FINAL_LOSS_WINDOW`` losses),
+    ``seconds`` (wall time), ``constraints`` (rows), ``starts`` and ``kept_start``.
 
     ``progress(iteration, iters, loss)`` is called after every step (e.g. a progress bar)."""
     device = next(decoder.parameters()).device
@@ -247,10 +261,11 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
         p.requires_grad_(False)
     g = torch.Generator().manual_seed(cfg.seed)
     P, T, U, F = _tensors(constraints, device)
-    code = init_code.detach().clone().to(device).reshape(1, -1).requires_grad_(True)
+    code = init_code.detach().clone().to(device).reshape(-1, init_code.shape[-1]).requires_grad_(True)
+    starts, kept_start = len(code), 0
     opt = torch.optim.Adam([code], lr=cfg.lr)
     autocast = autocast_for(device, cfg.precision)
-    best, since, losses = np.inf, 0, []
+    best, since, losses, history = np.inf, 0, [], []
     t0 = time.perf_counter()
     it = 0
     try:
@@ -260,16 +275,24 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
             if it == int(cfg.iters * cfg.lr_drop_at):
                 for grp in opt.param_groups:
                     grp["lr"] = cfg.lr / LR_DROP_FACTOR
-            idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
+            if len(code) > 1 and it >= int(cfg.iters * cfg.prune_at):
+                kept_start = int(np.mean(history[-FINAL_LOSS_WINDOW:], axis=0).argmin())
+                code = _keep_start(opt, code, kept_start)
+            k = len(code)
+            per = max(1, min(cfg.batch, len(P)) // k)
+            idx = torch.randint(len(P), (k * per,), generator=g).to(device)
             with autocast:
-                pred = decoder(code.expand(len(idx), -1), P[idx]).float()
-            loss = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).mean() + cfg.code_reg * code.pow(2).mean()
+                pred = decoder(code.repeat_interleave(per, 0), P[idx]).float()
+            rows = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).view(k, per).mean(1)
+            per_start = rows + cfg.code_reg * code.pow(2).mean(1)
+            loss = per_start.sum()
             if not torch.isfinite(loss):
                 raise SdfnetError(f"latent optimisation diverged at iteration {it + 1} (non-finite loss)")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            lv = loss.item()
+            history.append(per_start.detach().cpu().numpy())
+            lv = float(history[-1].min())
             losses.append(lv)
             if progress is not None:
                 progress(it + 1, cfg.iters, lv)
@@ -277,13 +300,15 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
                 best, since = lv, 0
             else:
                 since += 1
-                if cfg.patience and since >= cfg.patience and it > cfg.iters // EARLY_STOP_AFTER:
+                if cfg.patience and since >= cfg.patience and it > cfg.iters // EARLY_STOP_AFTER and k == 1:
                     break
     finally:
         for p in decoder.parameters():
             p.requires_grad_(True)
-    return code.detach().reshape(-1), {"iters": it + 1, "final_loss": float(np.mean(losses[-FINAL_LOSS_WINDOW:])),
-                                       "seconds": time.perf_counter() - t0, "constraints": len(P)}
+    final = int(np.mean(history[-FINAL_LOSS_WINDOW:], axis=0).argmin()) if len(code) > 1 else 0
+    return code.detach()[final], {"iters": it + 1, "final_loss": float(np.mean(losses[-FINAL_LOSS_WINDOW:])),
+                                  "seconds": time.perf_counter() - t0, "constraints": len(P),
+                                  "starts": starts, "kept_start": kept_start if starts > 1 and len(code) == 1 else final}
 
 
 def check_viewpoint(cloud: np.ndarray, viewpoint: np.ndarray, name: str = "cloud") -> np.ndarray:

@@ -227,3 +227,28 @@ def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
     res, info = reconstruct_cloud(m, cloud, inside, cfg, ext)
     assert any("inside the fitted shape" in w and "surface points only" in w for w in info["warnings"])
     assert len(res.faces) > 0 and np.isfinite(res.vertices).all()
+
+
+def test_several_starts_share_the_batch_and_the_best_one_continues(tiny_run):
+    """Starts fitted side by side on one batch: the one that already explains the constraints
+    (the decoder's own field under a training code) is the one kept, and comes back unharmed."""
+    import torch
+
+    from sdfnet.infer import Constraints, fit_latent
+    from sdfnet.model import TrainedModel
+
+    model = TrainedModel.load(tiny_run, "cpu")
+    true = model.codes[1]
+    pts = np.random.default_rng(0).uniform(-0.8, 0.8, size=(3000, 3))
+    with torch.no_grad():
+        target = model.decoder(true.expand(len(pts), -1), torch.as_tensor(pts, dtype=torch.float32)).numpy()
+    cons = Constraints(pts, target.astype(np.float64), np.full(len(pts), np.inf), np.zeros(len(pts), bool))
+    starts = torch.stack([true + 3.0, true - 3.0, true, -true + 2.0])
+    calls = []
+    hook = model.decoder.register_forward_hook(lambda m, args, out: calls.append(len(out)))
+    cfg = InferConfig(iters=20, batch=1024, prune_at=0.25, lr=1e-3, code_reg=0.0, patience=0)
+    code, stats = fit_latent(model.decoder, cons, starts, cfg)
+    hook.remove()
+    assert stats["starts"] == 4 and stats["kept_start"] == 2
+    assert set(calls) == {1024}  # four starts x 256 rows, then one x 1024: the same rows per step
+    assert float((code - true).abs().max()) < 20 * cfg.lr  # Adam moves each entry <= ~lr per step
