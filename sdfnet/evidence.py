@@ -48,9 +48,10 @@ MIN_OBJECT_POINTS = 20
 """Fewer object pixels than this cannot support normals (k = 10 neighbours would span the whole
 object) and leave the shape to the prior alone: refused."""
 
-BACKGROUND_MARGIN_THRESHOLDS = 2
-"""An empty stretch in front of a background hit stops this many plane thresholds (the depth
-noise scale) short of it, so depth noise never puts an "empty" sample under the floor."""
+BACKGROUND_MARGIN_BANDS = 2
+"""An empty stretch in front of a background hit stops this many noise bands (the support
+plane's, else ``CaptureConfig.plane_threshold``) short of it, so depth noise never puts an
+"empty" sample under the floor."""
 
 
 @dataclasses.dataclass
@@ -243,16 +244,18 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
         raise SdfnetError(f"{name}: only {counts['object']} pixels see an object inside the dataset frame cube (need "
                           f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")
     eye = camera.centre()
-    empty = _empty_rays(depth, hit, is_object, rays, camera, eye, cfg)
+    margin = BACKGROUND_MARGIN_BANDS * (plane["band"] if plane is not None else cfg.plane_threshold)
+    empty = _empty_rays(depth, hit, is_object, rays, camera, margin, cfg.misses == "free")
     return Observation(world[is_object], eye, empty, plane, counts, warnings)
 
 
-def _empty_rays(depth, hit, is_object, rays, camera, eye, cfg) -> EmptyRays | None:
-    """The rays of misses (when ``cfg.misses == "free"``) and of background hits, each clipped to
-    the frame cube and, for hits, to ``BACKGROUND_MARGIN_THRESHOLDS`` plane thresholds before it."""
+def _empty_rays(depth, hit, is_object, rays, camera: Camera, margin: float, misses_free: bool) -> EmptyRays | None:
+    """The rays of misses (when ``misses_free``) and of background hits (``hit`` pixels that are
+    not ``is_object``), each clipped to the frame cube and, for hits, to ``margin`` before them."""
+    eye = camera.centre()
     background = np.zeros(depth.shape, bool)
     background[hit] = ~is_object
-    miss = np.isnan(depth) if cfg.misses == "free" else np.zeros(depth.shape, bool)
+    miss = np.isnan(depth) if misses_free else np.zeros(depth.shape, bool)
     use = background | miss
     if not use.any():
         return None
@@ -261,6 +264,6 @@ def _empty_rays(depth, hit, is_object, rays, camera, eye, cfg) -> EmptyRays | No
     dirs = camera.directions_to_world(cam_dirs / length[:, None])
     near, far = cube_segments(eye, dirs)
     hit_dist = np.where(background[use], np.nan_to_num(depth[use]) * length, np.inf)
-    far = np.minimum(far, hit_dist - BACKGROUND_MARGIN_THRESHOLDS * cfg.plane_threshold)
+    far = np.minimum(far, hit_dist - margin)
     keep = far > near
     return EmptyRays(eye, dirs[keep], near[keep], far[keep]) if keep.any() else None

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 import dataclasses
 import time
 from pathlib import Path
@@ -53,7 +54,8 @@ def top_iou(pred, gt, shape: dict, n: int = 50_000) -> float:
     return float((a & b).sum() / max(1, (a | b).sum()))
 
 
-def run_shape(model, shape, root: Path, view, infer_cfg, extract_cfg, scan_cfg, capture_cfg) -> tuple[list[dict], dict]:
+def run_shape(model, shape, root: Path, view, infer_cfg, extract_cfg, scan_cfg, capture_cfg,
+              methods=("cloud", "depth", "depth+floor")) -> tuple[list[dict], dict]:
     gt = load_mesh(root / shape["mesh"])
     rows, meshes = [], {}
     plain, cam = scan_depth(gt, view, scan_cfg)
@@ -64,7 +66,7 @@ def run_shape(model, shape, root: Path, view, infer_cfg, extract_cfg, scan_cfg, 
             "depth": lambda: reconstruct_capture(model, plain, cam, capture_cfg, infer_cfg, extract_cfg, shape["id"]),
             "depth+floor": lambda: reconstruct_capture(model, floor, cam_f, capture_cfg, infer_cfg, extract_cfg,
                                                        shape["id"])}
-    for method, fn in runs.items():
+    for method, fn in ((m, runs[m]) for m in methods):
         t0 = time.perf_counter()
         res, info = fn()
         seconds = time.perf_counter() - t0
@@ -83,8 +85,8 @@ def summarise(rows: list[dict]) -> str:
     fams = list(dict.fromkeys(r["family"] for r in rows))
     med = lambda m, k, f=None: float(np.median([r[k] for r in rows if r["method"] == m and (f is None or r["family"] == f)]))
     out = ["| method | " + " | ".join(f"F@1 % {f}" for f in fams) + " | F@1 % all | worst family | F@2 % | "
-           "Chamfer-L1 | IoU | s / shape | time vs cloud |", "|" + "---|" * (len(fams) + 8)]
-    base_t = med("cloud", "seconds")
+           f"Chamfer-L1 | IoU | s / shape | time vs {methods[0]} |", "|" + "---|" * (len(fams) + 8)]
+    base_t = med(methods[0], "seconds")
     for m in methods:
         per = [med(m, "fscore@0.01", f) for f in fams]
         out.append(f"| {m} | " + " | ".join(f"{v:.3f}" for v in per) + f" | {med(m, 'fscore@0.01'):.3f} | "
@@ -105,6 +107,9 @@ def main() -> None:
     ap.add_argument("--out", default="tools/results/bench_capture")
     ap.add_argument("--gallery", default="table_024", help="shape id of the gallery row ('' for none)")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--starts", type=int, default=InferConfig.starts, help="InferConfig.starts for every row")
+    ap.add_argument("--empty-rays", type=int, default=InferConfig.empty_rays, help="InferConfig.empty_rays")
+    ap.add_argument("--methods", default="cloud,depth,depth+floor", help="which rows to run")
     ap.add_argument("--save", default=None, help="write every predicted mesh to DIR/<shape>_<method>.ply")
     args = ap.parse_args()
     root = Path(args.dataset)
@@ -115,10 +120,12 @@ def main() -> None:
     if args.gallery and args.gallery not in [s["id"] for s in shapes]:
         shapes += [s for s in test if s["id"] == args.gallery]
     view = viewpoints(1)[0]
-    infer_cfg, extract_cfg, scan_cfg, capture_cfg = InferConfig(), ExtractConfig(), ScanConfig(), CaptureConfig()
+    infer_cfg = InferConfig(starts=args.starts, empty_rays=args.empty_rays)
+    extract_cfg, scan_cfg, capture_cfg = ExtractConfig(), ScanConfig(), CaptureConfig()
+    methods = args.methods.split(",")
     rows, gallery = [], None
     for s in shapes:
-        r, meshes = run_shape(model, s, root, view, infer_cfg, extract_cfg, scan_cfg, capture_cfg)
+        r, meshes = run_shape(model, s, root, view, infer_cfg, extract_cfg, scan_cfg, capture_cfg, methods)
         rows += r
         print("  ".join(f"{x['shape']:<11} {x['method']:<12} F@1 {x['fscore@0.01']:.3f} CD {x['chamfer_l1']:.4f} "
                         f"IoU {x['iou']:.3f} {x['seconds']:.2f}s" for x in r[:1]))
@@ -140,9 +147,9 @@ def main() -> None:
         w.writerows(rows)
     table = summarise(rows)
     out.with_suffix(".md").write_text(
-        f"# Depth captures against clouds\n\n`python tools/bench_capture.py {args.run} {args.dataset} --shapes "
-        f"{args.shapes}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
-        f"{scan_cfg.width}x{scan_cfg.height} capture, default settings; ConvONet's metrics (F@1 % of the longest "
+        f"# Depth captures against clouds\n\n`python tools/bench_capture.py {' '.join(sys.argv[1:])}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
+        f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts}, empty rays {infer_cfg.empty_rays}, "
+        f"other settings default; ConvONet's metrics (F@1 % of the longest "
         f"edge), medians.\n\n{table}\n")
     print(table)
     if gallery is not None:
