@@ -47,7 +47,7 @@ def load_recipe(path: str | Path) -> Recipe:
     return config_from_dict(Recipe, raw, str(path))
 
 
-def _split(count: int, test_fraction: float) -> list[str]:
+def split_names(count: int, test_fraction: float) -> list[str]:
     n_test = int(round(count * test_fraction))
     if count > 1 and test_fraction > 0:
         n_test = max(1, n_test)
@@ -56,7 +56,7 @@ def _split(count: int, test_fraction: float) -> list[str]:
 
 MESH_HASH = "mesh_sha256"
 """Key of a mesh's SHA-256 (of its file bytes) in the manifest's shape entry and in its samples."""
-_SAMPLED = ("mesh_report", "sign", "samples", "points")
+SAMPLED_FIELDS = ("mesh_report", "sign", "samples", "points")
 """Per-shape manifest fields that describe the shape's samples (written by ``sample_dataset``)."""
 
 
@@ -72,11 +72,11 @@ def _shape_config(cfg: SampleConfig, shape: dict) -> SampleConfig:
     return cfg if mode is None or mode == cfg.sign else dataclasses.replace(cfg, sign=mode)
 
 
-def _sha256(data: bytes) -> str:
+def sha256_hex(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def _previous_manifest(out: Path) -> dict:
+def previous_manifest(out: Path) -> dict:
     """The manifest already in ``out`` (empty when none or unreadable: it is being replaced)."""
     try:
         return read_manifest(out) if (out / MANIFEST).is_file() else {}
@@ -84,13 +84,13 @@ def _previous_manifest(out: Path) -> dict:
         return {}
 
 
-def _disown_samples(out: Path, old: dict) -> None:
+def disown_samples(out: Path, old: dict) -> None:
     """Rewrite an existing manifest with no mesh hashes and no sampling fields before any mesh is
     replaced: if generation stops half way, no samples can pass as drawn from the new meshes."""
     if not old:
         return
     stripped = {k: v for k, v in old.items() if k != "sampling"}
-    stripped["shapes"] = [{k: v for k, v in s.items() if k not in _SAMPLED and k != MESH_HASH}
+    stripped["shapes"] = [{k: v for k, v in s.items() if k not in SAMPLED_FIELDS and k != MESH_HASH}
                           for s in old["shapes"]]
     write_json(out / MANIFEST, stripped)
 
@@ -105,12 +105,12 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
     """
     out = Path(out)
     (out / "meshes").mkdir(parents=True, exist_ok=True)
-    old = _previous_manifest(out)
+    old = previous_manifest(out)
     before = {s.get("id"): s for s in old.get("shapes", [])}
-    _disown_samples(out, old)
+    disown_samples(out, old)
     shapes = []
     jobs = [(fam, i, split) for fam, count in recipe.families.items()
-            for i, split in enumerate(_split(count, recipe.test_fraction))]
+            for i, split in enumerate(split_names(count, recipe.test_fraction))]
     for k, (fam, i, split) in enumerate(jobs):
         s = make_shape(fam, shape_seed(recipe.seed, fam, i), recipe.segments)
         sid = f"{fam}_{i:03d}"
@@ -118,10 +118,10 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
         write_mesh(path, s.vertices, s.faces)
         entry = {"id": sid, "family": fam, "index": i, "seed": s.seed, "draws": s.draws,
                  "split": split, "params": s.params, "faces": int(len(s.faces)),
-                 "mesh": f"meshes/{sid}.ply", MESH_HASH: _sha256(path.read_bytes())}
+                 "mesh": f"meshes/{sid}.ply", MESH_HASH: sha256_hex(path.read_bytes())}
         prev = before.get(sid, {})
         if prev.get(MESH_HASH) == entry[MESH_HASH] and prev.get("seed") == entry["seed"]:
-            entry.update({f: prev[f] for f in _SAMPLED if f in prev})
+            entry.update({f: prev[f] for f in SAMPLED_FIELDS if f in prev})
         shapes.append(entry)
         if progress:
             progress(k + 1, len(jobs), sid)
@@ -187,7 +187,7 @@ def _read_mesh(path: Path) -> tuple[Mesh, str]:
         from sdfnet.files import load_mesh
 
         mesh = load_mesh(path)
-    return mesh, _sha256(data)
+    return mesh, sha256_hex(data)
 
 
 def _sample_one(args) -> tuple[str, dict]:

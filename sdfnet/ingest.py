@@ -31,14 +31,14 @@ from typing import Callable
 import numpy as np
 
 from sdfnet.config import BYTES_PER_MESH_FILE_BYTE, ImportConfig, check_memory
-from sdfnet.data import (MANIFEST, MESH_HASH, SIGN_MODE, _disown_samples, _previous_manifest, _SAMPLED, _sha256,
-                         _split)
+from sdfnet.data import (MANIFEST, MESH_HASH, SIGN_MODE, disown_samples, previous_manifest, SAMPLED_FIELDS, sha256_hex,
+                         split_names)
 from sdfnet.errors import SdfnetError
 from sdfnet.files import MESH_SUFFIXES, check_outputs, versions, write_json, write_mesh
 from sdfnet.meshes import check_and_clean
-from sdfnet.shapes import _FIT, FLOOR_Y, FRAME_BOUNDS, shape_seed
+from sdfnet.shapes import SHAPE_FIT, FLOOR_Y, FRAME_BOUNDS, shape_seed
 
-FIT = _FIT
+FIT = SHAPE_FIT
 """Half-extent every imported shape must fit in: the generated families' bound (0.92), so
 samples have room around it inside the frame cube."""
 ROOM = np.array([2 * FIT, FIT - FLOOR_Y, 2 * FIT])
@@ -250,13 +250,13 @@ def _entry(loaded: Loaded, family: str, index: int, scale: float, cfg: ImportCon
 
 
 def _assign_splits(shapes: list[dict], cfg: ImportConfig) -> None:
-    """Per family: ``_split``'s train/test counts, shuffled by (seed, family): reproducible."""
+    """Per family: ``split_names``'s train/test counts, shuffled by (seed, family): reproducible."""
     by_family: dict[str, list[dict]] = {}
     for s in shapes:
         by_family.setdefault(s["family"], []).append(s)
     for fam, members in by_family.items():
         rng = np.random.default_rng([cfg.seed, zlib.crc32(fam.encode())])
-        splits = np.array(_split(len(members), cfg.test_fraction))[rng.permutation(len(members))]
+        splits = np.array(split_names(len(members), cfg.test_fraction))[rng.permutation(len(members))]
         for s, split in zip(members, splits):
             s["split"] = str(split)
 
@@ -330,7 +330,7 @@ class _Writer:
 
     def __init__(self, out: Path, cfg: ImportConfig):
         self.out, self.cfg = out, cfg
-        self.old = _previous_manifest(out)
+        self.old = previous_manifest(out)
         self.before = {s.get("id"): s for s in self.old.get("shapes", [])}
         self.counts: dict[str, int] = {}
         self.shapes: list[dict] = []
@@ -342,13 +342,13 @@ class _Writer:
         self.counts[family] = index + 1
         entry = _entry(loaded, family, index, scale, self.cfg)
         if not self.shapes:
-            _disown_samples(self.out, self.old)
+            disown_samples(self.out, self.old)
         path = self.out / entry["mesh"]
         write_mesh(path, apply_transform(np.asarray(entry["transform"]), loaded.vertices), loaded.faces)
-        entry[MESH_HASH] = _sha256(path.read_bytes())
+        entry[MESH_HASH] = sha256_hex(path.read_bytes())
         prev = self.before.get(entry["id"], {})
         if prev.get(MESH_HASH) == entry[MESH_HASH] and prev.get("seed") == entry["seed"]:
-            entry.update({f: prev[f] for f in _SAMPLED if f in prev})
+            entry.update({f: prev[f] for f in SAMPLED_FIELDS if f in prev})
         self.shapes.append(entry)
 
 

@@ -20,7 +20,8 @@ FRAME_BOUNDS = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 INSIDE_WINDING = 0.5
 """A point is inside a mesh when its generalized winding number exceeds this: the number is 1
 inside and 0 outside a closed mesh, and 0.5, half-way, still splits open meshes sensibly."""
-_FIT = 0.92  # every shape must lie within this half-extent so samples have room around it
+SHAPE_FIT = 0.92
+"""Every shape lies within this half-extent of the frame centre, so samples have room around it."""
 # Depth by which parts fused by a union overlap: parts that merely touch (a face on a face, a
 # ring on a wall) make the boolean cut slivers far below float32 resolution.
 _OVERLAP = 0.01
@@ -350,7 +351,7 @@ def make_shape(family_name: str, seed: int, segments: int = 48, max_draws: int =
         v = np.array(mesh.vert_properties[:, :3], dtype=np.float64)
         f = np.asarray(mesh.tri_verts, dtype=np.int64)
         v[:, 1] += FLOOR_Y - v[:, 1].min()
-        if np.abs(v).max() > _FIT:
+        if np.abs(v).max() > SHAPE_FIT:
             continue
         # Round through float32 so the file and the in-memory shape are identical; check after
         # rounding, since that is what every consumer reads.
