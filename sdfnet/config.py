@@ -322,8 +322,10 @@ class InferConfig(Checked):
     """Offset along normals for the +-eta constraints (frame units)."""
     free_space: int = bounded(1, lo=0, hi=100)
     """Free-space samples per observed point, on its camera ray."""
-    free_weight: float = bounded(1.0, lo=0.0)
-    """Weight of the free-space loss."""
+    free_weight: float = bounded(0.3, lo=0.0)
+    """Weight of the free-space loss (0.3: on 18 held-out standard shapes, with 8 starts, the
+    worst family's median F@1 % rose from 0.68 to 0.73 (cloud path) and 0.63 to 0.75 (depth
+    path) against 1.0; tools/bench_capture.py)."""
     empty_rays: int = bounded(1, lo=0, hi=100)
     """Depth captures: samples on rays a pixel proves empty end to end (no return, or the floor
     or background behind the object) per object point; 0 = none."""
@@ -335,18 +337,23 @@ class InferConfig(Checked):
     """Initial code: best (the training code, or their mean, that fits the cloud best at the
     start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against mean) | mean | zero |
     random (DeepSDF's N(0, 0.01^2))."""
-    starts: int = bounded(1, lo=1, hi=64)
+    starts: int = bounded(8, lo=1, hi=64)
     """With init = best: fit this many of the best-fitting training codes at once, sharing each
-    iteration's batch (the same cost as one), until prune_at; then the best continues alone."""
-    prune_at: float = bounded(0.2, lo=0.0, hi=1.0)
-    """Fraction of the iterations after which only the start with the lowest loss continues."""
+    iteration's batch (the same cost per step as one start), and keep the one with the lowest
+    loss (8 against 1: held-out median F@1 % 0.81 -> 0.90 on the cloud path, tables 0.56 ->
+    0.68; tools/bench_capture.py)."""
+    prune_at: float = bounded(1.0, lo=0.0, hi=1.0)
+    """Fraction of the iterations after which only the best start continues (1 = all run to the
+    end: pruning at 0.5 scored 0.02-0.06 lower on the worst family, as a start's loss at half
+    time does not yet tell the right mode)."""
     clamp: float = bounded(0.1, gt=0.0, hi=2.0)
     """Clamp of the L1 loss; reconstruct takes the training value from the run."""
     precision: str = bounded("auto", choices=PRECISIONS)
     """auto | bf16 | fp32 for the optimisation's forward pass (auto = bf16 on CUDA and on CPUs
     with AMX: 3.3x faster per iteration here). Extraction always queries in fp32."""
     patience: int = bounded(60, lo=0)
-    """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never)."""
+    """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never; only
+    once a single start is left)."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
     threads: int = bounded(0, lo=0, hi=1024)
     """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work,

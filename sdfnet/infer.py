@@ -57,6 +57,10 @@ EMPTY_NEAR_SHARE, EMPTY_NEAR_CLAMPS = 0.75, 4
 bound [0, d] and the sign both bite: a square corner where the truth is round), the rest
 anywhere on the rays (floaters far from the object). Not measured."""
 
+SELECT_ROWS = 16384
+"""Rows on which several starts are compared before one continues: every row of a typical
+single-view capture (3 k points x 5 rows), at the cost of ~4 fit iterations per start."""
+
 RANDOM_INIT_STD = 0.01
 """Std of ``init = "random"`` codes: DeepSDF's reconstruction starts from N(0, 0.01^2)."""
 
@@ -234,6 +238,21 @@ def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
     return cands[losses.argsort()[:cfg.starts]]
 
 
+@torch.no_grad()
+def _best_start(decoder: Decoder, code: torch.Tensor, P, T, U, F, cfg: InferConfig, autocast) -> int:
+    """Index of the start ``code (k, d)`` with the lowest loss on the same seeded
+    ``SELECT_ROWS`` constraint rows (minibatch losses of a few hundred rows per start are too
+    noisy to choose by: on a held-out bottle they picked a start at F@1 % 0.73 over one at 0.99)."""
+    g = torch.Generator().manual_seed(cfg.seed + 1)
+    idx = torch.randperm(len(P), generator=g)[:SELECT_ROWS].to(P.device)
+    losses = []
+    for z in code:
+        with autocast:
+            pred = decoder(z.expand(len(idx), -1), P[idx]).float()
+        losses.append(float(constraint_loss(pred, T[idx], U[idx], F[idx], cfg).mean() + cfg.code_reg * z.pow(2).mean()))
+    return int(np.argmin(losses))
+
+
 def _keep_start(opt: torch.optim.Adam, code: torch.Tensor, k: int) -> torch.Tensor:
     """Continue with start ``k`` alone: a new leaf ``(1, d)`` that inherits its Adam moments."""
     state = opt.state.pop(code)
@@ -276,7 +295,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
                 for grp in opt.param_groups:
                     grp["lr"] = cfg.lr / LR_DROP_FACTOR
             if len(code) > 1 and it >= int(cfg.iters * cfg.prune_at):
-                kept_start = int(np.mean(history[-FINAL_LOSS_WINDOW:], axis=0).argmin())
+                kept_start = _best_start(decoder, code.detach(), P, T, U, F, cfg, autocast)
                 code = _keep_start(opt, code, kept_start)
             k = len(code)
             per = max(1, min(cfg.batch, len(P)) // k)
@@ -305,7 +324,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     finally:
         for p in decoder.parameters():
             p.requires_grad_(True)
-    final = int(np.mean(history[-FINAL_LOSS_WINDOW:], axis=0).argmin()) if len(code) > 1 else 0
+    final = _best_start(decoder, code.detach(), P, T, U, F, cfg, autocast) if len(code) > 1 else 0
     return code.detach()[final], {"iters": it + 1, "final_loss": float(np.mean(losses[-FINAL_LOSS_WINDOW:])),
                                   "seconds": time.perf_counter() - t0, "constraints": len(P),
                                   "starts": starts, "kept_start": kept_start if starts > 1 and len(code) == 1 else final}

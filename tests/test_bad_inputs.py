@@ -194,6 +194,9 @@ def test_read_only_output_folder_for_every_writing_verb(w, tmp_path, capsys):
     """A read-only folder (a read-only bind mount: as root, chmod cannot show it)."""
     src, ro = tmp_path / "src", tmp_path / "ro"
     src.mkdir()
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    shutil.copy(w.mesh, meshes / "ball.ply")
     if not _read_only_bind(src, ro):
         pytest.skip("cannot make a read-only bind mount here (needs root and mount)")
     try:
@@ -203,7 +206,8 @@ def test_read_only_output_folder_for_every_writing_verb(w, tmp_path, capsys):
                  ["reconstruct", w.run, w.cloud, "--out", ro / "r.ply", "--iters", "2", "--resolution", "8"],
                  ["view", w.mesh, "--screenshot", ro / "v.png"],
                  ["plot", w.run, "--out", ro / "loss.png"],
-                 ["train", w.data, "--out", ro / "run", "--epochs", "1"]]
+                 ["train", w.data, "--out", ro / "run", "--epochs", "1"],
+                 ["import", meshes, "--out", ro / "imported"]]
         for argv in cases:
             rc, err = _main(argv, capsys)
             lines = [ln for ln in err.splitlines() if ln.strip()]

@@ -250,5 +250,7 @@ def test_several_starts_share_the_batch_and_the_best_one_continues(tiny_run):
     code, stats = fit_latent(model.decoder, cons, starts, cfg)
     hook.remove()
     assert stats["starts"] == 4 and stats["kept_start"] == 2
-    assert set(calls) == {1024}  # four starts x 256 rows, then one x 1024: the same rows per step
+    # four starts x 256 rows a step, then one x 1024: the same rows per step; at the prune each
+    # start is scored once on the same rows (all 3000 here, SELECT_ROWS at most)
+    assert calls.count(1024) == cfg.iters and calls.count(3000) == 4 and len(calls) == cfg.iters + 4
     assert float((code - true).abs().max()) < 20 * cfg.lr  # Adam moves each entry <= ~lr per step

@@ -109,6 +109,7 @@ def main() -> None:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--starts", type=int, default=InferConfig.starts, help="InferConfig.starts for every row")
     ap.add_argument("--empty-rays", type=int, default=InferConfig.empty_rays, help="InferConfig.empty_rays")
+    ap.add_argument("--prune-at", type=float, default=InferConfig.prune_at, help="InferConfig.prune_at")
     ap.add_argument("--methods", default="cloud,depth,depth+floor", help="which rows to run")
     ap.add_argument("--save", default=None, help="write every predicted mesh to DIR/<shape>_<method>.ply")
     args = ap.parse_args()
@@ -120,7 +121,7 @@ def main() -> None:
     if args.gallery and args.gallery not in [s["id"] for s in shapes]:
         shapes += [s for s in test if s["id"] == args.gallery]
     view = viewpoints(1)[0]
-    infer_cfg = InferConfig(starts=args.starts, empty_rays=args.empty_rays)
+    infer_cfg = InferConfig(starts=args.starts, empty_rays=args.empty_rays, prune_at=args.prune_at)
     extract_cfg, scan_cfg, capture_cfg = ExtractConfig(), ScanConfig(), CaptureConfig()
     methods = args.methods.split(",")
     rows, gallery = [], None
@@ -148,7 +149,7 @@ def main() -> None:
     table = summarise(rows)
     out.with_suffix(".md").write_text(
         f"# Depth captures against clouds\n\n`python tools/bench_capture.py {' '.join(sys.argv[1:])}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
-        f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts}, empty rays {infer_cfg.empty_rays}, "
+        f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts} (pruned at {infer_cfg.prune_at:g}), empty rays {infer_cfg.empty_rays}, "
         f"other settings default; ConvONet's metrics (F@1 % of the longest "
         f"edge), medians.\n\n{table}\n")
     print(table)
