@@ -374,7 +374,8 @@ class CaptureConfig(Checked):
     farthest neighbour is a flying pixel (mixed foreground and background) and is dropped."""
     plane_threshold: float = bounded(0.01, gt=0.0, hi=1.0)
     """Support-plane inlier distance (units): above the depth noise of a sensor at 1-3 m (~1 cm
-    at 1000 units per metre) and below the thinnest part the families have off the floor."""
+    at 1000 units per metre) and below the thinnest part the families have off the floor; it
+    widens to 3 sigma of the plane's own measured noise, at most 5x."""
     floor_tolerance: float = bounded(0.05, gt=0.0, hi=10.0)
     """A support plane farther than this from the dataset floor (y = -0.75) is reported as a
     sign of a wrong extrinsic or depth scale, and its points are kept."""
