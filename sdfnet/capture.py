@@ -70,6 +70,10 @@ class Camera:
         u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
         return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
 
+    def back_project(self, depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """World points ``(m, 3)`` of the pixels ``mask (h, w)`` of ``depth (h, w)`` (units)."""
+        return self.to_world(self.pixel_rays()[mask] * depth[mask][:, None])
+
     def to_world(self, points: np.ndarray) -> np.ndarray:
         """Camera-frame ``points (n, 3)`` in the world frame ``(n, 3)``."""
         R, t = self.extrinsic[:3, :3], self.extrinsic[:3, 3]

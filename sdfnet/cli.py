@@ -284,10 +284,11 @@ def cmd_scan(args) -> int:
     from sdfnet.scan import scan_file
 
     pts = scan_file(args.mesh, args.viewpoint, args.out, config_from_args(ScanConfig, args))
-    what = "a depth capture (camera in " + str(Path(args.out).with_suffix(".json")) + ")" \
-        if Path(args.out).suffix.lower() == ".png" else "points"
-    print(f"wrote {len(pts)} {'points seen' if what == 'points' else 'pixels seen, as ' + what} from "
-          f"{args.viewpoint} to {args.out}")
+    if Path(args.out).suffix.lower() == ".png":
+        seen = f"pixels seen, as a depth capture (camera in {Path(args.out).with_suffix('.json')})"
+    else:
+        seen = "points seen"
+    print(f"wrote {len(pts)} {seen} from {args.viewpoint} to {args.out}")
     return 0
 
 

@@ -111,12 +111,12 @@ class _Plane:
         return np.abs((points - self.centre) @ self.normal)
 
 
-def _horizontal_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int):
-    """The RANSAC plane ``(_Plane with normal toward up, inlier mask)`` among ``points (n, 3)``
+def _horizontal_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int) -> _Plane | None:
+    """The RANSAC plane (normal toward up, refitted to its inliers) among ``points (n, 3)``
     whose normal is within ``PLANE_MAX_TILT_DEG`` of ``up``, or None."""
     from skimage.measure import ransac
 
-    if len(points) < max(3, PLANE_MIN_POINTS):
+    if len(points) < PLANE_MIN_POINTS:
         return None
     rng = np.random.default_rng(seed)
     sub = points if len(points) <= PLANE_SUBSET else points[rng.choice(len(points), PLANE_SUBSET, replace=False)]
@@ -128,10 +128,9 @@ def _horizontal_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed
     inliers = model.residuals(points) < threshold
     if inliers.sum() >= 3:
         model = _Plane.from_estimate(points[inliers])
-        inliers = model.residuals(points) < threshold
     if model.normal @ up < 0:
         model.normal = -model.normal
-    return model, inliers
+    return model
 
 
 NOISE_SIGMAS = 3
@@ -174,10 +173,9 @@ def support_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: in
     above the plane, including the few strays below it; or ``(None, all-False mask)``."""
     candidates = np.ones(len(points), bool)
     for _ in range(PLANE_ROUNDS):
-        found = _horizontal_plane(points[candidates], up, threshold, seed)
-        if found is None:
+        model = _horizontal_plane(points[candidates], up, threshold, seed)
+        if model is None:
             break
-        model = found[0]
         height = (points - model.centre) @ model.normal
         band = noise_band(height[candidates], threshold)
         inliers = candidates & (np.abs(height) < band)
@@ -219,8 +217,7 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
     warnings: list[str] = []
     fly = flying_pixels(depth, cfg.flying_jump)
     hit = np.isfinite(depth) & ~fly
-    rays = camera.pixel_rays()
-    world = camera.to_world((rays * np.nan_to_num(depth)[..., None])[hit])
+    world = camera.back_project(depth, hit)
     up = np.array([0.0, 1.0, 0.0])
     plane, on_plane = support_plane(world, up, cfg.plane_threshold, cfg.seed)
     if plane is not None and abs(plane["height"] - FLOOR_Y) > cfg.floor_tolerance:
@@ -243,13 +240,12 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
     if counts["object"] < MIN_OBJECT_POINTS:
         raise SdfnetError(f"{name}: only {counts['object']} pixels see an object inside the dataset frame cube (need "
                           f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")
-    eye = camera.centre()
     margin = BACKGROUND_MARGIN_BANDS * (plane["band"] if plane is not None else cfg.plane_threshold)
-    empty = _empty_rays(depth, hit, is_object, rays, camera, margin, cfg.misses == "free")
-    return Observation(world[is_object], eye, empty, plane, counts, warnings)
+    empty = _empty_rays(depth, hit, is_object, camera, margin, cfg.misses == "free")
+    return Observation(world[is_object], camera.centre(), empty, plane, counts, warnings)
 
 
-def _empty_rays(depth, hit, is_object, rays, camera: Camera, margin: float, misses_free: bool) -> EmptyRays | None:
+def _empty_rays(depth, hit, is_object, camera: Camera, margin: float, misses_free: bool) -> EmptyRays | None:
     """The rays of misses (when ``misses_free``) and of background hits (``hit`` pixels that are
     not ``is_object``), each clipped to the frame cube and, for hits, to ``margin`` before them."""
     eye = camera.centre()
@@ -259,7 +255,7 @@ def _empty_rays(depth, hit, is_object, rays, camera: Camera, margin: float, miss
     use = background | miss
     if not use.any():
         return None
-    cam_dirs = rays[use]
+    cam_dirs = camera.pixel_rays()[use]
     length = np.linalg.norm(cam_dirs, axis=1)  # ray length per unit of z-depth
     dirs = camera.directions_to_world(cam_dirs / length[:, None])
     near, far = cube_segments(eye, dirs)

@@ -269,7 +269,8 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     """Optimise a code from ``init_code`` (``(latent_dim,)``, or ``(k, latent_dim)``: k starts)
     with the decoder frozen. Several starts share each iteration's ``cfg.batch`` rows (one
     decoder forward, the same FLOPs as one start) until ``cfg.prune_at`` of the iterations, when
-    the start with the lowest recent loss continues alone. Returns ``(code (latent_dim,),
+    the start with the lowest loss on the same rows (``_best_start``) continues alone; starts
+    still side by side at the end are chosen the same way. Returns ``(code (latent_dim,),
     stats)``: ``iters`` run, ``final_loss`` (mean of the last ``FINAL_LOSS_WINDOW`` losses),
     ``seconds`` (wall time), ``constraints`` (rows), ``starts`` and ``kept_start``.
 
@@ -281,10 +282,10 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     g = torch.Generator().manual_seed(cfg.seed)
     P, T, U, F = _tensors(constraints, device)
     code = init_code.detach().clone().to(device).reshape(-1, init_code.shape[-1]).requires_grad_(True)
-    starts, kept_start = len(code), 0
+    starts, kept_start = len(code), None
     opt = torch.optim.Adam([code], lr=cfg.lr)
     autocast = autocast_for(device, cfg.precision)
-    best, since, losses, history = np.inf, 0, [], []
+    best, since, losses = np.inf, 0, []
     t0 = time.perf_counter()
     it = 0
     try:
@@ -310,8 +311,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            history.append(per_start.detach().cpu().numpy())
-            lv = float(history[-1].min())
+            lv = float(per_start.detach().min())
             losses.append(lv)
             if progress is not None:
                 progress(it + 1, cfg.iters, lv)
@@ -327,7 +327,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     final = _best_start(decoder, code.detach(), P, T, U, F, cfg, autocast) if len(code) > 1 else 0
     return code.detach()[final], {"iters": it + 1, "final_loss": float(np.mean(losses[-FINAL_LOSS_WINDOW:])),
                                   "seconds": time.perf_counter() - t0, "constraints": len(P),
-                                  "starts": starts, "kept_start": kept_start if starts > 1 and len(code) == 1 else final}
+                                  "starts": starts, "kept_start": final if kept_start is None else kept_start}
 
 
 def check_viewpoint(cloud: np.ndarray, viewpoint: np.ndarray, name: str = "cloud") -> np.ndarray:

@@ -58,7 +58,7 @@ def scan_mesh(mesh, viewpoint, cfg: ScanConfig = ScanConfig()) -> np.ndarray:
     lo, hi = mesh.bounds
     centre, radius = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
     dist = np.linalg.norm(eye - centre)
-    half_angle = min(np.arcsin(radius / dist) * FOV_MARGIN, MAX_HALF_ANGLE) if dist > radius else MAX_HALF_ANGLE
+    half_angle = _sphere_half_angle(radius, dist)
     rot = _look_at(eye, centre)
     rng = np.random.default_rng(cfg.seed)
     res = max(MIN_GRID, int(np.ceil(np.sqrt(cfg.points * RAYS_PER_POINT))))
@@ -87,15 +87,18 @@ centre: a room three frame cubes wide, so its far corners stay within a 16-bit P
 (65.5 units at scale 1000) from any viewpoint near the object. Not measured."""
 
 
+def _sphere_half_angle(radius: float, dist: float) -> float:
+    """Half field of view (radians) that just contains a bounding sphere of ``radius`` seen from
+    ``dist`` away (``FOV_MARGIN``, at most ``MAX_HALF_ANGLE``, which an eye inside it gets)."""
+    return min(np.arcsin(radius / dist) * FOV_MARGIN, MAX_HALF_ANGLE) if dist > radius else MAX_HALF_ANGLE
+
+
 def _auto_fy(mesh, eye: np.ndarray, height: int, fov_deg: float) -> float:
     """Focal length (pixels) of a ``height``-pixel image: ``fov_deg`` vertical, or (0) just
     containing the mesh's bounding sphere as ``scan_mesh`` does."""
-    if fov_deg > 0:
-        half = np.deg2rad(fov_deg) / 2
-    else:
-        lo, hi = mesh.bounds
-        radius, dist = np.linalg.norm(hi - lo) / 2, np.linalg.norm(eye - (lo + hi) / 2)
-        half = min(np.arcsin(radius / dist) * FOV_MARGIN, MAX_HALF_ANGLE) if dist > radius else MAX_HALF_ANGLE
+    lo, hi = mesh.bounds
+    half = np.deg2rad(fov_deg) / 2 if fov_deg > 0 else \
+        _sphere_half_angle(np.linalg.norm(hi - lo) / 2, np.linalg.norm(eye - (lo + hi) / 2))
     return (height / 2) / np.tan(half)
 
 
@@ -179,7 +182,7 @@ def scan_file(mesh_path: str | Path, viewpoint, out: str | Path, cfg: ScanConfig
 
     depth, cam = scan_depth(mesh, viewpoint, cfg)
     hit = np.isfinite(depth)
-    pts = cam.to_world((cam.pixel_rays() * np.nan_to_num(depth)[..., None])[hit])
+    pts = cam.back_project(depth, hit)
     write_json(sidecar_path(out), {**camera_json(cam), "sdfnet": {**meta, "depth_scale": cfg.depth_scale,
                                                                   "pixels_hit": int(hit.sum())}})
     write_depth(out, depth, cfg.depth_scale)

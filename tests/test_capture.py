@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import trimesh
 
-from sdfnet.capture import Camera, camera_json, look_at, read_camera, read_depth, write_depth
-from sdfnet.config import CaptureConfig, InferConfig, ScanConfig
+from sdfnet.capture import Camera, camera_json, read_camera, read_depth, write_depth
+from sdfnet.config import CaptureConfig, ScanConfig
 from sdfnet.distance import MeshSDF
 from sdfnet.errors import SdfnetError
 from sdfnet.evidence import cube_segments, flying_pixels, observe, support_plane
@@ -65,7 +64,7 @@ def test_open3d_camera_file_loads_unchanged_and_round_trips(tmp_path):
     g = tmp_path / "again.json"
     g.write_text(json.dumps(camera_json(cam)))
     again = read_camera(g)
-    assert again == Camera(**{**again.__dict__, "extrinsic": again.extrinsic}) and np.array_equal(again.extrinsic, cam.extrinsic)
+    assert np.array_equal(again.extrinsic, cam.extrinsic)
     assert camera_json(again) == json.loads(OPEN3D_PARAMETERS)
     # write_pinhole_camera_intrinsic's bare object: no extrinsic, pose unknown
     h = tmp_path / "intrinsic.json"
@@ -111,7 +110,7 @@ def test_scan_depth_hits_lie_on_the_mesh_and_the_floor():
     mesh = _sphere_mesh()
     depth, cam = scan_depth(mesh, (1.5, 1.0, 2.0), ScanConfig(floor=True, width=64, height=48))
     hit = np.isfinite(depth)
-    pts = cam.to_world((cam.pixel_rays() * np.nan_to_num(depth)[..., None])[hit])
+    pts = cam.back_project(depth, hit)
     on_mesh = np.abs(MeshSDF(mesh.vertices, mesh.faces)(pts)) < 1e-9
     on_floor = np.abs(pts[:, 1] - mesh.bounds[0, 1]) < 1e-9
     assert (on_mesh | on_floor).all() and on_mesh.sum() > 200 and on_floor.sum() > 200
@@ -318,7 +317,7 @@ def test_object_cut_by_the_image_border_is_not_carved():
     depth, cam = scan_depth(mesh, (1.5, 1.0, 2.0), ScanConfig(floor=True, width=64, height=48, fov=20.0))
     border = np.zeros(depth.shape, bool)
     border[[0, -1]], border[:, [0, -1]] = True, True
-    pts = cam.to_world((cam.pixel_rays() * np.nan_to_num(depth)[..., None])[border & np.isfinite(depth)])
+    pts = cam.back_project(depth, border & np.isfinite(depth))
     assert (np.abs(MeshSDF(mesh.vertices, mesh.faces)(pts)) < 1e-9).sum() > 20  # the sphere meets the border
     obs = observe(depth, cam, CaptureConfig())
     pts, upper = empty_ray_points(obs.empty, 1000, cKDTree(obs.points), 0.1, np.random.default_rng(0))

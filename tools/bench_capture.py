@@ -34,7 +34,6 @@ from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud
 from sdfnet.scan import scan_depth
 
 KEYS = ("fscore@0.01", "fscore@0.02", "chamfer_l1", "iou")
-ROUND_TOPS: set[str] = set()  # filled from the manifest: tables whose params say top = round
 
 
 def top_iou(pred, gt, shape: dict, n: int = 50_000) -> float:
@@ -61,7 +60,7 @@ def run_shape(model, shape, root: Path, view, infer_cfg, extract_cfg, scan_cfg, 
     plain, cam = scan_depth(gt, view, scan_cfg)
     floor, cam_f = scan_depth(gt, view, dataclasses.replace(scan_cfg, floor=True))
     hit = np.isfinite(plain)
-    cloud = cam.to_world((cam.pixel_rays() * np.nan_to_num(plain)[..., None])[hit])
+    cloud = cam.back_project(plain, hit)
     runs = {"cloud": lambda: reconstruct_cloud(model, cloud, cam.centre(), infer_cfg, extract_cfg, name=shape["id"]),
             "depth": lambda: reconstruct_capture(model, plain, cam, capture_cfg, infer_cfg, extract_cfg, shape["id"]),
             "depth+floor": lambda: reconstruct_capture(model, floor, cam_f, capture_cfg, infer_cfg, extract_cfg,
@@ -80,7 +79,8 @@ def run_shape(model, shape, root: Path, view, infer_cfg, extract_cfg, scan_cfg, 
     return rows, meshes
 
 
-def summarise(rows: list[dict]) -> str:
+def summarise(rows: list[dict], round_tops: set[str]) -> str:
+    """The markdown table: per-family medians per method, then the round-top tables' top IoU."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     fams = list(dict.fromkeys(r["family"] for r in rows))
     med = lambda m, k, f=None: float(np.median([r[k] for r in rows if r["method"] == m and (f is None or r["family"] == f)]))
@@ -92,7 +92,7 @@ def summarise(rows: list[dict]) -> str:
         out.append(f"| {m} | " + " | ".join(f"{v:.3f}" for v in per) + f" | {med(m, 'fscore@0.01'):.3f} | "
                    f"{min(per):.3f} | {med(m, 'fscore@0.02'):.3f} | {med(m, 'chamfer_l1'):.4f} | {med(m, 'iou'):.3f} | "
                    f"{med(m, 'seconds'):.2f} | {med(m, 'seconds') / base_t:.2f}x |")
-    tops = [r for r in rows if r["family"] == "table" and r["shape"] in ROUND_TOPS]
+    tops = [r for r in rows if r["family"] == "table" and r["shape"] in round_tops]
     if tops:
         out += ["", "Round-top tables, IoU of the top slab against the truth (a square fitted where the truth is "
                 "round scores low): " + ", ".join(f"{r['shape']} {r['method']} {r['top_iou']:.3f}" for r in tops)]
@@ -117,7 +117,7 @@ def main() -> None:
     model = TrainedModel.load(args.run, args.device)
     test = [s for s in read_manifest(root)["shapes"] if s["split"] == "test"]
     shapes = pick_shapes(test, args.shapes)
-    ROUND_TOPS.update(s["id"] for s in test if s["family"] == "table" and s["params"].get("top") == "round")
+    round_tops = {s["id"] for s in test if s["family"] == "table" and s["params"].get("top") == "round"}
     if args.gallery and args.gallery not in [s["id"] for s in shapes]:
         shapes += [s for s in test if s["id"] == args.gallery]
     view = viewpoints(1)[0]
@@ -146,7 +146,7 @@ def main() -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    table = summarise(rows)
+    table = summarise(rows, round_tops)
     out.with_suffix(".md").write_text(
         f"# Depth captures against clouds\n\n`python tools/bench_capture.py {' '.join(sys.argv[1:])}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
         f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts} (pruned at {infer_cfg.prune_at:g}), empty rays {infer_cfg.empty_rays}, "

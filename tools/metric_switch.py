@@ -48,7 +48,8 @@ def main() -> None:
     old = old_metrics()
     rows = []
     for p in sorted(Path(args.pred_dir).glob("*.ply")):
-        shape, method = p.stem.split("_", 2)[0] + "_" + p.stem.split("_", 2)[1], p.stem.split("_", 2)[2]
+        family, number, method = p.stem.split("_", 2)
+        shape = f"{family}_{number}"
         pred, gt = load_mesh(p), load_mesh(Path(args.dataset) / "meshes" / f"{shape}.ply")
         a, b = old.evaluate_meshes(pred, gt, n=30_000), evaluate_meshes(pred, gt)
         rows.append((shape, method, a, b))
