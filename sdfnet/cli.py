@@ -173,7 +173,7 @@ def cmd_families(args) -> int:
         print(f"{fam.name}: {fam.doc}")
         for name, spec in fam.params.items():
             kind = "choice" if isinstance(spec, Choice) else "range"
-            print(f"    {name:<18} {kind:<6} {spec.describe()}")
+            print(f"    {name:<18} {kind:<6} {spec.describe():<34} {spec.doc}".rstrip())
     return 0
 
 
@@ -267,12 +267,13 @@ def cmd_train(args) -> int:
         base = recorded_configs(load_checkpoint(ckpt))
     model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
     check_writable(Path(args.out) / "config.json")
-    from sdfnet.data import load_samples
+    from sdfnet.data import load_samples, merge_samples
     from sdfnet.train import train
 
-    samples = load_samples(args.dataset, "train")
+    samples = merge_samples([load_samples(d, "train") for d in args.dataset], [Path(d).name for d in args.dataset])
+    datasets = [str(Path(d).resolve()) for d in args.dataset]
     r = train(samples, args.out, model_cfg, train_cfg, resume=args.resume, force=args.force,
-              extra={"dataset": str(Path(args.dataset).resolve()),
+              extra={"dataset": datasets[0] if len(datasets) == 1 else datasets,
                      "preset": args.preset or ("as recorded" if base else "small")})
     if r.get("rank", 0) == 0:
         print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
@@ -438,7 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sample)
 
     s = sub.add_parser("train", help="train the auto-decoder on a sampled dataset")
-    s.add_argument("dataset", help="a sampled dataset directory (sdfnet generate + sdfnet sample)")
+    s.add_argument("dataset", nargs="+", help="sampled dataset directories (sdfnet generate or import, then sample); "
+                                               "several are trained on together (e.g. families + your own meshes)")
     s.add_argument("--out", required=True, help="run directory (config.json, log.csv, checkpoints/)")
     s.add_argument("--config", help="TOML with [model] and [train] tables (flags override it)")
     s.add_argument("--preset", default=None,

@@ -346,6 +346,18 @@ class InferConfig(Checked):
     """Fraction of the iterations after which only the best start continues (1 = all run to the
     end: pruning at 0.5 scored 0.02-0.06 lower on the worst family, as a start's loss at half
     time does not yet tell the right mode)."""
+    adapt_iters: int = bounded(50, lo=0, hi=1_000_000)
+    """After the code fit, Adam steps that fine-tune a copy of the decoder's weights on the same
+    constraints, anchored to the prior where nothing was observed (sdfnet/adapt.py); 0 = off.
+    50 at lr 1e-3 took a hand-built shelf with bins from F@1 % 0.43 to 0.56 for ~20 % of the
+    reconstruction's time; 100 at 1e-4 moved it less (0.52) in twice the steps."""
+    adapt_lr: float = bounded(1e-3, gt=0.0, hi=1.0)
+    """Adam learning rate of the adaptation."""
+    adapt_anchor: float = bounded(1.0, lo=0.0)
+    """Weight of the anchor term: |change| of the clamped field at unobserved points."""
+    adapt_radius: float = bounded(0.1, gt=0.0, hi=2.0)
+    """Points farther than this from every constraint row (frame units) count as unobserved and
+    anchor the field to the fitted prior."""
     clamp: float = bounded(0.1, gt=0.0, hi=2.0)
     """Clamp of the L1 loss; reconstruct takes the training value from the run."""
     precision: str = bounded("auto", choices=PRECISIONS)
@@ -516,6 +528,10 @@ class Recipe(Checked):
     """Circular segments of every round primitive (tessellation). A CSG solid has ~20 k faces
     at 208; beyond 512 meshes grow past 50 k faces and sampling slows with no gain visible at
     the 128^3-256^3 grids we extract."""
+    stretch: float = bounded(0.0, lo=0.0, hi=0.5)
+    """Train-time augmentation: each shape is scaled per axis by exp(U(-stretch, stretch)),
+    drawn from its own seed after its parameters (so 0 gives the unstretched shapes), before it
+    is fitted into the frame; real objects vary in proportion beyond any one family's ranges."""
     name: str = "custom"
     sampling: SampleConfig = dataclasses.field(default_factory=SampleConfig)
 

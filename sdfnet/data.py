@@ -112,7 +112,7 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
     jobs = [(fam, i, split) for fam, count in recipe.families.items()
             for i, split in enumerate(split_names(count, recipe.test_fraction))]
     for k, (fam, i, split) in enumerate(jobs):
-        s = make_shape(fam, shape_seed(recipe.seed, fam, i), recipe.segments)
+        s = make_shape(fam, shape_seed(recipe.seed, fam, i), recipe.segments, stretch=recipe.stretch)
         sid = f"{fam}_{i:03d}"
         path = out / "meshes" / f"{sid}.ply"
         write_mesh(path, s.vertices, s.faces)
@@ -325,3 +325,20 @@ def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:
     n = min(len(p) for p in pts)
     return SampleSet([s["id"] for s in shapes], np.stack([p[:n] for p in pts]), np.stack([d[:n] for d in sdf]),
                      [s["family"] for s in shapes])
+
+
+def merge_samples(sets: list[SampleSet], names: list[str]) -> SampleSet:
+    """One training set from several (``sdfnet train DATA DATA ...``: generated families mixed
+    with a user's imported meshes). Shape ids gain their dataset's name (``names``, one per set)
+    as a prefix when two sets share an id (numbered when names repeat); every shape keeps ``min(n)`` samples, as in
+    ``load_samples``. One set is returned unchanged."""
+    if len(sets) == 1:
+        return sets[0]
+    all_ids = [i for s in sets for i in s.ids]
+    clash = len(set(all_ids)) != len(all_ids)
+    if len(set(names)) != len(names):  # two folders of one name: number them
+        names = [f"{name}{k}" for k, name in enumerate(names)]
+    ids = [f"{name}/{i}" if clash else i for s, name in zip(sets, names) for i in s.ids]
+    n = min(s.points.shape[1] for s in sets)
+    return SampleSet(ids, np.concatenate([s.points[:, :n] for s in sets]), np.concatenate([s.sdf[:, :n] for s in sets]),
+                     [f for s in sets for f in s.families])

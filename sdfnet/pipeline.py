@@ -16,12 +16,13 @@ import numpy as np
 import torch
 
 from sdfnet.config import CaptureConfig, DemoConfig, ExtractConfig, InferConfig
+from sdfnet.adapt import adapt_decoder
 from sdfnet.capture import Camera, read_camera, read_depth
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, check_suffix, load_cloud, load_mesh, versions, write_json, write_mesh
 from sdfnet.evidence import EmptyRays, observe
-from sdfnet.infer import build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
+from sdfnet.infer import Constraints, build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.scan import read_viewpoint, sidecar_path
@@ -157,14 +158,14 @@ def check_frame(cloud: np.ndarray, name: str = "cloud") -> list[str]:
 
 def _fit(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np.ndarray | None,
          normals: np.ndarray | None, cfg: InferConfig, progress=None,
-         empty: EmptyRays | None = None) -> tuple[torch.Tensor, dict, float]:
-    """Constraints, initial code and latent fit: ``(code, fit stats, constraint seconds)``."""
+         empty: EmptyRays | None = None) -> tuple[torch.Tensor, dict, float, Constraints]:
+    """Constraints, initial code and latent fit: ``(code, fit stats, constraint seconds, constraints)``."""
     t0 = time.perf_counter()
     cons = build_constraints(cloud, viewpoint, cfg, normals, empty)
     init = initial_code(decoder, codes, cons, cfg)
     t_cons = time.perf_counter() - t0
     code, fit = fit_latent(decoder, cons, init, cfg, progress)
-    return code, fit, t_cons
+    return code, fit, t_cons, cons
 
 
 def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None,
@@ -189,7 +190,7 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         warnings.append("no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)")
     else:
         viewpoint = check_viewpoint(cloud, viewpoint, name)
-    code, fit, t_cons = _fit(decoder, codes, cloud, viewpoint, normals, infer_cfg, progress, empty)
+    code, fit, t_cons, cons = _fit(decoder, codes, cloud, viewpoint, normals, infer_cfg, progress, empty)
     seconds = {"constraints": t_cons, "optimise": fit["seconds"]}
     lo, hi = FRAME_BOUNDS
     if viewpoint is not None and ((viewpoint >= lo) & (viewpoint <= hi)).all() \
@@ -198,15 +199,19 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         # viewpoint (a camera cannot see a surface from inside a solid); refit on the points alone
         warnings.append(f"viewpoint {viewpoint.tolist()} lies inside the fitted shape, so it cannot be where "
                         f"the scan was taken: refitted on surface points only")
-        code, fit, t_cons = _fit(decoder, codes, cloud, None, None, infer_cfg, progress)
+        code, fit, t_cons, cons = _fit(decoder, codes, cloud, None, None, infer_cfg, progress)
         seconds["constraints"] += t_cons
         seconds["optimise"] += fit["seconds"]
+    adapted = None
+    if infer_cfg.adapt_iters > 0:
+        decoder, adapted = adapt_decoder(decoder, code, cons, infer_cfg)
+        seconds["adapt"] = adapted["seconds"]
     adapt_cpu_threads(infer_cfg.threads)
     res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"],
             "final_loss": fit["final_loss"], "constraints": fit["constraints"], "seconds": seconds,
-            "warnings": warnings, "code": code.cpu().numpy(), "infer": infer_cfg}
+            "warnings": warnings, "code": code.cpu().numpy(), "infer": infer_cfg, "adapt": adapted}
     return res, info
 
 
@@ -330,7 +335,8 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
 def _fit_report(info: dict, res) -> dict:
     """The JSON-ready part of a report that describes the fit and the mesh."""
     return {"infer": dataclasses.asdict(info["infer"]),
-            **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints", "warnings")},
+            **{k: info[k] for k in ("points_in", "points_used", "iters_run", "final_loss", "constraints", "warnings",
+                                    "adapt")},
             "decoder_queries": res.queries, "dense_queries": res.dense_queries,
             "vertices": len(res.vertices), "faces": len(res.faces)}
 

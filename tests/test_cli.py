@@ -124,3 +124,20 @@ def test_view_distance_is_exact_for_spheres():
 
     d = distance_to(trimesh.creation.icosphere(5, radius=0.5), trimesh.creation.icosphere(2, radius=0.6).vertices)
     assert np.allclose(d, 0.1, atol=2e-4)  # faceting error of the 5-subdivision sphere
+
+
+def test_train_mixes_several_datasets_into_one_run(tiny_dataset, tmp_path):
+    """Generated families plus a user's own meshes: one code per shape of every dataset."""
+    from sdfnet.data import read_manifest
+
+    run = tmp_path / "run"
+    cfg = tmp_path / "train.toml"
+    cfg.write_text("[model]\nlatent_dim = 8\nhidden = 32\nlayers = 3\nskip = [2]\n[train]\nscenes_per_batch = 4\n")
+    p = run_cli("train", tiny_dataset, tiny_dataset, "--out", run, "--config", cfg, "--epochs", "2",
+                "--samples-per-scene", "64", "--device", "cpu")
+    assert p.returncode == 0, p.stderr
+    conf = json.loads((run / "config.json").read_text())
+    n = sum(s["split"] == "train" for s in read_manifest(tiny_dataset)["shapes"])
+    name = tiny_dataset.name
+    assert len(conf["shapes"]) == 2 * n and conf["shapes"][0].startswith(f"{name}0/") and len(set(conf["shapes"])) == 2 * n
+    assert conf["dataset"] == [str(tiny_dataset.resolve())] * 2

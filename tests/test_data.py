@@ -131,3 +131,31 @@ def test_dataset_mesh_reader_matches_trimesh_and_falls_back_for_other_layouts(tm
     assert np.array_equal(got.faces, ref.faces) and np.allclose(got.vertices, ref.vertices, rtol=0, atol=1e-6)
     # a truncated file is not silently read short
     assert _parse_ply(path.read_bytes()[:-5]) is None
+
+
+def test_recipe_stretch_scales_each_shape_by_its_recorded_factors(tmp_path):
+    import dataclasses
+
+    plain = generate_dataset(_recipe(3), tmp_path / "plain")
+    stretched = generate_dataset(dataclasses.replace(_recipe(3), stretch=0.2), tmp_path / "stretched")
+    for a, b in zip(plain["shapes"], stretched["shapes"]):
+        assert "stretch" not in a["params"]
+        factors = np.array(b["params"]["stretch"])
+        assert (np.abs(np.log(factors)) <= 0.2).all()
+        assert {k: v for k, v in b["params"].items() if k != "stretch"} == a["params"]  # same draw, then scaled
+        ext_a = np.ptp(load_mesh(tmp_path / "plain" / a["mesh"]).vertices, axis=0)
+        ext_b = np.ptp(load_mesh(tmp_path / "stretched" / b["mesh"]).vertices, axis=0)
+        assert np.allclose(ext_b, ext_a * factors, rtol=1e-5)
+
+
+def test_merged_sample_sets_keep_every_shape_and_prefix_clashing_ids():
+    from sdfnet.data import SampleSet, merge_samples
+
+    a = SampleSet(["chair_000", "mug_000"], np.zeros((2, 5, 3), np.float32), np.zeros((2, 5), np.float32))
+    b = SampleSet(["chair_000"], np.ones((1, 7, 3), np.float32), np.ones((1, 7), np.float32), ["mine"])
+    m = merge_samples([a, b], ["standard", "imported"])
+    assert m.ids == ["standard/chair_000", "standard/mug_000", "imported/chair_000"]
+    assert m.families == ["chair", "mug", "mine"] and m.points.shape == (3, 5, 3) and m.sdf[2].min() == 1
+    assert merge_samples([a], ["x"]) is a
+    c = SampleSet(["lamp_000"], np.zeros((1, 5, 3), np.float32), np.zeros((1, 5), np.float32))
+    assert merge_samples([a, c], ["s", "t"]).ids == ["chair_000", "mug_000", "lamp_000"]  # no clash, no prefix

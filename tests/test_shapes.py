@@ -49,10 +49,12 @@ def test_generated_meshes_are_clean_after_a_default_trimesh_load(name, tmp_path)
 
 
 def test_make_shape_is_deterministic():
-    for name in ("bottle", "shelf"):
-        a, b = make_shape(name, 3, segments=24), make_shape(name, 3, segments=24)
-        assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
-        assert a.vertices.dtype == np.float64 and a.faces.dtype == np.int64
+    for name in sorted(FAMILIES):
+        for stretch in (0.0, 0.2):
+            a, b = (make_shape(name, 3, segments=24, stretch=stretch) for _ in range(2))
+            assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces), name
+            assert a.params == b.params, name
+            assert a.vertices.dtype == np.float64 and a.faces.dtype == np.int64
 
 
 def test_families_have_discrete_structure():
@@ -61,6 +63,74 @@ def test_families_have_discrete_structure():
     for fam in FAMILIES.values():
         kinds = {type(p) for p in fam.params.values()}
         assert kinds == {Choice, Range}, fam.name
+        for name, spec in fam.params.items():
+            assert spec.doc, f"{fam.name}.{name} has no doc"  # `sdfnet families` lists them
+
+
+# The settings under which a choice takes effect (a drawer count only matters with drawers).
+_CHOICE_CONTEXT = {
+    ("chair", "leg_profile"): {"legs": 4}, ("chair", "stretchers"): {"legs": 4},
+    ("chair", "slats"): {"back": "slats"}, ("chair", "rails"): {"back": "rails"},
+    ("table", "leg_profile"): {"base": "legs4"}, ("table", "aprons"): {"base": "legs4"},
+    ("table", "stretchers"): {"base": "legs4"},
+    ("mug", "handle"): {"kind": "mug"}, ("mug", "handle_shape"): {"kind": "mug", "handle": True},
+    ("shelf", "bins"): {"bottom": "open"}, ("shelf", "door_leaves"): {"bottom": "doors"},
+    ("shelf", "drawers"): {"bottom": "drawers"},
+    ("cabinet", "door_leaves"): {"fronts": "doors"}, ("cabinet", "drawers"): {"fronts": "drawers"},
+}
+
+
+@pytest.mark.parametrize("name", sorted(FAMILIES))
+def test_every_choice_option_changes_the_geometry(name):
+    """Each option of each structural choice, set on a valid draw (in the context where it
+    matters), builds one connected solid whose volume differs from every other option's."""
+    from sdfnet.shapes import Choice
+
+    fam = FAMILIES[name]
+    base = make_shape(name, 0, segments=24).params
+    for key, spec in fam.params.items():
+        if not isinstance(spec, Choice):
+            continue
+        volumes = []
+        for option in spec.options:
+            params = {**base, **_CHOICE_CONTEXT.get((name, key), {}), key: option}
+            solid = fam.build(params, 24)
+            assert len(solid.decompose()) == 1, (name, key, option)
+            volumes.append(solid.volume())
+        v = np.array(volumes)
+        gaps = np.abs(v[:, None] - v[None, :]) + np.eye(len(v))
+        assert gaps.min() > 1e-9 * v.max(), (name, key, dict(zip(spec.options, volumes)))
+
+
+@pytest.mark.parametrize("name", sorted(FAMILIES))
+def test_stretch_scales_the_draw_it_follows(name):
+    """stretch = 0 is the unstretched shape byte for byte; stretch > 0 draws the same params
+    (its factors come after them) and scales the bounding box by the recorded factors."""
+    seed = shape_seed(0, name, 5)
+    plain = make_shape(name, seed, segments=24)
+    zero = make_shape(name, seed, segments=24, stretch=0.0)
+    assert "stretch" not in plain.params and "stretch" not in zero.params
+    assert plain.vertices.tobytes() == zero.vertices.tobytes() and plain.faces.tobytes() == zero.faces.tobytes()
+    s = make_shape(name, seed, segments=24, stretch=0.25)
+    factors = s.params["stretch"]
+    assert len(factors) == 3 and all(type(f) is float and np.exp(-0.25) <= f <= np.exp(0.25) for f in factors)
+    params = {k: v for k, v in s.params.items() if k != "stretch"}
+    if s.draws == 1 and plain.draws == 1:
+        assert params == plain.params
+    m = FAMILIES[name].build(params, 24).rotate((-90.0, 0.0, 0.0)).to_mesh()  # the unstretched draw, y up
+    extent = np.ptp(np.asarray(m.vert_properties)[:, :3], axis=0)
+    # float32 rounding and the debris simplify move vertices by < 1e-6
+    np.testing.assert_allclose(np.ptp(s.vertices, axis=0), extent * factors, rtol=0, atol=1e-5)
+    with pytest.raises(SdfnetError, match="stretch"):
+        make_shape(name, seed, stretch=-0.1)
+
+
+@pytest.mark.parametrize("name", sorted(FAMILIES))
+def test_sweep_most_draws_are_valid(name):
+    """20 more seeds (another dataset seed) at 24 segments: every shape builds, almost always at
+    the first draw (measured over 100 seeds x 24 and 48 segments: <= 1.01 draws on average)."""
+    draws = [make_shape(name, shape_seed(1, name, i), segments=24).draws for i in range(20)]
+    assert np.mean(draws) <= 1.25, draws
 
 
 def test_generation_is_byte_identical(tmp_path):

@@ -53,6 +53,14 @@ def top_iou(pred, gt, shape: dict, n: int = 50_000) -> float:
     return float((a & b).sum() / max(1, (a | b).sum()))
 
 
+def adapt_columns(info: dict) -> dict:
+    """What the decoder's adaptation cost and moved (sdfnet/adapt.py; zeros when it was off)."""
+    a = info.get("adapt") or {}
+    return {"adapt_seconds": a.get("seconds", 0.0), "fit_loss": a.get("loss_before", info["final_loss"]),
+            "adapted_loss": a.get("loss_after", info["final_loss"]), "surface_drift": a.get("surface_drift", 0.0),
+            "unobserved_drift": a.get("unobserved_drift", 0.0)}
+
+
 def run_shape(model, shape, root: Path, view, infer_cfg, extract_cfg, scan_cfg, capture_cfg,
               methods=("cloud", "depth", "depth+floor")) -> tuple[list[dict], dict]:
     gt = load_mesh(root / shape["mesh"])
@@ -74,7 +82,8 @@ def run_shape(model, shape, root: Path, view, infer_cfg, extract_cfg, scan_cfg, 
         meshes[f"mesh:{method}"] = pred
         rows.append({"shape": shape["id"], "family": shape["family"], "method": method, "seconds": seconds,
                      "points": info["points_used"], "plane": bool(info.get("plane") and info["plane"]["removed"]),
-                     "top_iou": top_iou(pred, gt, shape), **{k: scores[k] for k in KEYS}})
+                     "top_iou": top_iou(pred, gt, shape), **{k: scores[k] for k in KEYS},
+                     **adapt_columns(info)})
     meshes.update(gt=gt, points=cloud)
     return rows, meshes
 
@@ -110,6 +119,8 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=InferConfig.starts, help="InferConfig.starts for every row")
     ap.add_argument("--empty-rays", type=int, default=InferConfig.empty_rays, help="InferConfig.empty_rays")
     ap.add_argument("--prune-at", type=float, default=InferConfig.prune_at, help="InferConfig.prune_at")
+    ap.add_argument("--adapt-iters", type=int, default=InferConfig.adapt_iters, help="InferConfig.adapt_iters")
+    ap.add_argument("--adapt-lr", type=float, default=InferConfig.adapt_lr, help="InferConfig.adapt_lr")
     ap.add_argument("--methods", default="cloud,depth,depth+floor", help="which rows to run")
     ap.add_argument("--save", default=None, help="write every predicted mesh to DIR/<shape>_<method>.ply")
     args = ap.parse_args()
@@ -121,7 +132,8 @@ def main() -> None:
     if args.gallery and args.gallery not in [s["id"] for s in shapes]:
         shapes += [s for s in test if s["id"] == args.gallery]
     view = viewpoints(1)[0]
-    infer_cfg = InferConfig(starts=args.starts, empty_rays=args.empty_rays, prune_at=args.prune_at)
+    infer_cfg = InferConfig(starts=args.starts, empty_rays=args.empty_rays, prune_at=args.prune_at,
+                            adapt_iters=args.adapt_iters, adapt_lr=args.adapt_lr)
     extract_cfg, scan_cfg, capture_cfg = ExtractConfig(), ScanConfig(), CaptureConfig()
     methods = args.methods.split(",")
     rows, gallery = [], None
@@ -150,6 +162,7 @@ def main() -> None:
     out.with_suffix(".md").write_text(
         f"# Depth captures against clouds\n\n`python tools/bench_capture.py {' '.join(sys.argv[1:])}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
         f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts} (pruned at {infer_cfg.prune_at:g}), empty rays {infer_cfg.empty_rays}, "
+        f"adaptation {infer_cfg.adapt_iters} iterations at lr {infer_cfg.adapt_lr:g}, "
         f"other settings default; ConvONet's metrics (F@1 % of the longest "
         f"edge), medians.\n\n{table}\n")
     print(table)

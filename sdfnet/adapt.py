@@ -1,0 +1,149 @@
+"""Adaptation: leave the prior where the observation disagrees with it.
+
+After the code fit (``infer.fit_latent``) the field can only be something the decoder was
+trained to draw; a real object outside that span (square legs where the prior knows round
+ones, an apron, a bin) keeps a residual on its own observation. ``adapt_decoder`` fine-tunes a
+*copy* of the decoder's weights, the code fixed, on the same constraints, with a functional
+anchor that keeps the field where nothing was observed: anchor points far from every
+constraint row (behind and inside the object, where one view says nothing) hold the fitted
+prior's values. So the observed side follows the evidence and the unobserved side keeps the
+prior's completion (as in test-time training of a network's weights on its own input; the
+anchor plays the part of a weight-space regulariser such as an L2 to the trained weights, but
+it acts on what the field draws, which is what must not move).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import torch
+
+from sdfnet.config import InferConfig
+from sdfnet.errors import SdfnetError
+from sdfnet.infer import Constraints, _tensors, constraint_loss
+from sdfnet.model import Decoder, autocast_for
+from sdfnet.runtime import adapt_cpu_threads
+from sdfnet.shapes import FRAME_BOUNDS
+
+ANCHOR_CANDIDATES = 1 << 15
+"""Uniform candidates in the frame cube from which anchors are picked: one no-grad forward
+(~30 ms here), enough that the near-surface share is met on thin shapes. Not measured."""
+
+ANCHOR_NEAR_SHARE, ANCHOR_NEAR_CLAMPS = 0.75, 2
+"""Three quarters of the anchors lie within 2 clamps of the fitted surface (|sdf| < 2 clamp),
+where the clamped loss and the mesh live; the rest anywhere (floaters). Not measured."""
+
+ANCHOR_ROWS_FRACTION = 0.5
+"""Anchor rows per iteration, as a fraction of the constraint rows (``InferConfig.batch``)."""
+
+SURFACE_PROBE_ROWS = 4096
+"""Observed-surface rows on which the report measures how far the surface moved."""
+
+
+def _evidence_tree(constraints: Constraints):
+    from scipy.spatial import cKDTree
+
+    return cKDTree(constraints.points)
+
+
+@torch.no_grad()
+def anchor_points(decoder: Decoder, code: torch.Tensor, constraints: Constraints, cfg: InferConfig
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points ``(a, 3)`` where no constraint row lies within ``cfg.adapt_radius`` (what the view
+    leaves unobserved) and the fitted field's values there ``(a,)``, clamped: the targets that
+    keep the prior's completion while the observed side adapts. Empty when the evidence covers
+    the whole cube."""
+    device = code.device
+    rng = np.random.default_rng(cfg.seed + 2)
+    lo, hi = FRAME_BOUNDS
+    cand = rng.uniform(lo, hi, size=(ANCHOR_CANDIDATES, 3))
+    far = _evidence_tree(constraints).query(cand, distance_upper_bound=cfg.adapt_radius)[0] > cfg.adapt_radius
+    cand = cand[far]
+    if len(cand) == 0:
+        return torch.zeros(0, 3, device=device), torch.zeros(0, device=device)
+    P = torch.as_tensor(cand, dtype=torch.float32, device=device)
+    values = decoder(code.reshape(1, -1).expand(len(P), -1), P).float()
+    near = torch.nonzero(values.abs() < ANCHOR_NEAR_CLAMPS * cfg.clamp).flatten().cpu().numpy()
+    want = int(ANCHOR_ROWS_FRACTION * cfg.batch * 4)  # a pool 4x the rows drawn per iteration
+    n_near = min(len(near), int(ANCHOR_NEAR_SHARE * want))
+    pick = np.concatenate([rng.choice(near, n_near, replace=False),
+                           rng.choice(len(P), min(len(P), want - n_near), replace=False)])
+    pick = torch.as_tensor(pick, device=device)
+    return P[pick], values[pick].clamp(-cfg.clamp, cfg.clamp)
+
+
+def _parameter_distance(decoder: Decoder, reference: list[torch.Tensor]) -> float:
+    """``||theta - theta_0|| / ||theta_0||`` over every weight of the decoder."""
+    num = sum(float((p.detach() - r).pow(2).sum()) for p, r in zip(decoder.parameters(), reference))
+    den = sum(float(r.pow(2).sum()) for r in reference)
+    return float(np.sqrt(num / max(den, 1e-30)))
+
+
+@torch.no_grad()
+def _drift(before: Decoder, after: Decoder, code: torch.Tensor, points: torch.Tensor, clamp: float) -> float:
+    """Mean |change| of the clamped field at ``points (n, 3)`` (0 when there are none)."""
+    if len(points) == 0:
+        return 0.0
+    z = code.reshape(1, -1).expand(len(points), -1)
+    return float((after(z, points).clamp(-clamp, clamp) - before(z, points).clamp(-clamp, clamp)).abs().mean())
+
+
+def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints,
+                  cfg: InferConfig = InferConfig()) -> tuple[Decoder, dict]:
+    """A copy of ``decoder`` fine-tuned for ``cfg.adapt_iters`` Adam steps (lr ``cfg.adapt_lr``)
+    on ``constraints`` with ``code (latent_dim,)`` fixed, anchored to its own values away from
+    the evidence (``anchor_points``, weight ``cfg.adapt_anchor``). The given decoder is not
+    touched. Returns ``(decoder, stats)``: ``iters``, ``seconds``, ``loss_before`` /
+    ``loss_after`` (constraint loss on a fixed subset), ``surface_drift`` and
+    ``unobserved_drift`` (mean |change| of the clamped field at observed surface points and at
+    the anchors, frame units), ``weight_change`` (relative L2), ``anchors``."""
+    t0 = time.perf_counter()
+    device = next(decoder.parameters()).device
+    adapted = copy.deepcopy(decoder).eval()
+    reference = [p.detach().clone() for p in adapted.parameters()]
+    for p in adapted.parameters():
+        p.requires_grad_(True)
+    z = code.detach().to(device).reshape(1, -1)
+    P, T, U, F = _tensors(constraints, device)
+    A, A_target = anchor_points(decoder, z, constraints, cfg)
+    g = torch.Generator().manual_seed(cfg.seed + 3)
+    probe = torch.randperm(len(P), generator=g)[:cfg.batch].to(device)
+    surface = P[torch.nonzero(~F & (T == 0)).flatten()[:SURFACE_PROBE_ROWS]]
+    before = _probe_loss(adapted, z, P[probe], T[probe], U[probe], F[probe], cfg)
+    opt = torch.optim.Adam(adapted.parameters(), lr=cfg.adapt_lr)
+    autocast = autocast_for(device, cfg.precision)
+    n_anchor = min(len(A), int(ANCHOR_ROWS_FRACTION * cfg.batch))
+    for it in range(cfg.adapt_iters):
+        if it % 25 == 0:
+            adapt_cpu_threads(cfg.threads)
+        idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
+        with autocast:
+            pred = adapted(z.expand(len(idx), -1), P[idx]).float()
+        loss = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).mean()
+        if n_anchor:
+            a = torch.randint(len(A), (n_anchor,), generator=g).to(device)
+            with autocast:
+                pa = adapted(z.expand(n_anchor, -1), A[a]).float()
+            loss = loss + cfg.adapt_anchor * (pa.clamp(-cfg.clamp, cfg.clamp) - A_target[a]).abs().mean()
+        if not torch.isfinite(loss):
+            raise SdfnetError(f"decoder adaptation diverged at iteration {it + 1} (non-finite loss)")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    for p in adapted.parameters():
+        p.requires_grad_(False)
+    adapted.eval()
+    stats = {"iters": cfg.adapt_iters, "loss_before": before,
+             "loss_after": _probe_loss(adapted, z, P[probe], T[probe], U[probe], F[probe], cfg),
+             "surface_drift": _drift(decoder, adapted, z, surface, cfg.clamp),
+             "unobserved_drift": _drift(decoder, adapted, z, A, cfg.clamp),
+             "weight_change": _parameter_distance(adapted, reference), "anchors": len(A),
+             "seconds": time.perf_counter() - t0}
+    return adapted, stats
+
+
+@torch.no_grad()
+def _probe_loss(decoder: Decoder, z: torch.Tensor, P, T, U, F, cfg: InferConfig) -> float:
+    return float(constraint_loss(decoder(z.expand(len(P), -1), P).float(), T, U, F, cfg).mean())
