@@ -254,10 +254,11 @@ class ModelConfig(Checked):
 @dataclasses.dataclass
 class TrainConfig(Checked):
     """Optimisation settings (DeepSDF's values in brackets)."""
-    epochs: int = bounded(3000, lo=1, hi=10_000_000)
-    """Passes over all training shapes [DeepSDF: 2000]. 3000 x the small preset on
-    datasets/standard.toml (144 training shapes) takes 15.5 min on 2 CPU cores; 1000 took
-    7.5 min and gave held-out F@1% 0.848 instead of 0.868."""
+    epochs: int = bounded(2000, lo=1, hi=10_000_000)
+    """Passes over all training shapes [DeepSDF: 2000]. 2000 x the small preset on
+    datasets/standard.toml (192 training shapes, eight families) took 40 min on 2 busy CPU cores
+    (benchmarks beside it; final loss 0.00107). On the earlier six-family set (144 shapes) 3000
+    took 15.5 min on a quiet machine and 1000 gave held-out F@1% 0.848 instead of 0.868."""
     scenes_per_batch: int = bounded(8, lo=1, hi=4096)
     """Shapes per batch [DeepSDF: 64]."""
     samples_per_scene: int = bounded(512, lo=1, hi=1 << 20)

@@ -1,0 +1,334 @@
+"""Real objects from one view: ours (cloud path and depth path) against screened Poisson.
+
+    python tools/bench_real.py RUN_DIR [--views 1] [--out tools/results/bench_real] [--gallery]
+                               [--objects N] [--set key=value ...] [--cache DIR]
+
+The objects are ``tools/real_objects.py``'s: CAD, artist and scanned meshes of the six families
+shipped inside PyPI packages (plus one hand-written chair), never trained on, in the dataset
+frame as ``sdfnet import`` places them. Per object and viewpoint (``sdfnet.bench.viewpoints``):
+
+  ours cloud   ``scan_mesh`` with the standard bench's cloud settings (3000 points, seed = view
+               index), reconstructed by ``reconstruct_cloud``
+  ours depth   a ``scan_depth`` capture (160x120, as tools/bench_capture.py), ``reconstruct_capture``
+  poisson      screened Poisson (``baselines.reconstruct_classical``) on the same cloud as ours cloud
+
+Scores (``sdfnet.metrics``): the literature's F@1 % of the ground truth's longest bbox edge
+(``fscore@0.01``), Chamfer-L1 (in longest edges) and IoU from ``evaluate_meshes``, and beside them
+F@1 % of the bbox **diagonal** (``point_metrics(..., scale=diagonal)`` on the same samples).
+Writes OUT.md (per object, medians, ratios ours / Poisson, targets met or missed) and OUT.csv;
+with --gallery OUT_gallery.png, one row per object: truth | ours cloud | ours depth | Poisson.
+
+``--set key=value`` overrides any ``InferConfig`` field (``extract.key=value``: ``ExtractConfig``),
+converted to the type of the field's default (``--set adapt_iters=50``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import real_objects  # noqa: E402
+from sdfnet.baselines import reconstruct_classical  # noqa: E402
+from sdfnet.bench import pick_shapes, viewpoints  # noqa: E402
+from sdfnet.config import BenchConfig, CaptureConfig, EvalConfig, ExtractConfig, InferConfig, ScanConfig  # noqa: E402
+from sdfnet.errors import SdfnetError  # noqa: E402
+from sdfnet.metrics import bbox_scales, evaluate_meshes, point_metrics, sample_surface  # noqa: E402
+from sdfnet.scan import scan_depth, scan_mesh  # noqa: E402
+
+METHODS = ("ours cloud", "ours depth", "poisson")
+COLUMNS = ("object", "family", "view", "method", "f1_longest", "f1_diagonal", "chamfer_l1", "iou", "seconds",
+           "points", "faces", "error")
+TARGET_F1_DIAGONAL = 0.6
+"""Target: median F@1 % of the diagonal at least this, for each of our paths."""
+TARGET_OVER_POISSON = 1.5
+"""Target: our median F@1 % (diagonal) at least this many times Poisson's."""
+
+
+# ---------------------------------------------------------------------------------------------
+# --set key=value
+# ---------------------------------------------------------------------------------------------
+
+def convert(text: str, default, flag: str):
+    """``text`` as the type of ``default`` (bool: true/false/1/0/yes/no; tuple: comma-separated,
+    as its first element's type); a one-line SdfnetError when it is not one."""
+    if isinstance(default, bool):
+        t = text.strip().lower()
+        if t in ("1", "true", "yes", "on"):
+            return True
+        if t in ("0", "false", "no", "off"):
+            return False
+        raise SdfnetError(f"--set {flag}: expected true or false, got {text!r}")
+    if isinstance(default, tuple):
+        elem = default[0] if default else 0
+        return tuple(convert(x, elem, flag) for x in text.split(",") if x.strip())
+    for kind in (int, float):
+        if isinstance(default, kind):
+            try:
+                return kind(text)
+            except ValueError:
+                raise SdfnetError(f"--set {flag}: expected {'an integer' if kind is int else 'a number'}, "
+                                  f"got {text!r}") from None
+    return text
+
+
+def apply_sets(pairs: list[str], infer_cfg: InferConfig, extract_cfg: ExtractConfig
+               ) -> tuple[InferConfig, ExtractConfig, dict]:
+    """``key=value`` pairs applied with ``dataclasses.replace`` (the configs check themselves):
+    ``key`` an ``InferConfig`` field, ``extract.key`` an ``ExtractConfig`` one. Returns both configs
+    and the overrides as parsed."""
+    changes: dict[str, dict] = {"infer": {}, "extract": {}}
+    cfgs = {"infer": infer_cfg, "extract": extract_cfg}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise SdfnetError(f"--set {pair!r}: expected key=value")
+        which, name = ("extract", key.strip()[8:]) if key.strip().startswith("extract.") else ("infer", key.strip())
+        fields = {f.name for f in dataclasses.fields(cfgs[which])}
+        if name not in fields:
+            raise SdfnetError(f"--set {key}: {type(cfgs[which]).__name__} has no field {name!r} "
+                              f"(fields: {', '.join(sorted(fields))})")
+        changes[which][name] = convert(value, getattr(cfgs[which], name), key)
+    return (dataclasses.replace(infer_cfg, **changes["infer"]),
+            dataclasses.replace(extract_cfg, **changes["extract"]), changes)
+
+
+# ---------------------------------------------------------------------------------------------
+# Scoring and one object
+# ---------------------------------------------------------------------------------------------
+
+def scores(pred, gt) -> dict:
+    """``evaluate_meshes``'s F@1 % (longest edge), Chamfer-L1 and IoU, and F@1 % of the diagonal
+    from ``point_metrics`` on the same seeded surface samples."""
+    m = evaluate_meshes(pred, gt)
+    n, seed = EvalConfig.samples, 0  # evaluate_meshes' defaults: the same samples
+    g_pts, g_nrm = sample_surface(gt, n, seed)
+    if pred is None or len(pred.faces) == 0 or pred.area <= 0:
+        p_pts = p_nrm = np.zeros((0, 3))
+    else:
+        p_pts, p_nrm = sample_surface(pred, n, seed + 1)
+    diagonal = bbox_scales(gt)[1]
+    d = point_metrics(p_pts, p_nrm, g_pts, g_nrm, scale=diagonal)
+    return {"f1_longest": m["fscore@0.01"], "f1_diagonal": d["fscore@0.01"], "chamfer_l1": m["chamfer_l1"],
+            "iou": m["iou"]}
+
+
+def _trimesh(v, f):
+    import trimesh
+
+    return trimesh.Trimesh(v, f, process=False) if len(f) else None
+
+
+def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: InferConfig,
+               extract_cfg: ExtractConfig, log=print) -> tuple[list[dict], dict]:
+    """Rows of the three methods on one object from one viewpoint, and their meshes."""
+    from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud
+
+    gt, name = obj["mesh"], obj["name"]
+    cloud = scan_mesh(gt, viewpoint, ScanConfig(points=BenchConfig.scan_points, seed=BenchConfig.seed + view))
+    depth, cam = scan_depth(gt, viewpoint, ScanConfig())
+    runs = {
+        "ours cloud": lambda: _ours(reconstruct_cloud(model, cloud, viewpoint, infer_cfg, extract_cfg, name=name)),
+        "ours depth": lambda: _ours(reconstruct_capture(model, depth, cam, CaptureConfig(), infer_cfg, extract_cfg,
+                                                        name)),
+        "poisson": lambda: (_trimesh(*reconstruct_classical(cloud, viewpoint, "poisson")[:2]), len(cloud)),
+    }
+    rows, meshes = [], {"gt": gt, "points": cloud}
+    for method, fn in runs.items():
+        t0 = time.perf_counter()
+        error = ""
+        try:
+            pred, points = fn()
+        except Exception as e:  # a failed reconstruction is a result (worst scores), not a crash
+            pred, points, error = None, 0, f"{type(e).__name__}: {e}".splitlines()[0]
+            log(f"    {name} {method} failed: {error}")
+        seconds = time.perf_counter() - t0
+        meshes[method] = pred
+        rows.append({"object": name, "family": obj["family"], "view": view, "method": method, **scores(pred, gt),
+                     "seconds": seconds, "points": points, "faces": 0 if pred is None else len(pred.faces),
+                     "error": error})
+    return rows, meshes
+
+
+def _ours(result) -> tuple:
+    res, info = result
+    return _trimesh(res.vertices, res.faces), info["points_used"]
+
+
+# ---------------------------------------------------------------------------------------------
+# The report
+# ---------------------------------------------------------------------------------------------
+
+def _median(rows, method, key, family=None) -> float:
+    v = [r[key] for r in rows if r["method"] == method and (family is None or r["family"] == family)]
+    return float(np.median(v)) if v else float("nan")
+
+
+def per_object_table(rows: list[dict]) -> str:
+    out = ["| object | family | view | method | F@1 % longest | F@1 % diagonal | CD-L1 | IoU | s |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        fail = " (failed)" if r["error"] else ""
+        out.append(f"| {r['object']} | {r['family']} | {r['view']} | {r['method']}{fail} | {r['f1_longest']:.3f} | "
+                   f"{r['f1_diagonal']:.3f} | {r['chamfer_l1']:.4f} | {r['iou']:.3f} | {r['seconds']:.1f} |")
+    return "\n".join(out)
+
+
+def medians_table(rows: list[dict]) -> str:
+    keys = ("f1_longest", "f1_diagonal", "chamfer_l1", "iou", "seconds")
+    out = ["| method | F@1 % longest | F@1 % diagonal | CD-L1 | IoU | s |", "|---|---|---|---|---|---|"]
+    for m in METHODS:
+        v = [_median(rows, m, k) for k in keys]
+        out.append(f"| {m} | {v[0]:.3f} | {v[1]:.3f} | {v[2]:.4f} | {v[3]:.3f} | {v[4]:.1f} |")
+    for m in METHODS[:2]:
+        ratio = [_median(rows, m, k) / _median(rows, "poisson", k) for k in keys]
+        out.append(f"| {m} / poisson | {ratio[0]:.2f}x | {ratio[1]:.2f}x | {ratio[2]:.2f}x | {ratio[3]:.2f}x | "
+                   f"{ratio[4]:.2f}x |")
+    return "\n".join(out)
+
+
+def family_table(rows: list[dict]) -> str:
+    fams = list(dict.fromkeys(r["family"] for r in rows))
+    out = ["| method | " + " | ".join(fams) + " |", "|---|" + "---|" * len(fams)]
+    for m in METHODS:
+        out.append(f"| {m} | " + " | ".join(f"{_median(rows, m, 'f1_diagonal', f):.3f}" for f in fams) + " |")
+    return "\n".join(out)
+
+
+def targets(rows: list[dict]) -> list[tuple[str, str, bool]]:
+    """``(target, measured, met)`` for each of our paths."""
+    out = []
+    poisson = {(r["object"], r["view"]): r for r in rows if r["method"] == "poisson"}
+    p_med = _median(rows, "poisson", "f1_diagonal")
+    for m in METHODS[:2]:
+        med = _median(rows, m, "f1_diagonal")
+        out.append((f"{m}: median F@1 % (diagonal) >= {TARGET_F1_DIAGONAL}", f"{med:.3f}", med >= TARGET_F1_DIAGONAL))
+        ratio = med / p_med if p_med > 0 else float("inf")
+        out.append((f"{m}: median F@1 % (diagonal) >= {TARGET_OVER_POISSON}x Poisson's",
+                    f"{ratio:.2f}x ({med:.3f} vs {p_med:.3f})", ratio >= TARGET_OVER_POISSON))
+        ours = [r for r in rows if r["method"] == m]
+        worse = [r["object"] for r in ours if r["chamfer_l1"] >= poisson[(r["object"], r["view"])]["chamfer_l1"]]
+        out.append((f"{m}: Chamfer-L1 below Poisson's on every object",
+                    f"{len(ours) - len(worse)}/{len(ours)} below" + (f" (not: {', '.join(worse)})" if worse else ""),
+                    not worse))
+    return out
+
+
+def sources_table(objects: list[dict]) -> str:
+    out = ["| object | family | source | faces | watertight | parts |", "|---|---|---|---|---|---|"]
+    for o in objects:
+        s = o["source"]
+        where = ("hand-written (" + s["product"] + ")" if s["kind"] == "hand-written" else
+                 ", ".join(f"{p['name']} {p['version']}" for p in s["packages"]))
+        out.append(f"| {o['name']} | {o['family']} | {where} | {s['faces']} | {'yes' if s['watertight'] else 'no'} | "
+                   f"{s['components']} |")
+    return "\n".join(out)
+
+
+def write_report(out: Path, rows: list[dict], objects: list[dict], header: str) -> str:
+    with open(out.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(COLUMNS))
+        w.writeheader()
+        w.writerows(rows)
+    goals = "\n".join(f"- {'met' if ok else 'missed'}: {t} (measured {v})" for t, v, ok in targets(rows))
+    text = (f"# Real objects from one view\n\n{header}\n\n## Per object\n\n{per_object_table(rows)}\n\n"
+            f"## Medians over objects, and ours / Poisson\n\n{medians_table(rows)}\n\n"
+            f"Per family, median F@1 % (diagonal):\n\n{family_table(rows)}\n\n## Targets\n\n{goals}\n\n"
+            f"## Objects\n\n{sources_table(objects)}\n\n"
+            f"Provenance (package, version, path in the archive, SHA-256, licence, assembly, transform): "
+            f"`python tools/real_objects.py --out DIR` writes it to DIR/sources.json.\n")
+    out.with_suffix(".md").write_text(text)
+    return text
+
+
+def render_gallery(path: Path, entries: list[tuple[dict, dict, list[dict]]]) -> None:
+    """One row per object: the truth with the cloud, then each method coloured by its distance to
+    the truth (``sdfnet.report.ERROR_CLIM``), F@1 % (diagonal) in the titles."""
+    from sdfnet.report import ERROR_CLIM, GALLERY_PANEL
+    from sdfnet.viz import Panel, distance_to, render_panels
+
+    grid = []
+    for obj, meshes, rows in entries:
+        gt = meshes["gt"]
+        row = [Panel(meshes=[(gt.vertices, gt.faces)], clouds=[meshes["points"]], title=f"{obj['name']}: truth")]
+        for r in rows:
+            mesh = meshes[r["method"]]
+            if mesh is None:
+                row.append(Panel(title=f"{r['method']}: failed"))
+                continue
+            row.append(Panel(meshes=[(mesh.vertices, mesh.faces)], scalars=[distance_to(gt, mesh.vertices)],
+                             title=f"{r['method']}: F@1%d {r['f1_diagonal']:.2f}", clim=ERROR_CLIM))
+        grid.append(row)
+    render_panels(grid, path, panel_size=GALLERY_PANEL)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", help="trained run folder (read only)")
+    ap.add_argument("--views", type=int, default=1, help="viewpoints per object (sdfnet.bench.viewpoints)")
+    ap.add_argument("--out", default="tools/results/bench_real", help="writes OUT.md, OUT.csv (+ OUT_gallery.png)")
+    ap.add_argument("--gallery", action="store_true", help="also render OUT_gallery.png (first view)")
+    ap.add_argument("--objects", type=int, default=0, help="only N objects, spread over the families (0 = all)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an InferConfig field (extract.KEY: an ExtractConfig field); repeatable")
+    ap.add_argument("--cache", type=Path, default=real_objects.DEFAULT_CACHE, help="real_objects' download cache")
+    ap.add_argument("--device", default="auto")
+    a = ap.parse_args(argv)
+    try:
+        if a.views < 1:
+            raise SdfnetError(f"--views must be at least 1, got {a.views}")
+        infer_cfg, extract_cfg, changes = apply_sets(a.set, InferConfig(), ExtractConfig())
+        from sdfnet.model import TrainedModel
+
+        model = TrainedModel.load(a.run, a.device)  # refuse a bad run before any download
+        chosen = [{"name": s.name, "family": s.family} for s in real_objects.SPECS]
+        if a.objects:
+            chosen = pick_shapes(chosen, a.objects)
+        objects = real_objects.fetch(a.cache, [c["name"] for c in chosen])
+    except SdfnetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    views = viewpoints(a.views)
+    rows, gallery = [], []
+    t_all = time.perf_counter()
+    for k, obj in enumerate(objects):
+        for vi, vp in enumerate(views):
+            r, meshes = run_object(model, obj, vi, vp, infer_cfg, extract_cfg)
+            rows += r
+            print(f"[{k + 1}/{len(objects)}] {obj['name']:<26} view {vi}  " + "  ".join(
+                f"{x['method']}: F1d {x['f1_diagonal']:.3f} F1 {x['f1_longest']:.3f} CD {x['chamfer_l1']:.4f} "
+                f"IoU {x['iou']:.3f} {x['seconds']:.1f}s" for x in r), flush=True)
+            if a.gallery and vi == 0:
+                gallery.append((obj, meshes, r))
+    cmd = " ".join(["python tools/bench_real.py", *(argv if argv is not None else sys.argv[1:])])
+    overrides = ", ".join(f"{k}={v}" for d in changes.values() for k, v in d.items()) or "none"
+    settings = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(infer_cfg).items())
+    header = (f"`{cmd}`: {len(objects)} real objects (tools/real_objects.py), {a.views} view(s) "
+              f"{[np.round(v, 3).tolist() for v in views]}; run `{a.run}` (epoch "
+              f"{getattr(model, 'epoch', '?')}); cloud scan {BenchConfig.scan_points} points (seed = view), depth "
+              f"capture {ScanConfig.width}x{ScanConfig.height}; --set: {overrides}; extraction "
+              f"resolution {extract_cfg.resolution}; {os.cpu_count()} CPU cores (shared: the seconds are "
+              f"indicative); {time.perf_counter() - t_all:.0f} s in all. F@1 % longest: ConvONet's (1 % of the "
+              f"truth's longest bbox edge); F@1 % diagonal: 1 % of its bbox diagonal; CD-L1 in longest edges; IoU "
+              f"by winding number.\n\nInferConfig as run: {settings}.")
+    text = write_report(out, rows, objects, header)
+    print(text)
+    if a.gallery and gallery:
+        render_gallery(out.parent / f"{out.name}_gallery.png", gallery)
+        print(out.parent / f"{out.name}_gallery.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
