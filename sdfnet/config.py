@@ -254,11 +254,13 @@ class ModelConfig(Checked):
 @dataclasses.dataclass
 class TrainConfig(Checked):
     """Optimisation settings (DeepSDF's values in brackets)."""
-    epochs: int = bounded(2000, lo=1, hi=10_000_000)
-    """Passes over all training shapes [DeepSDF: 2000]. 2000 x the small preset on
-    datasets/standard.toml (192 training shapes, eight families) took 40 min on 2 busy CPU cores
-    (benchmarks beside it; final loss 0.00107). On the earlier six-family set (144 shapes) 3000
-    took 15.5 min on a quiet machine and 1000 gave held-out F@1% 0.848 instead of 0.868."""
+    epochs: int = bounded(3000, lo=1, hi=10_000_000)
+    """Passes over all training shapes [DeepSDF: 2000]. On datasets/standard.toml (192 training
+    shapes, eight families) the small preset runs at ~100 k samples/s on the dev machine on a
+    slow day (1.2 s an epoch: 2000 epochs 40 min, then 1000 more 20 min) and 251 k on a fast one
+    (~20 min for 3000); 2000 epochs (final loss 0.00107) fitted held-out shapes worse than the
+    old six-family prior at 3000. On that earlier set (144 shapes) 3000 took 15.5 min and 1000
+    gave held-out F@1% 0.848 instead of 0.868."""
     scenes_per_batch: int = bounded(8, lo=1, hi=4096)
     """Shapes per batch [DeepSDF: 64]."""
     samples_per_scene: int = bounded(512, lo=1, hi=1 << 20)
