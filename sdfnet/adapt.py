@@ -22,7 +22,7 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.infer import Constraints, _tensors, constraint_loss
+from sdfnet.infer import ADAPT_THREADS_EVERY, Constraints, _tensors, constraint_loss
 from sdfnet.model import Decoder, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.shapes import FRAME_BOUNDS
@@ -42,12 +42,6 @@ SURFACE_PROBE_ROWS = 4096
 """Observed-surface rows on which the report measures how far the surface moved."""
 
 
-def _evidence_tree(constraints: Constraints):
-    from scipy.spatial import cKDTree
-
-    return cKDTree(constraints.points)
-
-
 @torch.no_grad()
 def anchor_points(decoder: Decoder, code: torch.Tensor, constraints: Constraints, cfg: InferConfig
                   ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -59,7 +53,9 @@ def anchor_points(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     rng = np.random.default_rng(cfg.seed + 2)
     lo, hi = FRAME_BOUNDS
     cand = rng.uniform(lo, hi, size=(ANCHOR_CANDIDATES, 3))
-    far = _evidence_tree(constraints).query(cand, distance_upper_bound=cfg.adapt_radius)[0] > cfg.adapt_radius
+    from scipy.spatial import cKDTree
+
+    far = cKDTree(constraints.points).query(cand, distance_upper_bound=cfg.adapt_radius)[0] > cfg.adapt_radius
     cand = cand[far]
     if len(cand) == 0:
         return torch.zeros(0, 3, device=device), torch.zeros(0, device=device)
@@ -116,7 +112,7 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     autocast = autocast_for(device, cfg.precision)
     n_anchor = min(len(A), int(ANCHOR_ROWS_FRACTION * cfg.batch))
     for it in range(cfg.adapt_iters):
-        if it % 25 == 0:
+        if it % ADAPT_THREADS_EVERY == 0:
             adapt_cpu_threads(cfg.threads)
         idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
         with autocast:

@@ -175,12 +175,14 @@ def volume_iou(pred, gt, n: int = IOU_POINTS, seed: int = 0) -> float:
     return float((a & b).sum() / union) if union else 0.0
 
 
-def evaluate_meshes(pred, gt, n: int = EvalConfig.samples, seed: int = 0, iou: bool = True) -> dict[str, float]:
+def evaluate_meshes(pred, gt, n: int = EvalConfig.samples, seed: int = 0, iou: bool = True,
+                    thresholds=FSCORE_THRESHOLDS) -> dict[str, float]:
     """All metrics of mesh ``pred`` against mesh ``gt`` (trimesh objects; ``pred`` may be None
     or empty), ``n`` surface samples each (``EvalConfig.samples``: ONet/ConvONet's 100 000),
     in ConvONet's protocol: the module docstring gives every key and its unit (lengths in gt's
     longest edge, chamfer_l2 in mesh units squared), plus ``longest_edge`` and ``diagonal`` of
-    gt's bounding box in mesh units."""
+    gt's bounding box in mesh units. ``thresholds``: F-score thresholds as fractions of the
+    longest edge (keys ``fscore@{t:g}``)."""
     if gt is None or len(gt.faces) == 0 or gt.area <= 0:
         raise SdfnetError("ground-truth mesh has no surface")
     longest_edge, diagonal = bbox_scales(gt)
@@ -189,7 +191,7 @@ def evaluate_meshes(pred, gt, n: int = EvalConfig.samples, seed: int = 0, iou: b
         p_pts, p_nrm = np.zeros((0, 3)), np.zeros((0, 3))
     else:
         p_pts, p_nrm = sample_surface(pred, n, seed + 1)  # another seed: independent of gt's samples
-    out = point_metrics(p_pts, p_nrm, g_pts, g_nrm, longest_edge)
+    out = point_metrics(p_pts, p_nrm, g_pts, g_nrm, longest_edge, thresholds)
     if iou:
         out["iou"] = volume_iou(pred if len(p_pts) else None, gt, seed=seed)
     out["longest_edge"] = longest_edge

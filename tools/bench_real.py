@@ -14,7 +14,7 @@ frame as ``sdfnet import`` places them. Per object and viewpoint (``sdfnet.bench
 
 Scores (``sdfnet.metrics``): the literature's F@1 % of the ground truth's longest bbox edge
 (``fscore@0.01``), Chamfer-L1 (in longest edges) and IoU from ``evaluate_meshes``, and beside them
-F@1 % of the bbox **diagonal** (``point_metrics(..., scale=diagonal)`` on the same samples).
+F@1 % of the bbox **diagonal** (the same threshold as a fraction of the longest edge, one set of samples).
 Writes OUT.md (per object, medians, ratios ours / Poisson, targets met or missed) and OUT.csv;
 with --gallery OUT_gallery.png, one row per object: truth | ours cloud | ours depth | Poisson.
 
@@ -40,9 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import real_objects  # noqa: E402
 from sdfnet.baselines import reconstruct_classical  # noqa: E402
 from sdfnet.bench import pick_shapes, viewpoints  # noqa: E402
-from sdfnet.config import BenchConfig, CaptureConfig, EvalConfig, ExtractConfig, InferConfig, ScanConfig  # noqa: E402
+from sdfnet.config import BenchConfig, CaptureConfig, ExtractConfig, InferConfig, ScanConfig  # noqa: E402
 from sdfnet.errors import SdfnetError  # noqa: E402
-from sdfnet.metrics import bbox_scales, evaluate_meshes, point_metrics, sample_surface  # noqa: E402
+from sdfnet.metrics import bbox_scales, evaluate_meshes  # noqa: E402
 from sdfnet.scan import scan_depth, scan_mesh  # noqa: E402
 
 METHODS = ("ours cloud", "ours depth", "poisson")
@@ -108,18 +108,12 @@ def apply_sets(pairs: list[str], infer_cfg: InferConfig, extract_cfg: ExtractCon
 
 def scores(pred, gt) -> dict:
     """``evaluate_meshes``'s F@1 % (longest edge), Chamfer-L1 and IoU, and F@1 % of the diagonal
-    from ``point_metrics`` on the same seeded surface samples."""
-    m = evaluate_meshes(pred, gt)
-    n, seed = EvalConfig.samples, 0  # evaluate_meshes' defaults: the same samples
-    g_pts, g_nrm = sample_surface(gt, n, seed)
-    if pred is None or len(pred.faces) == 0 or pred.area <= 0:
-        p_pts = p_nrm = np.zeros((0, 3))
-    else:
-        p_pts, p_nrm = sample_surface(pred, n, seed + 1)
-    diagonal = bbox_scales(gt)[1]
-    d = point_metrics(p_pts, p_nrm, g_pts, g_nrm, scale=diagonal)
-    return {"f1_longest": m["fscore@0.01"], "f1_diagonal": d["fscore@0.01"], "chamfer_l1": m["chamfer_l1"],
-            "iou": m["iou"]}
+    (the same absolute threshold as a fraction of the longest edge), all on one set of samples."""
+    longest, diagonal = bbox_scales(gt)
+    at_diagonal = 0.01 * diagonal / longest
+    m = evaluate_meshes(pred, gt, thresholds=(0.01, at_diagonal))
+    return {"f1_longest": m["fscore@0.01"], "f1_diagonal": m[f"fscore@{at_diagonal:g}"],
+            "chamfer_l1": m["chamfer_l1"], "iou": m["iou"]}
 
 
 def _trimesh(v, f):

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import hashlib
 import re
 import subprocess
@@ -418,6 +419,7 @@ FAMILY_SIZE_SHAPES = 24
 family's typical size to within a few per cent (their diagonals vary about 2x)."""
 
 
+@functools.lru_cache(maxsize=None)
 def family_diagonal(family: str, recipe_seed: int = 1, segments: int = 24) -> float:
     """Median bbox diagonal (frame units) of ``FAMILY_SIZE_SHAPES`` shapes the generator draws for
     ``family`` (the standard recipe's seed, unstretched)."""
