@@ -345,6 +345,11 @@ class InferConfig(Checked):
     iteration's batch (the same cost per step as one start), and keep the one with the lowest
     loss (8 against 1: held-out median F@1 % 0.81 -> 0.90 on the cloud path, tables 0.56 ->
     0.68; tools/bench_capture.py)."""
+    family: str = ""
+    """A category hint: start only from the training codes of this family (``sdfnet families``;
+    the run's ``config.json`` lists what it trained on). Empty: every training code. The fit
+    itself is not restricted. Mostly for real objects, where another family's boxy code often
+    fits one view best at the start (a shelf code for a mug: tools/bench_real.py)."""
     prune_at: float = bounded(1.0, lo=0.0, hi=1.0)
     """Fraction of the iterations after which only the best start continues (1 = all run to the
     end: pruning at 0.5 scored 0.02-0.06 lower on the worst family, as a start's loss at half

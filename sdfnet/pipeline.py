@@ -181,7 +181,7 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     Returns ``(ExtractResult, info)`` where info holds per-stage seconds, iterations, loss,
     warnings and the settings used. Raises SdfnetError for unusable clouds or an empty result.
     """
-    decoder, codes = model.decoder, model.codes
+    decoder, codes = model.decoder, model.start_codes(infer_cfg.family)
     infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     n_in = len(cloud)
     cloud, normals = prepare_cloud(cloud, infer_cfg, name, normals)

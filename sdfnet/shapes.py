@@ -95,15 +95,27 @@ class Range:
 
 @dataclasses.dataclass(frozen=True)
 class Choice:
-    """A discrete structural parameter drawn uniformly from ``options``."""
+    """A discrete structural parameter drawn from ``options``: uniformly, or with the
+    probabilities ``weights`` (one per option, summing to 1) where real objects are lopsided
+    (nearly every real mug has a handle)."""
     options: tuple
     doc: str = ""
+    weights: tuple | None = None
+
+    def __post_init__(self):
+        if self.weights is not None and (len(self.weights) != len(self.options)
+                                         or min(self.weights) < 0 or abs(sum(self.weights) - 1.0) > 1e-9):
+            raise ValueError(f"Choice weights {self.weights} must be one non-negative number per option, summing to 1")
 
     def draw(self, rng: np.random.Generator):
-        return self.options[int(rng.integers(len(self.options)))]
+        if self.weights is None:  # one integer draw, as before weights existed: same shapes
+            return self.options[int(rng.integers(len(self.options)))]
+        return self.options[int(np.searchsorted(np.cumsum(self.weights), rng.random(), side="right"))]
 
     def describe(self) -> str:
-        return "{" + ", ".join(str(o) for o in self.options) + "}"
+        if self.weights is None:
+            return "{" + ", ".join(str(o) for o in self.options) + "}"
+        return "{" + ", ".join(f"{o} ({w:.0%})" for o, w in zip(self.options, self.weights)) + "}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -340,7 +352,9 @@ def _table_base(p, hw, hd, z_under, seg):
     parts = [_leg(prof, x, y, z_top, r, seg) for x, y, _, _ in legs]
     if p["aprons"]:
         parts += _aprons(legs, z_under, p["apron_depth"], 0.7 * r)
-    return parts + _stretchers(p["stretchers"], legs, prof, r, z_top, p["stretcher_height"], seg)
+    # low (coffee) tables: the stretchers stay in the legs' lower 40 %, clear of aprons and top
+    z_bars = min(p["stretcher_height"], 0.4 * z_under)
+    return parts + _stretchers(p["stretchers"], legs, prof, r, z_top, z_bars, seg)
 
 
 def _trestles(hw, hd, z_under, z_top, r):
@@ -696,7 +710,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
         "seat_thickness": Range(0.05, 0.12, "seat board thickness"),
         "back_height": Range(0.4, 0.75, "back height above the seat"),
         "back_thickness": Range(0.05, 0.1, "back board (and post) thickness"),
-        "leg_radius": Range(0.03, 0.06, "leg radius (half-width of square legs) at the top"),
+        "leg_radius": Range(0.03, 0.08, "leg radius (half-width of square legs) at the top (to 0.08: block legs)"),
         "legs": Choice((4, "pedestal"), "four legs, or a central column on a foot disc"),
         "arms": Choice((False, True), "arm rests on front supports"),
         "leg_profile": _PROFILE,
@@ -710,9 +724,10 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
     }, _chair),
     Family("table", "rect or round top on 4 or 3 legs (aprons, stretchers), a pedestal, trestles or slabs", {
         "top_width": Range(1.0, 1.7, "top width (a round top's diameter is the smaller of width and depth)"),
-        "top_depth": Range(0.7, 1.2, "top depth"), "height": Range(0.6, 1.0, "top surface above the floor"),
+        "top_depth": Range(0.7, 1.2, "top depth"),
+        "height": Range(0.4, 1.0, "top surface above the floor (from 0.4: coffee tables)"),
         "top_thickness": Range(0.04, 0.1, "top thickness"),
-        "leg_radius": Range(0.03, 0.07, "leg radius (half-width; slab and post half-thickness)"),
+        "leg_radius": Range(0.03, 0.1, "leg radius (half-width; slab and post half-thickness; to 0.1: block legs)"),
         "top": Choice(("rect", "round"), "top shape"),
         "base": Choice(("legs4", "legs3", "pedestal", "trestle", "slab"), "support: four or three legs, a "
                        "column on a disc, two end frames with a long stretcher, or two solid side panels"),
@@ -731,9 +746,9 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
         "bottom": Range(0.04, 0.1, "floor thickness (cup: x0.6)"),
         "taper": Range(0.85, 1.15, "rim radius / foot radius (cup: always flaring, 1.05-1.2)"),
         "handle_thickness": Range(0.03, 0.06, "handle tube radius / half-thickness (cup: x0.6)"),
-        "handle": Choice((True, False), "a handle (not on bowls)"),
+        "handle": Choice((True, False), "a handle (not on bowls)", weights=(0.9, 0.1)),
         "kind": Choice(("mug", "cup", "bowl"), "mug; cup: shorter, wider, thin wall, small handle; "
-                       "bowl: wide, shallow, revolved profile on a foot ring"),
+                       "bowl: wide, shallow, revolved profile on a foot ring", weights=(0.5, 0.25, 0.25)),
         "handle_shape": Choice(("ring", "d", "square"), "handle loop: a torus, a D, or a square"),
         "handle_size": Range(0.22, 0.32, "handle loop radius as a fraction of the height"),
         "handle_height": Range(0.42, 0.58, "handle centre height as a fraction of the height"),

@@ -254,3 +254,40 @@ def test_several_starts_share_the_batch_and_the_best_one_continues(tiny_run):
     # start is scored once on the same rows (all 3000 here, SELECT_ROWS at most)
     assert calls.count(1024) == cfg.iters and calls.count(3000) == 4 and len(calls) == cfg.iters + 4
     assert float((code - true).abs().max()) < 20 * cfg.lr  # Adam moves each entry <= ~lr per step
+
+
+def test_a_family_hint_starts_only_from_that_familys_codes(tiny_run, tmp_path):
+    """``InferConfig.family``: the best-of-codes start is chosen among that family's training
+    codes (and their mean) even where another family's code fits the cloud better; an unknown
+    family is refused in one line that lists the run's families."""
+    import torch
+
+    from sdfnet.infer import initial_code
+    from sdfnet.model import TrainedModel
+    from sdfnet.pipeline import reconstruct_cloud
+
+    model = TrainedModel.load(tiny_run, "cpu")
+    fams = np.array(model.families)
+    chair = model.codes[np.flatnonzero(fams == "chair")[0]]
+    pts = np.random.default_rng(0).uniform(-0.8, 0.8, size=(2000, 3))
+    with torch.no_grad():  # the decoder's own field under a chair code: a chair code fits it best
+        target = model.decoder(chair.expand(len(pts), -1), torch.as_tensor(pts, dtype=torch.float32)).numpy()
+    from sdfnet.infer import Constraints
+
+    cons = Constraints(pts, target.astype(np.float64), np.full(len(pts), np.inf), np.zeros(len(pts), bool))
+    cfg = InferConfig(starts=2)
+    assert torch.equal(initial_code(model.decoder, model.start_codes(), cons, cfg)[0], chair)
+    mugs = model.codes[torch.as_tensor(fams == "mug")]
+    allowed = torch.cat([mugs.mean(0, keepdim=True), mugs])
+    picked = initial_code(model.decoder, model.start_codes("mug"), cons, cfg)
+    assert len(picked) == 2 and all(any(torch.equal(p, a) for a in allowed) for p in picked)
+
+    with pytest.raises(SdfnetError, match=r"--family lamp: .*no training shapes .*\(it has: chair, mug\)"):
+        reconstruct_cloud(model, pts[:500], None, InferConfig(family="lamp", iters=2), ExtractConfig(resolution=16))
+    from conftest import assert_user_error, run_cli
+
+    cloud = tmp_path / "c.xyz"
+    np.savetxt(cloud, pts[:500])
+    assert_user_error(run_cli("reconstruct", tiny_run, cloud, "--out", tmp_path / "o.ply", "--family", "lamp"),
+                      "--family lamp", "chair, mug")
+    assert not (tmp_path / "o.ply").exists()

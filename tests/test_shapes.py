@@ -148,3 +148,32 @@ def test_generation_is_byte_identical(tmp_path):
 def test_unknown_family_is_a_user_error():
     with pytest.raises(SdfnetError, match="unknown family 'sofa'"):
         make_shape("sofa", 0)
+
+
+def test_a_weighted_choice_draws_its_options_at_their_weights():
+    """``Choice(weights=...)``: 20 000 draws land on each option at its weight within 5 binomial
+    standard deviations; an unweighted Choice still makes exactly one integer draw (so families
+    without weights build the same shapes as before weights existed); bad weights are refused."""
+    from sdfnet.shapes import Choice
+
+    n, weights = 20_000, (0.5, 0.25, 0.25)
+    rng = np.random.default_rng(0)
+    draws = [Choice(("a", "b", "c"), weights=weights).draw(rng) for _ in range(n)]
+    for option, w in zip("abc", weights):
+        assert abs(draws.count(option) / n - w) < 5 * np.sqrt(w * (1 - w) / n), option
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    assert [Choice((1, 2, 3)).draw(a) for _ in range(50)] == [(1, 2, 3)[int(b.integers(3))] for _ in range(50)]
+    assert Choice((True, False), weights=(0.9, 0.1)).describe() == "{True (90%), False (10%)}"
+    for bad in [(0.5, 0.6), (1.0,), (1.2, -0.2)]:
+        with pytest.raises(ValueError, match="weights"):
+            Choice((True, False), weights=bad)
+
+
+def test_nearly_every_generated_mug_has_a_handle():
+    """Real mugs and cups have handles (tools/real_objects.py: all five): the family draws one
+    on 90 % of them, within 5 binomial standard deviations (about 0.12 over the ~150 cups and
+    mugs among 200 draws)."""
+    shapes = [make_shape("mug", shape_seed(1, "mug", i), 12).params for i in range(200)]
+    cups_and_mugs = [p for p in shapes if p["kind"] != "bowl"]
+    share = np.mean([p["handle"] for p in cups_and_mugs])
+    assert abs(share - 0.9) < 5 * np.sqrt(0.09 / len(cups_and_mugs)), share

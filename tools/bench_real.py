@@ -1,7 +1,7 @@
 """Real objects from one view: ours (cloud path and depth path) against screened Poisson.
 
     python tools/bench_real.py RUN_DIR [--views 1] [--out tools/results/bench_real] [--gallery]
-                               [--objects N] [--set key=value ...] [--cache DIR]
+                               [--objects N] [--set key=value ...] [--family-hint] [--cache DIR]
 
 The objects are ``tools/real_objects.py``'s: CAD, artist and scanned meshes of the six families
 shipped inside PyPI packages (plus one hand-written chair), never trained on, in the dataset
@@ -274,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", type=int, default=0, help="only N objects, spread over the families (0 = all)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="an InferConfig field (extract.KEY: an ExtractConfig field); repeatable")
+    ap.add_argument("--family-hint", action="store_true",
+                    help="tell each reconstruction the object's family (InferConfig.family): starts from its codes only")
     ap.add_argument("--cache", type=Path, default=real_objects.DEFAULT_CACHE, help="real_objects' download cache")
     ap.add_argument("--device", default="auto")
     a = ap.parse_args(argv)
@@ -298,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
     t_all = time.perf_counter()
     for k, obj in enumerate(objects):
         for vi, vp in enumerate(views):
-            r, meshes = run_object(model, obj, vi, vp, infer_cfg, extract_cfg)
+            cfg = dataclasses.replace(infer_cfg, family=obj["family"]) if a.family_hint else infer_cfg
+            r, meshes = run_object(model, obj, vi, vp, cfg, extract_cfg)
             rows += r
             print(f"[{k + 1}/{len(objects)}] {obj['name']:<26} view {vi}  " + "  ".join(
                 f"{x['method']}: F1d {x['f1_diagonal']:.3f} F1 {x['f1_longest']:.3f} CD {x['chamfer_l1']:.4f} "
@@ -308,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     cmd = " ".join(["python tools/bench_real.py", *(argv if argv is not None else sys.argv[1:])])
     overrides = ", ".join(f"{k}={v}" for d in changes.values() for k, v in d.items()) or "none"
     settings = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(infer_cfg).items())
+    if a.family_hint:
+        settings += " (family: each object's own, --family-hint)"
     header = (f"`{cmd}`: {len(objects)} real objects (tools/real_objects.py), {a.views} view(s) "
               f"{[np.round(v, 3).tolist() for v in views]}; run `{a.run}` (epoch "
               f"{getattr(model, 'epoch', '?')}); cloud scan {BenchConfig.scan_points} points (seed = view), depth "
