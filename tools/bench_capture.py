@@ -121,6 +121,7 @@ def main() -> None:
     ap.add_argument("--prune-at", type=float, default=InferConfig.prune_at, help="InferConfig.prune_at")
     ap.add_argument("--adapt-iters", type=int, default=InferConfig.adapt_iters, help="InferConfig.adapt_iters")
     ap.add_argument("--adapt-lr", type=float, default=InferConfig.adapt_lr, help="InferConfig.adapt_lr")
+    ap.add_argument("--family-hint", action="store_true", help="InferConfig.family = each shape's family")
     ap.add_argument("--methods", default="cloud,depth,depth+floor", help="which rows to run")
     ap.add_argument("--save", default=None, help="write every predicted mesh to DIR/<shape>_<method>.ply")
     args = ap.parse_args()
@@ -138,7 +139,8 @@ def main() -> None:
     methods = args.methods.split(",")
     rows, gallery = [], None
     for s in shapes:
-        r, meshes = run_shape(model, s, root, view, infer_cfg, extract_cfg, scan_cfg, capture_cfg, methods)
+        cfg = dataclasses.replace(infer_cfg, family=s["family"]) if args.family_hint else infer_cfg
+        r, meshes = run_shape(model, s, root, view, cfg, extract_cfg, scan_cfg, capture_cfg, methods)
         rows += r
         print("  ".join(f"{x['shape']:<11} {x['method']:<12} F@1 {x['fscore@0.01']:.3f} CD {x['chamfer_l1']:.4f} "
                         f"IoU {x['iou']:.3f} {x['seconds']:.2f}s" for x in r[:1]))
@@ -163,6 +165,7 @@ def main() -> None:
         f"# Depth captures against clouds\n\n`python tools/bench_capture.py {' '.join(sys.argv[1:])}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
         f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts} (pruned at {infer_cfg.prune_at:g}), empty rays {infer_cfg.empty_rays}, "
         f"adaptation {infer_cfg.adapt_iters} iterations at lr {infer_cfg.adapt_lr:g}, "
+        f"{'each shape told its family (--family-hint), ' if args.family_hint else ''}"
         f"other settings default; ConvONet's metrics (F@1 % of the longest "
         f"edge), medians.\n\n{table}\n")
     print(table)
