@@ -215,6 +215,75 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     return res, info
 
 
+SHIFT_BEHIND = 0.25
+"""The first guess of an object's centre lies this far (model units, times the scale guess)
+behind the centroid of its visible points, away from the camera: one view sees the near half of
+an object about 0.5-1.5 units deep. Not measured."""
+
+
+def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
+                      infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
+                      floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None):
+    """``reconstruct_cloud`` for a cloud in its own frame and units (``--pose auto``): the
+    object stands on a floor whose normal is ``up (3,)``, at any yaw, place and size. Turns the
+    cloud so up is +y, takes the floor height ``floor`` (along ``up``; None: the lowest point),
+    scores every training code at the footprint's yaws and at the scale that makes it as tall as
+    the cloud (``pose.pose_starts``), fits pose and code together (``pose.fit_pose``), adapts the
+    decoder in the model's frame, and extracts the mesh, written back in the cloud's frame.
+
+    Returns ``(ExtractResult (capture frame), info)``; ``info["pose"]`` holds the 4x4 model ->
+    capture ``transform``, ``scale``, ``yaw_deg`` (None where the fitted shape is turned into
+    itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
+    start codes' ``pose.code_heights`` when the caller has them (a second per call otherwise)."""
+    from sdfnet.pose import (Pose, code_heights, fit_pose, pose_starts, to_model_constraints, up_rotation,
+                             yaw_hypotheses, yaw_identifiable)
+
+    t0 = time.perf_counter()
+    decoder, codes = model.decoder, model.start_codes(infer_cfg.family)
+    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
+    n_in = len(cloud)
+    cloud, _ = prepare_cloud(cloud, infer_cfg, name)
+    turn = up_rotation(up)
+    pts = cloud @ turn.T
+    vp = None if viewpoint is None else turn @ check_viewpoint(cloud, viewpoint, name)
+    floor_y = float(pts[:, 1].min()) if floor is None else float(floor)
+    tall = float(pts[:, 1].max()) - floor_y
+    if not tall > 0:
+        raise SdfnetError(f"{name}: no point lies above the floor (y = {floor_y:g} along up {np.round(up, 3).tolist()})")
+    scales = tall / (code_heights(decoder, codes, model.clamp) if heights is None else heights)
+    s_ref = float(np.median(scales))
+    centre = pts[:, [0, 2]].mean(0)
+    if vp is not None:
+        away = centre - vp[[0, 2]]
+        centre = centre + SHIFT_BEHIND * s_ref * away / max(np.linalg.norm(away), 1e-12)
+    cons = build_constraints(pts, vp, dataclasses.replace(infer_cfg, eta=infer_cfg.eta * s_ref,
+                                                          clamp=infer_cfg.clamp * s_ref))
+    starts = pose_starts(decoder, codes, cons, floor_y, yaw_hypotheses(pts), centre, scales, infer_cfg)
+    t_start = time.perf_counter() - t0
+    code, pose, fit = fit_pose(decoder, cons, floor_y, starts, s_ref, infer_cfg)
+    model_cons = to_model_constraints(cons, pose)
+    seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
+    adapted = None
+    if infer_cfg.adapt_iters > 0:
+        decoder, adapted = adapt_decoder(decoder, code, model_cons, infer_cfg)
+        seconds["adapt"] = adapted["seconds"]
+    res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
+    seconds["extract"] = res.seconds
+    placed = Pose(pose.yaw, pose.shift, pose.scale, turn)
+    res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
+    surface = model_cons.points[:len(cloud)]
+    identifiable = yaw_identifiable(decoder, code, surface[::max(1, len(surface) // 2000)], model.clamp)
+    info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"], "final_loss": fit["final_loss"],
+            "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,
+            "adapt": adapted, "warnings": [] if viewpoint is not None else
+            ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"],
+            "pose": {"transform": placed.matrix().tolist(), "scale": pose.scale,
+                     "yaw_deg": float(np.degrees(pose.yaw)) if identifiable else None,
+                     "yaw_identifiable": identifiable, "up": [float(x) for x in np.asarray(up) / np.linalg.norm(up)],
+                     "floor": floor_y, "start_losses": fit["losses"], "kept_start": fit["kept_start"]}}
+    return res, info
+
+
 def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
                         capture_cfg: CaptureConfig = CaptureConfig(), infer_cfg: InferConfig = InferConfig(),
                         extract_cfg: ExtractConfig = ExtractConfig(), name: str = "capture",

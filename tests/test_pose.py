@@ -1,0 +1,104 @@
+"""Pose groundwork (sdfnet/pose.py): the up turn, the similarity transform, and a joint fit of
+pose and code that recovers a known yaw, shift and scale of the decoder's own field."""
+
+import numpy as np
+import pytest
+import torch
+
+from sdfnet.config import InferConfig
+from sdfnet.errors import SdfnetError
+from sdfnet.infer import Constraints
+from sdfnet.pose import YAW_HYPOTHESES, Pose, fit_pose, pose_starts, up_rotation, yaw_hypotheses, yaw_matrix
+from sdfnet.shapes import FLOOR_Y
+
+
+@pytest.mark.parametrize("up", [(0, 1, 0), (0, 0, 1), (1, 2, 3), (0, -1, 0), (1e-9, -1, 0), (-0.2, -0.9, 0.1)])
+def test_up_rotation_is_a_proper_rotation_taking_up_to_plus_y(up):
+    r = up_rotation(np.array(up, float))
+    u = np.array(up, float) / np.linalg.norm(up)
+    assert np.allclose(r @ u, [0, 1, 0], atol=1e-9)
+    assert np.allclose(r @ r.T, np.eye(3), atol=1e-9) and np.isclose(np.linalg.det(r), 1.0)
+
+
+def test_up_rotation_refuses_a_zero_vector():
+    with pytest.raises(SdfnetError, match="finite non-zero"):
+        up_rotation(np.zeros(3))
+
+
+def test_pose_matrix_puts_the_model_floor_on_the_capture_floor_and_inverts():
+    up = up_rotation(np.array([0.3, 0.9, -0.2]))
+    s, floor = 1.7, 0.4
+    pose = Pose(0.8, np.array([1.5, floor - FLOOR_Y * s, -0.7]), s, up)
+    m = np.random.default_rng(0).uniform(-0.9, 0.9, (50, 3))
+    m[:, 1] = FLOOR_Y
+    c = pose.to_capture(m)
+    assert np.allclose((c @ up.T)[:, 1], floor)  # on the floor, in the up-turned frame
+    back = np.linalg.solve(pose.matrix(), np.c_[c, np.ones(len(c))].T).T[:, :3]
+    assert np.allclose(back, m, atol=1e-9)
+    # distances scale by s: the yaw is a rotation
+    assert np.isclose(np.linalg.norm(c[0] - c[1]), s * np.linalg.norm(m[0] - m[1]))
+
+
+def test_yaw_hypotheses_put_the_model_x_axis_on_the_footprint_long_side():
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(4000, 3)) * [1.0, 0.3, 0.2]  # long along model x
+    for yaw in (0.3, 2.0, -1.2):
+        turned = pts @ yaw_matrix(yaw).T
+        hyps = yaw_hypotheses(turned)
+        assert len(hyps) == YAW_HYPOTHESES
+        # the true yaw is one of the hypotheses up to a half turn (the footprint's axis has no front)
+        err = np.abs((hyps[:, None] - np.array([yaw, yaw + np.pi])[None] + np.pi) % (2 * np.pi) - np.pi).min()
+        assert err < np.deg2rad(3)
+
+
+class TwoBoxes(torch.nn.Module):
+    """A conditional SDF with a unit gradient, like a trained decoder's ``(latent (n, d), xyz
+    (n, 3)) -> (n,)``: a seat-like box and a back-like box (an L in side view, so its yaw is
+    identifiable), standing on the floor, their sizes scaled by ``exp(latent[:, :2])``."""
+
+    def forward(self, latent, xyz):
+        def box(centre, half):
+            q = (xyz - centre).abs() - half
+            return q.clamp(min=0).norm(dim=1) + q.max(dim=1).values.clamp(max=0)
+
+        a, b = latent[:, :1].exp(), latent[:, 1:2].exp()
+        seat = box(xyz.new_tensor([0.0, FLOOR_Y + 0.25, 0.0]) * torch.ones_like(xyz),
+                   torch.cat([0.4 * a, 0.25 * torch.ones_like(a), 0.35 * a], 1))
+        back = box(xyz.new_tensor([0.0, FLOOR_Y + 0.7, -0.3]) * torch.ones_like(xyz),
+                   torch.cat([0.4 * a, 0.7 * b, 0.05 * torch.ones_like(a)], 1))
+        return torch.minimum(seat, back)
+
+
+def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
+    """Rows on and near the surface of ``TwoBoxes`` under a code, moved into a capture frame by
+    yaw 35 degrees, a shift of (1.2, *, -0.6) and scale 1.6 (floor at 0.25), targets in capture
+    units. From a scale guess 20 % off, the footprint's yaw starts and three candidate codes, the
+    fit finds the pose: yaw within 2 degrees, scale within 2 %, shift within 2 % of the size, and
+    the field it fits agrees with the moved truth."""
+    decoder = TwoBoxes()
+    truth_code = torch.tensor([0.1, -0.2])
+    rng = np.random.default_rng(0)
+    m_pts = rng.uniform(-0.9, 0.9, (20000, 3))
+    with torch.no_grad():
+        d = decoder(truth_code.expand(len(m_pts), -1), torch.as_tensor(m_pts, dtype=torch.float32)).numpy()
+    m_pts, target = m_pts[np.abs(d) < 0.05], d[np.abs(d) < 0.05].astype(np.float64)
+    s, floor = 1.6, 0.25
+    true = Pose(np.deg2rad(35), np.array([1.2, floor - FLOOR_Y * s, -0.6]), s)
+    c_pts = true.to_capture(m_pts)
+    cons = Constraints(c_pts, target * s, np.full(len(c_pts), np.inf), np.zeros(len(c_pts), bool))
+    cfg = InferConfig(iters=200, batch=2048, starts=4, code_reg=0.0)
+    codes = torch.tensor([[0.0, 0.0], [0.3, 0.3], [-0.3, 0.2]])
+    on = np.abs(target) < 0.01
+    starts = pose_starts(decoder, codes, cons, floor, yaw_hypotheses(c_pts[on]), c_pts[on][:, [0, 2]].mean(0),
+                         1.2 * s, cfg)
+    code, pose, stats = fit_pose(decoder, cons, floor, starts, 1.2 * s, cfg)
+    yaw_err = abs((pose.yaw - true.yaw + np.pi) % (2 * np.pi) - np.pi)
+    assert yaw_err < np.deg2rad(2), np.rad2deg(yaw_err)
+    assert abs(pose.scale / s - 1) < 0.02, pose
+    assert np.linalg.norm(pose.shift - true.shift) < 0.02 * s, pose
+    assert np.isclose(pose.shift[1], floor - FLOOR_Y * pose.scale)
+    back = np.linalg.solve(pose.matrix(), np.c_[c_pts, np.ones(len(c_pts))].T).T[:, :3]
+    with torch.no_grad():
+        fitted = pose.scale * decoder(code.expand(len(back), -1), torch.as_tensor(back, dtype=torch.float32)).numpy()
+    assert np.median(np.abs(fitted - target * s)) < 0.005 * s
+    assert stats["starts"] == 4 and 0 <= stats["kept_start"] < 4
