@@ -215,11 +215,13 @@ def constraint_loss(pred: torch.Tensor, target: torch.Tensor, upper: torch.Tenso
 
 
 @torch.no_grad()
-def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, cfg: InferConfig) -> torch.Tensor:
+def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, cfg: InferConfig,
+                 families: list[str] | None = None) -> torch.Tensor:
     """The starting codes ``(k, latent_dim)`` from the training ``codes (c, latent_dim)``: ``mean``
     of them, ``zero``, ``random`` (DeepSDF: N(0, 0.01^2)) (k = 1), or ``best``: the
     ``cfg.starts`` training codes (or the mean) with the lowest loss on a fixed subset of
-    ``BEST_INIT_SUBSET`` constraints, best first."""
+    ``BEST_INIT_SUBSET`` constraints, best first; with ``families`` (one per code),
+    ``cfg.family_starts`` of them are the best code of each family not yet chosen."""
     if cfg.init == "mean":
         return codes.mean(0, keepdim=True)
     if cfg.init == "zero":
@@ -235,7 +237,20 @@ def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
     cands = torch.cat([codes.mean(0, keepdim=True), codes])
     losses = torch.stack([constraint_loss(decoder(z.expand(len(idx), -1), P[idx]), T[idx], U[idx], F[idx],
                                           cfg).mean() for z in cands])
-    return cands[losses.argsort()[:cfg.starts]]
+    order = losses.argsort().tolist()
+    if not families or cfg.family_starts == 0:
+        return cands[order[:cfg.starts]]
+    fam = [None] + list(families)  # the mean belongs to no family
+    chosen = order[:max(1, cfg.starts - cfg.family_starts)]
+    seen = {fam[i] for i in chosen}
+    for i in order:
+        if len(chosen) == cfg.starts:
+            break
+        if i not in chosen and fam[i] is not None and fam[i] not in seen:
+            chosen.append(i)
+            seen.add(fam[i])
+    chosen += [i for i in order if i not in chosen][:cfg.starts - len(chosen)]  # fewer families than starts
+    return cands[chosen]
 
 
 @torch.no_grad()

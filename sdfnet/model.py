@@ -198,16 +198,17 @@ class TrainedModel:
             raise SdfnetError(f"shape '{shape_id}' is not a training shape of this run")
         return self.codes[self.shape_ids.index(shape_id)]
 
-    def start_codes(self, family: str = "") -> torch.Tensor:
-        """The training codes ``(c, latent_dim)`` a fit may start from: all, or those of the
-        training shapes of ``family`` (a one-line error naming the run's families otherwise)."""
+    def start_codes(self, family: str = "") -> tuple[torch.Tensor, list[str]]:
+        """The training codes ``(c, latent_dim)`` a fit may start from and their families: all,
+        or those of the training shapes of ``family`` (a one-line error naming the run's
+        families otherwise)."""
         if not family:
-            return self.codes
+            return self.codes, list(self.families)
         mask = [f == family for f in self.families]
         if not any(mask):
             known = ", ".join(dict.fromkeys(self.families))
             raise SdfnetError(f"--family {family}: this run has no training shapes of that family (it has: {known})")
-        return self.codes[torch.as_tensor(mask, device=self.codes.device)]
+        return self.codes[torch.as_tensor(mask, device=self.codes.device)], [family] * sum(mask)
 
     def field(self, code: torch.Tensor) -> "LatentField":
         """The decoder bound to ``code``: a field ``(n, 3) -> (n,)``."""

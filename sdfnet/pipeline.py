@@ -156,13 +156,15 @@ def check_frame(cloud: np.ndarray, name: str = "cloud") -> list[str]:
     return []
 
 
-def _fit(decoder: Decoder, codes: torch.Tensor, cloud: np.ndarray, viewpoint: np.ndarray | None,
+def _fit(decoder: Decoder, codes: tuple[torch.Tensor, list[str]], cloud: np.ndarray, viewpoint: np.ndarray | None,
          normals: np.ndarray | None, cfg: InferConfig, progress=None,
          empty: EmptyRays | None = None) -> tuple[torch.Tensor, dict, float, Constraints]:
-    """Constraints, initial code and latent fit: ``(code, fit stats, constraint seconds, constraints)``."""
+    """Constraints, initial code (from ``codes``: the start codes and their families) and latent
+    fit: ``(code, fit stats, constraint seconds, constraints)``."""
     t0 = time.perf_counter()
+    start_codes, families = codes
     cons = build_constraints(cloud, viewpoint, cfg, normals, empty)
-    init = initial_code(decoder, codes, cons, cfg)
+    init = initial_code(decoder, start_codes, cons, cfg, families)
     t_cons = time.perf_counter() - t0
     code, fit = fit_latent(decoder, cons, init, cfg, progress)
     return code, fit, t_cons, cons
@@ -239,7 +241,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
                              yaw_hypotheses, yaw_identifiable)
 
     t0 = time.perf_counter()
-    decoder, codes = model.decoder, model.start_codes(infer_cfg.family)
+    decoder, (codes, _) = model.decoder, model.start_codes(infer_cfg.family)
     infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     n_in = len(cloud)
     cloud, _ = prepare_cloud(cloud, infer_cfg, name)

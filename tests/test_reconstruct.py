@@ -275,11 +275,11 @@ def test_a_family_hint_starts_only_from_that_familys_codes(tiny_run, tmp_path):
     from sdfnet.infer import Constraints
 
     cons = Constraints(pts, target.astype(np.float64), np.full(len(pts), np.inf), np.zeros(len(pts), bool))
-    cfg = InferConfig(starts=2)
-    assert torch.equal(initial_code(model.decoder, model.start_codes(), cons, cfg)[0], chair)
+    cfg = InferConfig(starts=2, family_starts=0)
+    assert torch.equal(initial_code(model.decoder, model.start_codes()[0], cons, cfg)[0], chair)
     mugs = model.codes[torch.as_tensor(fams == "mug")]
     allowed = torch.cat([mugs.mean(0, keepdim=True), mugs])
-    picked = initial_code(model.decoder, model.start_codes("mug"), cons, cfg)
+    picked = initial_code(model.decoder, model.start_codes("mug")[0], cons, cfg)
     assert len(picked) == 2 and all(any(torch.equal(p, a) for a in allowed) for p in picked)
 
     with pytest.raises(SdfnetError, match=r"--family lamp: .*no training shapes .*\(it has: chair, mug\)"):
@@ -291,3 +291,33 @@ def test_a_family_hint_starts_only_from_that_familys_codes(tiny_run, tmp_path):
     assert_user_error(run_cli("reconstruct", tiny_run, cloud, "--out", tmp_path / "o.ply", "--family", "lamp"),
                       "--family lamp", "chair, mug")
     assert not (tmp_path / "o.ply").exists()
+
+
+def test_family_starts_give_every_family_a_start_where_one_family_fits_best(tiny_run):
+    """``family_starts``: where a chair code's own field is the observation, the best codes
+    overall are chairs and the chair mean; with one family start, the last start is the best mug
+    code instead (and with none, no mug is started from)."""
+    import torch
+
+    from sdfnet.infer import Constraints, initial_code
+    from sdfnet.model import TrainedModel
+
+    model = TrainedModel.load(tiny_run, "cpu")
+    codes, fams = model.start_codes()
+    chair = codes[fams.index("chair")]
+    pts = np.random.default_rng(0).uniform(-0.8, 0.8, size=(2000, 3))
+    with torch.no_grad():
+        target = model.decoder(chair.expand(len(pts), -1), torch.as_tensor(pts, dtype=torch.float32)).numpy()
+    cons = Constraints(pts, target.astype(np.float64), np.full(len(pts), np.inf), np.zeros(len(pts), bool))
+    mugs = codes[torch.as_tensor([f == "mug" for f in fams])]
+
+    def is_mug(z):
+        return any(torch.equal(z, m) for m in mugs)
+
+    plain = initial_code(model.decoder, codes, cons, InferConfig(starts=2, family_starts=0), fams)
+    assert torch.equal(plain[0], chair) and not any(is_mug(z) for z in plain)
+    mixed = initial_code(model.decoder, codes, cons, InferConfig(starts=2, family_starts=1), fams)
+    assert torch.equal(mixed[0], chair) and is_mug(mixed[1])
+    # more family starts than families: the rest are the best remaining codes, no start twice
+    many = initial_code(model.decoder, codes, cons, InferConfig(starts=4, family_starts=3), fams)
+    assert len(many) == 4 and len({tuple(z.tolist()) for z in many}) == 4 and sum(is_mug(z) for z in many) >= 1
