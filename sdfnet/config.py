@@ -345,7 +345,7 @@ class InferConfig(Checked):
     iteration's batch (the same cost per step as one start), and keep the one with the lowest
     loss (8 against 1: held-out median F@1 % 0.81 -> 0.90 on the cloud path, tables 0.56 ->
     0.68; tools/bench_capture.py)."""
-    family_starts: int = bounded(4, lo=0, hi=64)
+    family_starts: int = bounded(0, lo=0, hi=64)
     """With init = best: of the ``starts``, this many go to the best-fitting code of each family
     not yet among them (in score order), the rest to the best codes overall. On one view of a
     real mug the 8 best codes at the start were all shelves (a box's front fits any front);

@@ -241,7 +241,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
                              yaw_hypotheses, yaw_identifiable)
 
     t0 = time.perf_counter()
-    decoder, (codes, _) = model.decoder, model.start_codes(infer_cfg.family)
+    decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
     infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     n_in = len(cloud)
     cloud, _ = prepare_cloud(cloud, infer_cfg, name)
@@ -260,7 +260,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         centre = centre + SHIFT_BEHIND * s_ref * away / max(np.linalg.norm(away), 1e-12)
     cons = build_constraints(pts, vp, dataclasses.replace(infer_cfg, eta=infer_cfg.eta * s_ref,
                                                           clamp=infer_cfg.clamp * s_ref))
-    starts = pose_starts(decoder, codes, cons, floor_y, yaw_hypotheses(pts), centre, scales, infer_cfg)
+    starts = pose_starts(decoder, codes, cons, floor_y, yaw_hypotheses(pts), centre, scales, infer_cfg, families)
     t_start = time.perf_counter() - t0
     code, pose, fit = fit_pose(decoder, cons, floor_y, starts, s_ref, infer_cfg)
     model_cons = to_model_constraints(cons, pose)

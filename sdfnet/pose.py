@@ -44,13 +44,15 @@ quarter turn and move it half its size. Not measured."""
 POSE_ONLY = 0.3
 """Share of the iterations in which only the pose moves (the code stays at its start)."""
 
-SCALE_STARTS = (1.0,)
-"""Scale starts, as factors of each code's height-matched scale (``code_heights`` reads heights
-to ~10 %, which the fit refines)."""
+POSE_FAMILY_STARTS = 4
+"""Of a posed fit's starts, this many go to the best hypothesis of each family not yet among them:
+with unknown scale, a shelf code scaled to a chair's height won every start on a held-out chair
+(F@1 % 0.27; with family starts 0.80, the unposed fit's 0.82)."""
 
 START_ROWS = 256
-"""Rows on which every (yaw, scale, training code) hypothesis is scored before the fit: one decoder
-pass of ``hypotheses x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, half a fit's 300 steps)."""
+"""Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
+height-matched scale (``code_heights`` reads heights to ~10 %, which the fit refines): one decoder
+pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, half a fit's 300 steps)."""
 
 
 def up_rotation(up: np.ndarray) -> np.ndarray:
@@ -137,11 +139,15 @@ def _pose_rows(decoder: Decoder, code, yaw, shift_xz, log_scale, P, T, U, F, flo
 
 @torch.no_grad()
 def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
-                yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig) -> tuple:
+                yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig,
+                families: list[str] | None = None) -> tuple:
     """The ``cfg.starts`` best (code, yaw, scale) hypotheses: every candidate code (the training
-    ``codes (c, d)``) at every yaw in ``yaws`` and every scale ``scales * SCALE_STARTS``
-    (``scales``: one number, or ``(c,)``, one per code: the scale at which that training shape
-    would be as tall as the observation), scored on ``START_ROWS`` seeded rows.
+    ``codes (c, d)``) at every yaw in ``yaws``, at the scale ``scales`` (one number, or ``(c,)``,
+    one per code: where that training shape would be as tall as the observation), scored on
+    ``START_ROWS`` seeded rows. The first ``starts - POSE_FAMILY_STARTS`` are the best hypotheses at
+    distinct yaws (left to the scores alone, every start crowded onto one wrong yaw: a chair a
+    quarter turn off, where its seat still fits), the rest the best of each family (``families``,
+    one per code) not yet chosen (a shelf's front fits one view of almost anything).
     Returns ``(code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,))`` tensors, best first."""
     device = codes.device
     P, T, U, F = _tensors(constraints, device)
@@ -149,26 +155,33 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     k = len(codes)
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
     ref = float(np.exp(np.median(base)))
-    hyps = [(y, f) for y in yaws for f in SCALE_STARTS]
     sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
     rows = (P[idx].expand(k, -1, -1), T[idx].expand(k, -1), U[idx].expand(k, -1), F[idx].expand(k, -1))
-    scores = torch.empty(len(hyps), k)
-    for h, (y, f) in enumerate(hyps):
-        yaw = torch.full((k,), float(y), device=device)
-        lsc = torch.as_tensor(base + np.log(f), dtype=torch.float32, device=device)
-        scores[h] = _pose_rows(decoder, codes, yaw, sxz, lsc, *rows, floor_y, cfg, ref).cpu()
-    # the best (code, scale) of each of the best-scoring yaws: left to the scores alone, all starts
-    # crowded onto one wrong yaw (a chair a quarter turn off, where its seat still fits)
-    by_yaw = scores.view(len(yaws), len(SCALE_STARTS) * k)
-    yaw_order = by_yaw.min(1).values.argsort()
-    best = torch.as_tensor([int(i) * len(SCALE_STARTS) * k + int(by_yaw[i].argmin())
-                            for i in yaw_order[:cfg.starts]])
-    h, c = (best // k).tolist(), (best % k).tolist()
-    yaw = torch.as_tensor([hyps[i][0] for i in h], dtype=torch.float32, device=device)
-    log_scale = torch.as_tensor([base[j] + np.log(hyps[i][1]) for i, j in zip(h, c)], dtype=torch.float32,
-                                device=device)
-    chosen_xz = torch.as_tensor(np.tile(shift_xz, (len(c), 1)), dtype=torch.float32, device=device)
-    return codes[torch.as_tensor(c, device=device)].clone(), yaw, chosen_xz, log_scale
+    lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
+    scores = torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
+                                     floor_y, cfg, ref).cpu() for y in yaws])
+    order = [divmod(int(i), k) for i in scores.flatten().argsort()]
+    fam = families or [None] * k
+    chosen, yaws_used, fams_used = [], set(), set()
+    for y, c in order:
+        if len(chosen) >= max(1, cfg.starts - POSE_FAMILY_STARTS):
+            break
+        if y not in yaws_used:
+            chosen.append((y, c))
+            yaws_used.add(y)
+            fams_used.add(fam[c])
+    for y, c in order:
+        if len(chosen) >= cfg.starts:
+            break
+        if fam[c] is not None and fam[c] not in fams_used:
+            chosen.append((y, c))
+            fams_used.add(fam[c])
+    chosen += [h for h in order if h not in chosen][:cfg.starts - len(chosen)]
+    ys, cs = [y for y, _ in chosen], [c for _, c in chosen]
+    yaw = torch.as_tensor(np.asarray(yaws)[ys], dtype=torch.float32, device=device)
+    log_scale = torch.as_tensor(base[cs], dtype=torch.float32, device=device)
+    chosen_xz = torch.as_tensor(np.tile(shift_xz, (len(cs), 1)), dtype=torch.float32, device=device)
+    return codes[torch.as_tensor(cs, device=device)].clone(), yaw, chosen_xz, log_scale
 
 
 def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts: tuple,
