@@ -332,7 +332,8 @@ def cmd_reconstruct(args) -> int:
     try:
         rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
                           device=args.device, log=log, budget=args.budget, column_normals=args.column_normals,
-                          progress=bar, camera=args.camera, capture_cfg=capture_cfg)
+                          progress=bar, camera=args.camera, capture_cfg=capture_cfg, pose=args.pose, up=args.up,
+                          floor=args.floor)
     finally:
         if bar is not None:
             bar.close()
@@ -476,6 +477,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="columns 4-6 of a .xyz/.txt/.npy cloud are normals (default: extra columns, e.g. "
                         "RGB, are ignored; PLY nx/ny/nz and an .npz 'normals' key are always read)")
     s.add_argument("--extract", choices=("dense", "sparse"), default=None, help="extraction grid (default: sparse)")
+    s.add_argument("--pose", choices=("given", "auto"), default="given",
+                   help="given (default): the cloud is in the dataset frame; auto: in its own frame and units, the "
+                        "object standing on a floor normal to --up at any yaw, place and size: fit the pose with the "
+                        "code and write the mesh in the cloud's frame (point clouds only so far)")
+    s.add_argument("--up", type=_vec3, default=None, help="with --pose auto: the floor's normal X,Y,Z in the cloud's frame")
+    s.add_argument("--floor", type=float, default=None,
+                   help="with --pose auto: the floor's height along --up (default: the cloud's lowest point)")
     s.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"), help="(default: auto)")
     s.add_argument("--json", action="store_true", help="print one JSON object with settings and per-stage seconds")
     s.add_argument("--protocol", choices=("ours", "deepsdf"), default="ours",

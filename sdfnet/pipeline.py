@@ -344,7 +344,8 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
                 extract_cfg: ExtractConfig = ExtractConfig(), device: str = "auto",
                 log: Callable[[str], None] | None = None, budget: float | None = None,
                 column_normals: bool = False, progress: Callable[[int, int, float], None] | None = None,
-                camera: str | Path | None = None, capture_cfg: CaptureConfig = CaptureConfig()) -> dict:
+                camera: str | Path | None = None, capture_cfg: CaptureConfig = CaptureConfig(),
+                pose: str = "given", up: np.ndarray | None = None, floor: float | None = None) -> dict:
     """Fit a fresh latent code with the frozen decoder of ``run_dir`` to the observation at
     ``cloud_path`` and write the extracted mesh to ``out`` (format from the extension).
 
@@ -353,6 +354,9 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     ``CAP.json`` beside it), whose world frame is the dataset frame; the mesh is written in it.
     A cloud's viewpoint comes from ``viewpoint`` or, if None, from the scan's side-car file;
     without one only the surface constraints are used (weaker: nothing says which side is empty).
+    ``pose = "auto"``: the cloud is in its own frame and units, standing on a floor normal to
+    ``up`` (at height ``floor`` along it, default its lowest point): ``reconstruct_posed``; the
+    mesh is written in the cloud's frame and the report's ``pose`` holds the transform.
     With ``budget`` (seconds) iterations and resolution are chosen by ``plan_budget``.
     ``column_normals``: columns 4-6 of a text/NPY cloud are normals. Returns a report: settings,
     per-stage seconds, decoder queries, iterations, loss and warnings (and, for a capture, the
@@ -365,7 +369,17 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     check_outputs([out], [cloud_path, sidecar_path(cloud_path), run_dir] + ([camera] if camera else []))
     check_suffix(out, MESH_SUFFIXES, "mesh")
     notes: list[str] = []
+    if pose not in ("given", "auto"):
+        raise SdfnetError(f"--pose must be given or auto, got {pose!r}")
+    if pose == "given" and (up is not None or floor is not None):
+        raise SdfnetError("--up and --floor only apply with --pose auto")
     kind, obs, extra = _load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
+    if pose == "auto" and kind == "capture":
+        raise SdfnetError(f"{cloud_path}: --pose auto takes point clouds so far, not depth captures: back-project the "
+                          f"capture to a cloud (sdfnet scan writes one) and pass --up")
+    if pose == "auto" and up is None:
+        raise SdfnetError(f"{cloud_path}: --pose auto needs the up direction: pass --up X,Y,Z, the floor's normal in "
+                          f"the cloud's frame (0,1,0 for +y up; 0,-1,0 for a camera frame with y down)")
     if kind == "capture" and viewpoint is not None:
         raise SdfnetError(f"{cloud_path}: a depth capture's viewpoint is its camera's position; drop --viewpoint")
     threads = adapt_cpu_threads(infer_cfg.threads)
@@ -382,6 +396,9 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     if kind == "capture":
         res, info = reconstruct_capture(model, obs, extra, capture_cfg, infer_cfg, extract_cfg, str(cloud_path), progress)
         viewpoint = extra.centre()
+    elif pose == "auto":
+        res, info = reconstruct_posed(model, obs, viewpoint, np.asarray(up, dtype=np.float64), infer_cfg, extract_cfg,
+                                      floor, str(cloud_path))
     else:
         res, info = reconstruct_cloud(model, obs, viewpoint, infer_cfg, extract_cfg, extra, str(cloud_path), progress)
     t0 = time.perf_counter()
@@ -393,6 +410,8 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
               "extract": dataclasses.asdict(extract_cfg), **_fit_report(info, res), "seconds": seconds,
               "device": str(model.device), "threads": threads, "budget_plan": plan, "versions": versions()}
     report["warnings"] = notes + report["warnings"]
+    if pose == "auto":
+        report["pose"] = info["pose"]
     if kind == "capture":
         report.update(camera=str(camera or sidecar_path(cloud_path)), capture=dataclasses.asdict(capture_cfg),
                       plane=info["plane"], pixels=info["pixels"], empty_rays=info["empty_rays"])

@@ -102,3 +102,47 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
         fitted = pose.scale * decoder(code.expand(len(back), -1), torch.as_tensor(back, dtype=torch.float32)).numpy()
     assert np.median(np.abs(fitted - target * s)) < 0.005 * s
     assert stats["starts"] == 4 and 0 <= stats["kept_start"] < 4
+
+
+def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run, tiny_dataset, tmp_path):
+    """``sdfnet reconstruct --pose auto --up``: a scan of a training mesh moved 3 units away,
+    turned 100 degrees and scaled 2.5x (a frame ``reconstruct`` refuses without a pose) comes back
+    as a mesh around the moved cloud, with the 4x4 transform and its scale in ``--json``; missing
+    or misplaced pose flags are one-line errors."""
+    import json
+
+    from conftest import assert_user_error, run_cli
+    from sdfnet.data import read_manifest
+    from sdfnet.files import load_mesh, write_cloud
+    from sdfnet.scan import scan_mesh
+    from sdfnet.config import ScanConfig
+
+    shape = [s for s in read_manifest(tiny_dataset)["shapes"] if s["split"] == "train"][0]
+    gt = load_mesh(tiny_dataset / shape["mesh"])
+    vp = np.array([1.6, 1.2, 2.0])
+    cloud = scan_mesh(gt, vp, ScanConfig(points=1500, seed=0))
+    s, floor = 2.5, 0.4
+    moved = Pose(np.deg2rad(100), np.array([3.0, floor - FLOOR_Y * s, -1.0]), s)
+    path = tmp_path / "moved.ply"
+    write_cloud(path, moved.to_capture(cloud))
+    out = tmp_path / "rec.ply"
+    flags = ["--viewpoint", ",".join(map(str, moved.to_capture(vp[None])[0])), "--iters", "40", "--resolution", "24",
+             "--adapt-iters", "0"]
+    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, *flags), "far outside the dataset frame")
+    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", *flags), "--up X,Y,Z")
+    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--up", "0,1,0", *flags), "--pose auto")
+    assert not out.exists()
+    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--up", "0,1,0", "--json", *flags)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(p.stdout)
+    m = np.array(rep["pose"]["transform"])
+    assert m.shape == (4, 4) and np.allclose(m[3], [0, 0, 0, 1])
+    assert np.isclose(abs(np.linalg.det(m[:3, :3])) ** (1 / 3), rep["pose"]["scale"])
+    assert 0.5 * s < rep["pose"]["scale"] < 2 * s  # a tiny model: the size within 2x, in the cloud's units
+    mesh = load_mesh(out)
+    lo, hi = moved.to_capture(cloud).min(0), moved.to_capture(cloud).max(0)
+    # the mesh stands where the cloud is, in its frame: its centre within the cloud's box grown by its size
+    centre = mesh.vertices.mean(0)
+    assert ((centre > lo - (hi - lo)) & (centre < hi + (hi - lo))).all(), (centre, lo, hi)
+    # the model's floor lands on the cloud's lowest point (no --floor given), up to the float32 cloud
+    assert abs((m @ [0.0, FLOOR_Y, 0.0, 1.0])[1] - moved.to_capture(cloud)[:, 1].min()) < 1e-5

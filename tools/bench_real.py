@@ -123,8 +123,8 @@ def _trimesh(v, f):
 
 
 def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: InferConfig,
-               extract_cfg: ExtractConfig, log=print) -> tuple[list[dict], dict]:
-    """Rows of the three methods on one object from one viewpoint, and their meshes."""
+               extract_cfg: ExtractConfig, log=print, methods=METHODS) -> tuple[list[dict], dict]:
+    """Rows of ``methods`` (default all three) on one object from one viewpoint, and their meshes."""
     from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud
 
     gt, name = obj["mesh"], obj["name"]
@@ -138,6 +138,8 @@ def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: In
     }
     rows, meshes = [], {"gt": gt, "points": cloud}
     for method, fn in runs.items():
+        if method not in methods:
+            continue
         t0 = time.perf_counter()
         error = ""
         try:
@@ -167,6 +169,11 @@ def _median(rows, method, key, family=None) -> float:
     return float(np.median(v)) if v else float("nan")
 
 
+def _present(rows: list[dict], methods=METHODS) -> list[str]:
+    """Those of ``methods`` that ``rows`` hold (``--methods`` runs a subset)."""
+    return [m for m in methods if any(r["method"] == m for r in rows)]
+
+
 def per_object_table(rows: list[dict]) -> str:
     out = ["| object | family | view | method | F@1 % longest | F@1 % diagonal | CD-L1 | IoU | s |",
            "|---|---|---|---|---|---|---|---|---|"]
@@ -180,10 +187,10 @@ def per_object_table(rows: list[dict]) -> str:
 def medians_table(rows: list[dict]) -> str:
     keys = ("f1_longest", "f1_diagonal", "chamfer_l1", "iou", "seconds")
     out = ["| method | F@1 % longest | F@1 % diagonal | CD-L1 | IoU | s |", "|---|---|---|---|---|---|"]
-    for m in METHODS:
+    for m in _present(rows):
         v = [_median(rows, m, k) for k in keys]
         out.append(f"| {m} | {v[0]:.3f} | {v[1]:.3f} | {v[2]:.4f} | {v[3]:.3f} | {v[4]:.1f} |")
-    for m in METHODS[:2]:
+    for m in _present(rows, METHODS[:2]) if _present(rows, ("poisson",)) else []:
         ratio = [_median(rows, m, k) / _median(rows, "poisson", k) for k in keys]
         out.append(f"| {m} / poisson | {ratio[0]:.2f}x | {ratio[1]:.2f}x | {ratio[2]:.2f}x | {ratio[3]:.2f}x | "
                    f"{ratio[4]:.2f}x |")
@@ -193,7 +200,7 @@ def medians_table(rows: list[dict]) -> str:
 def family_table(rows: list[dict]) -> str:
     fams = list(dict.fromkeys(r["family"] for r in rows))
     out = ["| method | " + " | ".join(fams) + " |", "|---|" + "---|" * len(fams)]
-    for m in METHODS:
+    for m in _present(rows):
         out.append(f"| {m} | " + " | ".join(f"{_median(rows, m, 'f1_diagonal', f):.3f}" for f in fams) + " |")
     return "\n".join(out)
 
@@ -203,9 +210,11 @@ def targets(rows: list[dict]) -> list[tuple[str, str, bool]]:
     out = []
     poisson = {(r["object"], r["view"]): r for r in rows if r["method"] == "poisson"}
     p_med = _median(rows, "poisson", "f1_diagonal")
-    for m in METHODS[:2]:
+    for m in _present(rows, METHODS[:2]):
         med = _median(rows, m, "f1_diagonal")
         out.append((f"{m}: median F@1 % (diagonal) >= {TARGET_F1_DIAGONAL}", f"{med:.3f}", med >= TARGET_F1_DIAGONAL))
+        if not poisson:
+            continue
         ratio = med / p_med if p_med > 0 else float("inf")
         out.append((f"{m}: median F@1 % (diagonal) >= {TARGET_OVER_POISSON}x Poisson's",
                     f"{ratio:.2f}x ({med:.3f} vs {p_med:.3f})", ratio >= TARGET_OVER_POISSON))
@@ -274,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", type=int, default=0, help="only N objects, spread over the families (0 = all)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="an InferConfig field (extract.KEY: an ExtractConfig field); repeatable")
+    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of: " + ", ".join(METHODS))
     ap.add_argument("--family-hint", action="store_true",
                     help="tell each reconstruction the object's family (InferConfig.family): starts from its codes only")
     ap.add_argument("--cache", type=Path, default=real_objects.DEFAULT_CACHE, help="real_objects' download cache")
@@ -282,6 +292,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if a.views < 1:
             raise SdfnetError(f"--views must be at least 1, got {a.views}")
+        methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+        if not methods or set(methods) - set(METHODS):
+            raise SdfnetError(f"--methods: choose among {', '.join(METHODS)}, got {a.methods!r}")
         infer_cfg, extract_cfg, changes = apply_sets(a.set, InferConfig(), ExtractConfig())
         from sdfnet.model import TrainedModel
 
@@ -301,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, obj in enumerate(objects):
         for vi, vp in enumerate(views):
             cfg = dataclasses.replace(infer_cfg, family=obj["family"]) if a.family_hint else infer_cfg
-            r, meshes = run_object(model, obj, vi, vp, cfg, extract_cfg)
+            r, meshes = run_object(model, obj, vi, vp, cfg, extract_cfg, methods=methods)
             rows += r
             print(f"[{k + 1}/{len(objects)}] {obj['name']:<26} view {vi}  " + "  ".join(
                 f"{x['method']}: F1d {x['f1_diagonal']:.3f} F1 {x['f1_longest']:.3f} CD {x['chamfer_l1']:.4f} "
