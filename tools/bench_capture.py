@@ -122,6 +122,7 @@ def main() -> None:
     ap.add_argument("--adapt-iters", type=int, default=InferConfig.adapt_iters, help="InferConfig.adapt_iters")
     ap.add_argument("--adapt-lr", type=float, default=InferConfig.adapt_lr, help="InferConfig.adapt_lr")
     ap.add_argument("--family-hint", action="store_true", help="InferConfig.family = each shape's family")
+    ap.add_argument("--family-starts", type=int, default=InferConfig.family_starts, help="InferConfig.family_starts")
     ap.add_argument("--methods", default="cloud,depth,depth+floor", help="which rows to run")
     ap.add_argument("--save", default=None, help="write every predicted mesh to DIR/<shape>_<method>.ply")
     args = ap.parse_args()
@@ -134,7 +135,7 @@ def main() -> None:
         shapes += [s for s in test if s["id"] == args.gallery]
     view = viewpoints(1)[0]
     infer_cfg = InferConfig(starts=args.starts, empty_rays=args.empty_rays, prune_at=args.prune_at,
-                            adapt_iters=args.adapt_iters, adapt_lr=args.adapt_lr)
+                            adapt_iters=args.adapt_iters, adapt_lr=args.adapt_lr, family_starts=args.family_starts)
     extract_cfg, scan_cfg, capture_cfg = ExtractConfig(), ScanConfig(), CaptureConfig()
     methods = args.methods.split(",")
     rows, gallery = [], None
@@ -163,7 +164,7 @@ def main() -> None:
     table = summarise(rows, round_tops)
     out.with_suffix(".md").write_text(
         f"# Depth captures against clouds\n\n`python tools/bench_capture.py {' '.join(sys.argv[1:])}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
-        f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts} (pruned at {infer_cfg.prune_at:g}), empty rays {infer_cfg.empty_rays}, "
+        f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts} ({infer_cfg.family_starts} of them family starts; pruned at {infer_cfg.prune_at:g}), empty rays {infer_cfg.empty_rays}, "
         f"adaptation {infer_cfg.adapt_iters} iterations at lr {infer_cfg.adapt_lr:g}, "
         f"{'each shape told its family (--family-hint), ' if args.family_hint else ''}"
         f"other settings default; ConvONet's metrics (F@1 % of the longest "
