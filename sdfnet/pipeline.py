@@ -253,16 +253,20 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     if not tall > 0:
         raise SdfnetError(f"{name}: no point lies above the floor (y = {floor_y:g} along up {np.round(up, 3).tolist()})")
     scales = tall / (code_heights(decoder, codes, model.clamp) if heights is None else heights)
-    s_ref = float(np.median(scales))
+    # work in the cloud's frame divided by the typical scale: near the model's units whatever the
+    # cloud's (millimetres), so eta, the clamp and the step sizes keep their meaning
+    unit = float(np.median(scales))
+    pts, floor_n = pts / unit, floor_y / unit
+    vp = None if vp is None else vp / unit
     centre = pts[:, [0, 2]].mean(0)
     if vp is not None:
         away = centre - vp[[0, 2]]
-        centre = centre + SHIFT_BEHIND * s_ref * away / max(np.linalg.norm(away), 1e-12)
-    cons = build_constraints(pts, vp, dataclasses.replace(infer_cfg, eta=infer_cfg.eta * s_ref,
-                                                          clamp=infer_cfg.clamp * s_ref))
-    starts = pose_starts(decoder, codes, cons, floor_y, yaw_hypotheses(pts), centre, scales, infer_cfg, families)
+        centre = centre + SHIFT_BEHIND * away / max(np.linalg.norm(away), 1e-12)
+    cons = build_constraints(pts, vp, infer_cfg)
+    starts = pose_starts(decoder, codes, cons, floor_n, yaw_hypotheses(pts), centre, scales / unit, infer_cfg,
+                         families)
     t_start = time.perf_counter() - t0
-    code, pose, fit = fit_pose(decoder, cons, floor_y, starts, s_ref, infer_cfg)
+    code, pose, fit = fit_pose(decoder, cons, floor_n, starts, 1.0, infer_cfg)
     model_cons = to_model_constraints(cons, pose)
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
     adapted = None
@@ -271,7 +275,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         seconds["adapt"] = adapted["seconds"]
     res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
-    placed = Pose(pose.yaw, pose.shift, pose.scale, turn)
+    placed = Pose(pose.yaw, pose.shift * unit, pose.scale * unit, turn)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
     surface = model_cons.points[:len(cloud)]
     identifiable = yaw_identifiable(decoder, code, surface[::max(1, len(surface) // 2000)], model.clamp)
@@ -279,7 +283,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
             "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,
             "adapt": adapted, "warnings": [] if viewpoint is not None else
             ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"],
-            "pose": {"transform": placed.matrix().tolist(), "scale": pose.scale,
+            "pose": {"transform": placed.matrix().tolist(), "scale": placed.scale,
                      "yaw_deg": float(np.degrees(pose.yaw)) if identifiable else None,
                      "yaw_identifiable": identifiable, "up": [float(x) for x in np.asarray(up) / np.linalg.norm(up)],
                      "floor": floor_y, "start_losses": fit["losses"], "kept_start": fit["kept_start"]}}

@@ -104,11 +104,13 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
     assert stats["starts"] == 4 and 0 <= stats["kept_start"] < 4
 
 
-def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run, tiny_dataset, tmp_path):
+@pytest.mark.parametrize("s", [2.5, 1000.0])
+def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run, tiny_dataset, tmp_path, s):
     """``sdfnet reconstruct --pose auto --up``: a scan of a training mesh moved 3 units away,
-    turned 100 degrees and scaled 2.5x (a frame ``reconstruct`` refuses without a pose) comes back
-    as a mesh around the moved cloud, with the 4x4 transform and its scale in ``--json``; missing
-    or misplaced pose flags are one-line errors."""
+    turned 100 degrees and scaled 2.5x, or 1000x (a capture in millimetres), which
+    ``reconstruct`` refuses without a pose, comes back as a mesh around the moved cloud, with the
+    4x4 transform and its scale in ``--json``; missing or misplaced pose flags are one-line
+    errors."""
     import json
 
     from conftest import assert_user_error, run_cli
@@ -121,8 +123,8 @@ def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run,
     gt = load_mesh(tiny_dataset / shape["mesh"])
     vp = np.array([1.6, 1.2, 2.0])
     cloud = scan_mesh(gt, vp, ScanConfig(points=1500, seed=0))
-    s, floor = 2.5, 0.4
-    moved = Pose(np.deg2rad(100), np.array([3.0, floor - FLOOR_Y * s, -1.0]), s)
+    floor = 0.4 * s
+    moved = Pose(np.deg2rad(100), np.array([3.0 * s, floor - FLOOR_Y * s, -1.0 * s]), s)
     path = tmp_path / "moved.ply"
     write_cloud(path, moved.to_capture(cloud))
     out = tmp_path / "rec.ply"
@@ -145,4 +147,4 @@ def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run,
     centre = mesh.vertices.mean(0)
     assert ((centre > lo - (hi - lo)) & (centre < hi + (hi - lo))).all(), (centre, lo, hi)
     # the model's floor lands on the cloud's lowest point (no --floor given), up to the float32 cloud
-    assert abs((m @ [0.0, FLOOR_Y, 0.0, 1.0])[1] - moved.to_capture(cloud)[:, 1].min()) < 1e-5
+    assert abs((m @ [0.0, FLOOR_Y, 0.0, 1.0])[1] - moved.to_capture(cloud)[:, 1].min()) < 1e-5 * s

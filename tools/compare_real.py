@@ -2,14 +2,19 @@
 side, with medians and means (a median over 17 objects hides most of what moves).
 
     python tools/compare_real.py bench_real_before bench_real     # tools/results/<name>.csv
+    python tools/compare_real.py bench_real /tmp/variant.csv        # or a path to a CSV
+
+A method that some of the results lack (``bench_real.py --methods``) is left out.
 """
 import csv, sys, numpy as np
 def load(p):
     return {(r["object"], r["method"]): r for r in csv.DictReader(open(p))}
 names = sys.argv[1:]
-sets = [load(f"tools/results/{n}.csv") for n in names]
+sets = [load(n if n.endswith(".csv") else f"tools/results/{n}.csv") for n in names]
 objs = list(dict.fromkeys(k[0] for k in sets[0]))
 for method in ("ours cloud", "ours depth"):
+    if not all(any(k[1] == method for k in s) for s in sets):
+        continue
     print(f"\n{method}: F@1 % diagonal / CD-L1 per object ({' | '.join(names)} | poisson)")
     print("| object | " + " | ".join(names) + " | poisson |")
     print("|---|" + "---|" * (len(names) + 1))
