@@ -218,9 +218,9 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
 
 
 SHIFT_BEHIND = 0.25
-"""The first guess of an object's centre lies this far (model units, times the scale guess)
-behind the centroid of its visible points, away from the camera: one view sees the near half of
-an object about 0.5-1.5 units deep. Not measured."""
+"""The first guess of an object's centre lies this far (model units: the posed fit works on the
+cloud divided by its scale guess) behind the centroid of its visible points, away from the
+camera: one view sees the near half of an object about 0.5-1.5 units deep. Not measured."""
 
 
 def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
