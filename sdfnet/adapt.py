@@ -21,8 +21,7 @@ import numpy as np
 import torch
 
 from sdfnet.config import InferConfig
-from sdfnet.errors import SdfnetError
-from sdfnet.infer import ADAPT_THREADS_EVERY, Constraints, _tensors, constraint_loss
+from sdfnet.infer import ADAPT_THREADS_EVERY, Constraints, _tensors, adam_step, constraint_loss
 from sdfnet.model import Decoder, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.shapes import FRAME_BOUNDS
@@ -123,11 +122,7 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
             with autocast:
                 pa = adapted(z.expand(n_anchor, -1), A[a]).float()
             loss = loss + cfg.adapt_anchor * (pa.clamp(-cfg.clamp, cfg.clamp) - A_target[a]).abs().mean()
-        if not torch.isfinite(loss):
-            raise SdfnetError(f"decoder adaptation diverged at iteration {it + 1} (non-finite loss)")
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        adam_step(opt, loss, "decoder adaptation", it)
     for p in adapted.parameters():
         p.requires_grad_(False)
     adapted.eval()

@@ -278,6 +278,16 @@ def _keep_start(opt: torch.optim.Adam, code: torch.Tensor, k: int) -> torch.Tens
     return kept
 
 
+def adam_step(opt: torch.optim.Optimizer, loss: torch.Tensor, what: str, iteration: int) -> None:
+    """One optimiser step on ``loss``, refusing a non-finite loss in one line (``what`` diverged
+    at ``iteration``, 0-based) so NaN never reaches the parameters."""
+    if not torch.isfinite(loss):
+        raise SdfnetError(f"{what} diverged at iteration {iteration + 1} (non-finite loss)")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+
+
 def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tensor,
                cfg: InferConfig = InferConfig(),
                progress: Callable[[int, int, float], None] | None = None) -> tuple[torch.Tensor, dict]:
@@ -320,12 +330,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
                 pred = decoder(code.repeat_interleave(per, 0), P[idx]).float()
             rows = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).view(k, per).mean(1)
             per_start = rows + cfg.code_reg * code.pow(2).mean(1)
-            loss = per_start.sum()
-            if not torch.isfinite(loss):
-                raise SdfnetError(f"latent optimisation diverged at iteration {it + 1} (non-finite loss)")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            adam_step(opt, per_start.sum(), "latent optimisation", it)
             lv = float(per_start.detach().min())
             losses.append(lv)
             if progress is not None:

@@ -26,7 +26,7 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.infer import Constraints, LR_DROP_FACTOR, SELECT_ROWS, _tensors, constraint_loss
+from sdfnet.infer import Constraints, LR_DROP_FACTOR, SELECT_ROWS, _tensors, adam_step, constraint_loss
 from sdfnet.model import Decoder
 from sdfnet.shapes import FLOOR_Y
 
@@ -123,6 +123,11 @@ def _to_model(P: torch.Tensor, yaw: torch.Tensor, shift_xz: torch.Tensor, log_sc
     return m, s
 
 
+def _same_rows(P, T, U, F, idx: torch.Tensor, k: int) -> tuple:
+    """The rows ``idx`` of ``P, T, U, F``, the same for each of ``k`` starts: ``(k, b, 3)`` and ``(k, b)`` views."""
+    return P[idx].expand(k, -1, -1), T[idx].expand(k, -1), U[idx].expand(k, -1), F[idx].expand(k, -1)
+
+
 def _pose_rows(decoder: Decoder, code, yaw, shift_xz, log_scale, P, T, U, F, floor_y: float,
                cfg: InferConfig, scale0: float) -> torch.Tensor:
     """Per-start mean constraint loss ``(k,)`` on the rows ``P (k, b, 3)`` (targets ``T, U, F
@@ -156,7 +161,7 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
     ref = float(np.exp(np.median(base)))
     sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
-    rows = (P[idx].expand(k, -1, -1), T[idx].expand(k, -1), U[idx].expand(k, -1), F[idx].expand(k, -1))
+    rows = _same_rows(P, T, U, F, idx, k)
     lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
     scores = torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
                                      floor_y, cfg, ref).cpu() for y in yaws])
@@ -205,33 +210,26 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     k = len(code)
     per = max(1, min(cfg.batch, len(P)) // k)
     t0, losses = time.perf_counter(), []
+    pose_only, drop = int(cfg.iters * POSE_ONLY), int(cfg.iters * cfg.lr_drop_at)
     try:
         for it in range(cfg.iters):
             # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
             # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
-            opt.param_groups[0]["lr"] = 0.0 if it < int(cfg.iters * POSE_ONLY) else (
-                cfg.lr / (LR_DROP_FACTOR if it >= int(cfg.iters * cfg.lr_drop_at) else 1))
-            if it == int(cfg.iters * cfg.lr_drop_at):
+            opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
+            if it == drop:
                 for grp in opt.param_groups[1:]:
                     grp["lr"] /= LR_DROP_FACTOR
             idx = torch.randint(len(P), (k, per), generator=g).to(device)
             per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y, cfg,
-                                   scale0) \
-                + cfg.code_reg * code.pow(2).mean(1)
-            loss = per_start.sum()
-            if not torch.isfinite(loss):
-                raise SdfnetError(f"pose optimisation diverged at iteration {it + 1} (non-finite loss)")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+                                   scale0) + cfg.code_reg * code.pow(2).mean(1)
+            adam_step(opt, per_start.sum(), "pose optimisation", it)
             losses.append(float(per_start.detach().min()))
     finally:
         for p in decoder.parameters():
             p.requires_grad_(True)
     with torch.no_grad():
         sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed + 1))[:SELECT_ROWS].to(device)
-        final = _pose_rows(decoder, code, yaw, sxz, log_scale, P[sel].expand(k, -1, -1), T[sel].expand(k, -1),
-                           U[sel].expand(k, -1), F[sel].expand(k, -1), floor_y, cfg, scale0)
+        final = _pose_rows(decoder, code, yaw, sxz, log_scale, *_same_rows(P, T, U, F, sel, k), floor_y, cfg, scale0)
     j = int(final.argmin())
     s = float(log_scale.detach()[j].exp())
     shift = np.array([float(sxz.detach()[j, 0]), floor_y - FLOOR_Y * s, float(sxz.detach()[j, 1])])
