@@ -110,6 +110,23 @@ def look_at(eye, target, width: int, height: int, fy: float) -> Camera:
     return Camera(width, height, fy, fy, (width - 1) / 2, (height - 1) / 2, E)
 
 
+def up_rotation(up: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` proper rotation taking the direction ``up (3,)`` to +y (the shortest turn;
+    a half turn about x when ``up`` points down). One-line error for a zero or non-finite vector."""
+    u = np.asarray(up, dtype=np.float64).reshape(3)
+    n = np.linalg.norm(u)
+    if not np.isfinite(n) or n == 0:
+        raise SdfnetError(f"up direction must be a finite non-zero vector, got {u.tolist()}")
+    u = u / n
+    y = np.array([0.0, 1.0, 0.0])
+    v, c = np.cross(u, y), float(u @ y)
+    if c < -1 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)
+
+
+
 # ---------------------------------------------------------------------------- camera files
 
 def _numbers(value, count: int, what: str, where: Path) -> np.ndarray:

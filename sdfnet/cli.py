@@ -478,12 +478,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "RGB, are ignored; PLY nx/ny/nz and an .npz 'normals' key are always read)")
     s.add_argument("--extract", choices=("dense", "sparse"), default=None, help="extraction grid (default: sparse)")
     s.add_argument("--pose", choices=("given", "auto"), default="given",
-                   help="given (default): the cloud is in the dataset frame; auto: in its own frame and units, the "
-                        "object standing on a floor normal to --up at any yaw, place and size: fit the pose with the "
-                        "code and write the mesh in the cloud's frame (point clouds only so far)")
-    s.add_argument("--up", type=_vec3, default=None, help="with --pose auto: the floor's normal X,Y,Z in the cloud's frame")
+                   help="given (default): the cloud or capture is in the dataset frame; auto: in its own frame and "
+                        "units, the object standing on a floor at any yaw, place and size: fit the pose with the code "
+                        "and write the mesh in the input's frame (implied by a camera file without an extrinsic)")
+    s.add_argument("--up", type=_vec3, default=None,
+                   help="with --pose auto: the floor's normal X,Y,Z in the input's frame (a cloud needs it; a capture "
+                        "finds its floor near it, default its world +y, or the image's up without an extrinsic)")
     s.add_argument("--floor", type=float, default=None,
-                   help="with --pose auto: the floor's height along --up (default: the cloud's lowest point)")
+                   help="with --pose auto, a cloud: the floor's height along --up (default: its lowest point)")
     s.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"), help="(default: auto)")
     s.add_argument("--json", action="store_true", help="print one JSON object with settings and per-stage seconds")
     s.add_argument("--protocol", choices=("ours", "deepsdf"), default="ours",

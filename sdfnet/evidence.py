@@ -12,10 +12,11 @@ and are used for neither.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 
-from sdfnet.capture import Camera
+from sdfnet.capture import Camera, up_rotation
 from sdfnet.config import CaptureConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.shapes import FLOOR_Y, FRAME_BOUNDS
@@ -68,13 +69,17 @@ class EmptyRays:
 class Observation:
     """A capture read for reconstruction: object ``points (n, 3)`` (world), the camera position
     ``viewpoint (3,)``, the ``empty`` rays (None with ``misses = "ignore"`` and no background),
-    the support ``plane`` (a dict, or None) and per-kind pixel ``counts``; ``warnings``."""
+    the support ``plane`` (a dict, or None) and per-kind pixel ``counts``; ``warnings``; for a
+    capture in its own frame (``observe_posed``) its ``up (3,)`` and the ``floor`` height along
+    it (None: no plane found)."""
     points: np.ndarray
     viewpoint: np.ndarray
     empty: EmptyRays | None
     plane: dict | None
     counts: dict
     warnings: list[str]
+    up: np.ndarray | None = None
+    floor: float | None = None
 
 
 def flying_pixels(depth: np.ndarray, jump: float) -> np.ndarray:
@@ -111,18 +116,21 @@ class _Plane:
         return np.abs((points - self.centre) @ self.normal)
 
 
-def _horizontal_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int) -> _Plane | None:
+def _horizontal_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int,
+                      max_tilt_deg: float = PLANE_MAX_TILT_DEG) -> _Plane | None:
     """The RANSAC plane (normal toward up, refitted to its inliers) among ``points (n, 3)``
-    whose normal is within ``PLANE_MAX_TILT_DEG`` of ``up``, or None."""
+    whose normal is within ``max_tilt_deg`` of ``up``, or None."""
     from skimage.measure import ransac
 
     if len(points) < PLANE_MIN_POINTS:
         return None
     rng = np.random.default_rng(seed)
     sub = points if len(points) <= PLANE_SUBSET else points[rng.choice(len(points), PLANE_SUBSET, replace=False)]
-    cos_max = np.cos(np.deg2rad(PLANE_MAX_TILT_DEG))
-    model, _ = ransac(sub, _Plane, min_samples=3, residual_threshold=threshold, max_trials=PLANE_TRIALS,
-                      is_model_valid=lambda m, *_: abs(m.normal @ up) >= cos_max, rng=rng)
+    cos_max = np.cos(np.deg2rad(max_tilt_deg))
+    with warnings.catch_warnings():  # "Estimated model is not valid": no plane near up, which None says
+        warnings.simplefilter("ignore", UserWarning)
+        model, _ = ransac(sub, _Plane, min_samples=3, residual_threshold=threshold, max_trials=PLANE_TRIALS,
+                          is_model_valid=lambda m, *_: abs(m.normal @ up) >= cos_max, rng=rng)
     if model is None or abs(model.normal @ up) < cos_max:
         return None
     inliers = model.residuals(points) < threshold
@@ -165,15 +173,16 @@ def noise_band(height: np.ndarray, threshold: float) -> float:
     return min(band, BAND_MAX_THRESHOLDS * threshold)
 
 
-def support_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int = 0):
+def support_plane(points: np.ndarray, up: np.ndarray, threshold: float, seed: int = 0,
+                  max_tilt_deg: float = PLANE_MAX_TILT_DEG):
     """The plane the scene stands on among ``points (n, 3)``: the highest horizontal RANSAC
-    plane (normal within ``PLANE_MAX_TILT_DEG`` of ``up (3,)``) with enough inliers and almost
+    plane (normal within ``max_tilt_deg`` of ``up (3,)``) with enough inliers and almost
     nothing below it, tried from the top down (a table top has its legs below it). Returns
     ``(plane dict, floor-layer mask (n,))``: the points under ``FLOOR_LAYER_BANDS`` noise bands
     above the plane, including the few strays below it; or ``(None, all-False mask)``."""
     candidates = np.ones(len(points), bool)
     for _ in range(PLANE_ROUNDS):
-        model = _horizontal_plane(points[candidates], up, threshold, seed)
+        model = _horizontal_plane(points[candidates], up, threshold, seed, max_tilt_deg)
         if model is None:
             break
         height = (points - model.centre) @ model.normal
@@ -245,9 +254,11 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
     return Observation(world[is_object], camera.centre(), empty, plane, counts, warnings)
 
 
-def _empty_rays(depth, hit, is_object, camera: Camera, margin: float, misses_free: bool) -> EmptyRays | None:
+def _empty_rays(depth, hit, is_object, camera: Camera, margin: float, misses_free: bool,
+                bounds: np.ndarray = FRAME_BOUNDS, turn: np.ndarray | None = None) -> EmptyRays | None:
     """The rays of misses (when ``misses_free``) and of background hits (``hit`` pixels that are
-    not ``is_object``), each clipped to the frame cube and, for hits, to ``margin`` before them."""
+    not ``is_object``), each clipped to the box ``bounds (2, 3)`` (of the world turned by ``turn
+    (3, 3)``, default none) and, for hits, to ``margin`` before them."""
     eye = camera.centre()
     background = np.zeros(depth.shape, bool)
     background[hit] = ~is_object
@@ -258,8 +269,165 @@ def _empty_rays(depth, hit, is_object, camera: Camera, margin: float, misses_fre
     cam_dirs = camera.pixel_rays()[use]
     length = np.linalg.norm(cam_dirs, axis=1)  # ray length per unit of z-depth
     dirs = camera.directions_to_world(cam_dirs / length[:, None])
-    near, far = cube_segments(eye, dirs)
+    turn = np.eye(3) if turn is None else turn
+    near, far = cube_segments(turn @ eye, dirs @ turn.T, bounds)  # a turn keeps distances along rays
     hit_dist = np.where(background[use], np.nan_to_num(depth[use]) * length, np.inf)
     far = np.minimum(far, hit_dist - margin)
     keep = far > near
     return EmptyRays(eye, dirs[keep], near[keep], far[keep]) if keep.any() else None
+
+
+# ---------------------------------------------------------------------------- in the capture's own frame
+
+CAMERA_UP_TILT_DEG = 45.0
+"""With an intrinsic-only camera file the floor is sought among planes within 45 degrees of the
+image's up (-y in OpenCV axes): a camera held upright and looking down at most 45 degrees (the
+bench's view looks down 32). A wall in front of such a camera is at least 45 degrees off; a
+steeper view needs ``--up``."""
+
+DEPTH_UNITS_MAX = 100.0
+"""A capture whose median depth exceeds this many units is taken for millimetres read as metres
+(an object 100 m away would be a few pixels wide): refused with the flag that fixes it."""
+
+CLUSTER_SPACINGS = 4.0
+"""Object points within 4 median neighbour spacings of each other belong to one object: on a
+surface a depth image's neighbours lie about one spacing apart (2-3 on a slanted or noisy one);
+objects standing apart on a floor are tens of spacings apart once the floor is gone. Not measured."""
+
+OTHER_OBJECT_FRACTION = 0.2
+"""A second cluster with at least 20 % of the largest one's points (and ``MIN_OBJECT_POINTS``)
+is reported as another object in view; smaller ones are stray pixels. Not measured."""
+
+BOX_MARGIN_SIZES = 1.0
+"""Empty rays are clipped to the object's visible box grown by its own size on every side (up
+to twice its height above the floor): one view sees the near half of an object, so its hidden
+half lies within about one visible size behind it. The frame cube plays this part for captures
+in the dataset frame."""
+
+
+def object_clusters(points: np.ndarray) -> np.ndarray:
+    """``(n,)`` int labels of ``points (n, 3)`` by size: 0 for the largest connected component of
+    the radius graph (``CLUSTER_SPACINGS`` median neighbour spacings), 1 for the next, ..."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
+    pairs = tree.query_pairs(CLUSTER_SPACINGS * max(spacing, 1e-12), output_type="ndarray")
+    n = len(points)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    order = np.argsort(-np.bincount(labels), kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[labels]
+
+
+FLOOR_SPREAD_MIN = 1.0
+"""A floor seen around an object spans at least as much as the object does (the 2nd-98th
+percentile extent of its points along the plane, against the other points'): a patch of the
+object that happens to be flat with everything on one side of it (any convex object's side, for
+the wide tilt an intrinsic-only camera allows) does not. Not measured."""
+
+
+def _wider_than_the_rest(points: np.ndarray, on_plane: np.ndarray, normal: np.ndarray) -> bool:
+    """Whether the plane's points ``points[on_plane]`` spread along the plane (normal ``(3,)``)
+    at least ``FLOOR_SPREAD_MIN`` times as far as the other points."""
+    if on_plane.all() or not on_plane.any():
+        return bool(on_plane.any())
+    flat = points @ up_rotation(normal).T[:, [0, 2]]
+
+    def extent(p):
+        lo, hi = np.percentile(p, [2, 98], axis=0)
+        return float(np.linalg.norm(hi - lo))
+
+    return extent(flat[on_plane]) >= FLOOR_SPREAD_MIN * extent(flat[~on_plane])
+
+
+def _find_up(world: np.ndarray, camera_has_extrinsic: bool, up: np.ndarray | None, cfg: CaptureConfig,
+             name: str) -> tuple[np.ndarray, dict | None, np.ndarray]:
+    """``(up (3,), plane | None, floor-layer mask)``: the support plane's normal when a plane
+    is found near the up guess (``up`` given, else the extrinsic world's +y, else the image's
+    up within ``CAMERA_UP_TILT_DEG``), else the guess itself; one-line error when there is no
+    plane and nothing to guess from."""
+    if up is not None:
+        guess, tilt = np.asarray(up, np.float64) / np.linalg.norm(up), PLANE_MAX_TILT_DEG
+    elif camera_has_extrinsic:
+        guess, tilt = np.array([0.0, 1.0, 0.0]), PLANE_MAX_TILT_DEG
+    else:
+        guess, tilt = np.array([0.0, -1.0, 0.0]), CAMERA_UP_TILT_DEG
+    plane, on_plane = support_plane(world, guess, cfg.plane_threshold, cfg.seed, tilt)
+    if plane is not None and not _wider_than_the_rest(world, on_plane, np.asarray(plane["normal"])):
+        plane, on_plane = None, np.zeros(len(world), bool)
+    if plane is not None:
+        plane["removed"] = True
+        return np.asarray(plane["normal"]), plane, on_plane
+    if up is None and not camera_has_extrinsic:
+        raise SdfnetError(f"{name}: no floor found within {CAMERA_UP_TILT_DEG:g} degrees of the image's up, and the "
+                          f"camera file has no extrinsic: pass --up X,Y,Z (the floor's normal in the camera's frame, "
+                          f"x right, y down, z forward: 0,-1,0 for a level camera) or a camera file with an extrinsic")
+    return guess, None, on_plane
+
+
+def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(), up: np.ndarray | None = None,
+                  name: str = "capture") -> Observation:
+    """``observe`` for a capture whose world is not the dataset frame (``--pose auto``): an
+    extrinsic's world (+y up unless ``up (3,)`` says otherwise), or, without one, the camera's
+    own frame. Up and the floor height along it come from the support plane (``_find_up``); the
+    object is the largest cluster of the points above it (``object_clusters``; a warning names
+    the others), and empty rays are clipped to a box around it (``BOX_MARGIN_SIZES``). The
+    returned ``Observation`` is in that frame, with ``up`` and ``floor`` set."""
+    if depth.shape != (camera.height, camera.width):
+        raise SdfnetError(f"{name}: the image is {depth.shape[1]}x{depth.shape[0]} pixels but its camera file "
+                          f"describes {camera.width}x{camera.height}")
+    has_extrinsic = camera.extrinsic is not None
+    cam = camera if has_extrinsic else dataclasses.replace(camera, extrinsic=np.eye(4))
+    warnings = [] if has_extrinsic else ["the camera file has no extrinsic: reconstructing in the camera's frame "
+                                         "with the pose estimated (--pose auto)"]
+    fly = flying_pixels(depth, cfg.flying_jump)
+    hit = np.isfinite(depth) & ~fly
+    if not hit.any():
+        raise SdfnetError(f"{name}: no pixel has a depth: nothing in view")
+    median_depth = float(np.median(depth[hit]))
+    if median_depth > DEPTH_UNITS_MAX:
+        raise SdfnetError(f"{name}: the median depth is {median_depth:g} units, too far for an object in view: are the "
+                          f"depths millimetres? A PNG's --depth-scale (now {cfg.depth_scale:g}) divides its values; "
+                          f"store a .npy in metres")
+    world = cam.back_project(depth, hit)
+    up_dir, plane, on_plane = _find_up(world, has_extrinsic, up, cfg, name)
+    turn = up_rotation(up_dir)
+    turned = world @ turn.T
+    floor = plane["offset"] if plane is not None else None
+    above = ~on_plane
+    if above.sum() < MIN_OBJECT_POINTS:
+        raise SdfnetError(f"{name}: only {int(above.sum())} pixels see something above the floor (need "
+                          f"{MIN_OBJECT_POINTS}): no object in view")
+    labels = object_clusters(turned[above])
+    sizes = np.bincount(labels)
+    others = [int(c) for c in sizes[1:] if c >= max(MIN_OBJECT_POINTS, OTHER_OBJECT_FRACTION * sizes[0])]
+    if others:
+        warnings.append(f"{len(others) + 1} objects in view ({int(sizes[0])} and {', '.join(map(str, others))} points): "
+                        f"only the largest is reconstructed; the others count as empty space in front of them")
+    is_object = np.zeros(len(world), bool)
+    is_object[np.flatnonzero(above)[labels == 0]] = True
+    if is_object.sum() < MIN_OBJECT_POINTS:
+        raise SdfnetError(f"{name}: the largest object in view has only {int(is_object.sum())} pixels (need "
+                          f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")
+    box = _object_box(turned[is_object], floor)
+    counts = {"pixels": int(depth.size), "no_return": int(np.isnan(depth).sum()), "flying": int(fly.sum()),
+              "plane": int(on_plane.sum()), "other_objects": int((above & ~is_object).sum()),
+              "object": int(is_object.sum())}
+    margin = BACKGROUND_MARGIN_BANDS * (plane["band"] if plane is not None else cfg.plane_threshold)
+    empty = _empty_rays(depth, hit, is_object, cam, margin, cfg.misses == "free", box, turn)
+    return Observation(world[is_object], cam.centre(), empty, plane, counts, warnings, up_dir, floor)
+
+
+def _object_box(points: np.ndarray, floor: float | None) -> np.ndarray:
+    """``(2, 3)`` box (up-turned frame) around the visible object ``points (n, 3)``, grown by
+    ``BOX_MARGIN_SIZES`` of its size, from the floor (or its lowest point) up."""
+    lo, hi = points.min(0), points.max(0)
+    base = lo[1] if floor is None else floor
+    size = float(max(hi[1] - base, (hi - lo)[[0, 2]].max()))
+    grow = BOX_MARGIN_SIZES * size
+    return np.array([[lo[0] - grow, base, lo[2] - grow], [hi[0] + grow, hi[1] + grow, hi[2] + grow]])

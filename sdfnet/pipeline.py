@@ -21,7 +21,7 @@ from sdfnet.capture import Camera, read_camera, read_depth
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, check_suffix, load_cloud, load_mesh, versions, write_json, write_mesh
-from sdfnet.evidence import EmptyRays, observe
+from sdfnet.evidence import EmptyRays, observe, observe_posed
 from sdfnet.infer import Constraints, build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
@@ -223,28 +223,27 @@ cloud divided by its scale guess) behind the centroid of its visible points, awa
 camera: one view sees the near half of an object about 0.5-1.5 units deep. Not measured."""
 
 
-def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
-                      infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
-                      floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None):
-    """``reconstruct_cloud`` for a cloud in its own frame and units (``--pose auto``): the
-    object stands on a floor whose normal is ``up (3,)``, at any yaw, place and size. Turns the
-    cloud so up is +y, takes the floor height ``floor`` (along ``up``; None: the lowest point),
-    scores every training code at the footprint's yaws and at the scale that makes it as tall as
-    the cloud (``pose.pose_starts``), fits pose and code together (``pose.fit_pose``), adapts the
-    decoder in the model's frame, and extracts the mesh, written back in the cloud's frame.
+@dataclasses.dataclass
+class _PosedFrame:
+    """A capture turned so up is +y and divided by ``unit`` (the training codes' median
+    height-matched scale: near the model's units whatever the capture's, so eta, the clamp and the
+    step sizes keep their meaning): ``points (n, 3)``, ``viewpoint (3,) | None``, ``floor`` height,
+    ``empty`` rays, each code's ``scales (c,)`` in these units, the ``turn (3, 3)``."""
+    points: np.ndarray
+    viewpoint: np.ndarray | None
+    floor: float
+    empty: EmptyRays | None
+    scales: np.ndarray
+    turn: np.ndarray
+    unit: float
 
-    Returns ``(ExtractResult (capture frame), info)``; ``info["pose"]`` holds the 4x4 model ->
-    capture ``transform``, ``scale``, ``yaw_deg`` (None where the fitted shape is turned into
-    itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
-    start codes' ``pose.code_heights`` when the caller has them (a second per call otherwise)."""
-    from sdfnet.pose import (Pose, code_heights, fit_pose, pose_starts, to_model_constraints, up_rotation,
-                             yaw_hypotheses, yaw_identifiable)
 
-    t0 = time.perf_counter()
-    decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
-    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
-    n_in = len(cloud)
-    cloud, _ = prepare_cloud(cloud, infer_cfg, name)
+def _posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray, floor: float | None,
+                 heights: np.ndarray, empty: EmptyRays | None, name: str) -> _PosedFrame:
+    """The ``_PosedFrame`` of ``cloud (n, 3)`` standing on a floor normal to ``up`` at height
+    ``floor`` along it (None: its lowest point); ``heights (c,)``: the start codes' heights."""
+    from sdfnet.pose import up_rotation
+
     turn = up_rotation(up)
     pts = cloud @ turn.T
     vp = None if viewpoint is None else turn @ check_viewpoint(cloud, viewpoint, name)
@@ -252,21 +251,53 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     tall = float(pts[:, 1].max()) - floor_y
     if not tall > 0:
         raise SdfnetError(f"{name}: no point lies above the floor (y = {floor_y:g} along up {np.round(up, 3).tolist()})")
-    scales = tall / (code_heights(decoder, codes, model.clamp) if heights is None else heights)
-    # work in the cloud's frame divided by the typical scale: near the model's units whatever the
-    # cloud's (millimetres), so eta, the clamp and the step sizes keep their meaning
+    scales = tall / heights
     unit = float(np.median(scales))
-    pts, floor_n = pts / unit, floor_y / unit
-    vp = None if vp is None else vp / unit
-    centre = pts[:, [0, 2]].mean(0)
-    if vp is not None:
-        away = centre - vp[[0, 2]]
+    if empty is not None:
+        empty = EmptyRays(turn @ empty.origin / unit, empty.directions @ turn.T, empty.near / unit, empty.far / unit)
+    return _PosedFrame(pts / unit, None if vp is None else vp / unit, floor_y / unit, empty, scales / unit, turn, unit)
+
+
+def _start_centre(frame: _PosedFrame) -> np.ndarray:
+    """``(2,)`` first guess of the object's xz centre: its points' centroid, ``SHIFT_BEHIND``
+    farther from the camera."""
+    centre = frame.points[:, [0, 2]].mean(0)
+    if frame.viewpoint is not None:
+        away = centre - frame.viewpoint[[0, 2]]
         centre = centre + SHIFT_BEHIND * away / max(np.linalg.norm(away), 1e-12)
-    cons = build_constraints(pts, vp, infer_cfg)
-    starts = pose_starts(decoder, codes, cons, floor_n, yaw_hypotheses(pts), centre, scales / unit, infer_cfg,
-                         families)
+    return centre
+
+
+def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
+                      infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
+                      floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None,
+                      empty: EmptyRays | None = None):
+    """``reconstruct_cloud`` for a cloud in its own frame and units (``--pose auto``): the
+    object stands on a floor whose normal is ``up (3,)``, at any yaw, place and size. Turns the
+    cloud so up is +y, takes the floor height ``floor`` (along ``up``; None: the lowest point),
+    scores every training code at the footprint's yaws and at the scale that makes it as tall as
+    the cloud (``pose.pose_starts``), fits pose and code together (``pose.fit_pose``), adapts the
+    decoder in the model's frame, and extracts the mesh, written back in the cloud's frame.
+    ``empty``: a depth capture's empty rays, in the cloud's frame.
+
+    Returns ``(ExtractResult (capture frame), info)``; ``info["pose"]`` holds the 4x4 model ->
+    capture ``transform``, ``scale``, ``yaw_deg`` (None where the fitted shape is turned into
+    itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
+    start codes' ``pose.code_heights`` when the caller has them (a second per call otherwise)."""
+    from sdfnet.pose import Pose, code_heights, fit_pose, pose_starts, to_model_constraints, yaw_hypotheses
+
+    t0 = time.perf_counter()
+    decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
+    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
+    n_in = len(cloud)
+    cloud, _ = prepare_cloud(cloud, infer_cfg, name)
+    heights = code_heights(decoder, codes, model.clamp) if heights is None else heights
+    frame = _posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
+    cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
+    starts = pose_starts(decoder, codes, cons, frame.floor, yaw_hypotheses(frame.points), _start_centre(frame),
+                         frame.scales, infer_cfg, families)
     t_start = time.perf_counter() - t0
-    code, pose, fit = fit_pose(decoder, cons, floor_n, starts, 1.0, infer_cfg)
+    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, infer_cfg)
     model_cons = to_model_constraints(cons, pose)
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
     adapted = None
@@ -275,35 +306,54 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         seconds["adapt"] = adapted["seconds"]
     res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
-    placed = Pose(pose.yaw, pose.shift * unit, pose.scale * unit, turn)
+    placed = Pose(pose.yaw, pose.shift * frame.unit, pose.scale * frame.unit, frame.turn)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
-    surface = model_cons.points[:len(cloud)]
-    identifiable = yaw_identifiable(decoder, code, surface[::max(1, len(surface) // 2000)], model.clamp)
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"], "final_loss": fit["final_loss"],
             "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,
             "adapt": adapted, "warnings": [] if viewpoint is not None else
             ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"],
-            "pose": {"transform": placed.matrix().tolist(), "scale": placed.scale,
-                     "yaw_deg": float(np.degrees(pose.yaw)) if identifiable else None,
-                     "yaw_identifiable": identifiable, "up": [float(x) for x in np.asarray(up) / np.linalg.norm(up)],
-                     "floor": floor_y, "start_losses": fit["losses"], "kept_start": fit["kept_start"]}}
+            "pose": _pose_report(decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
+                                 frame.floor * frame.unit, fit)}
     return res, info
+
+
+def _pose_report(decoder: Decoder, code: torch.Tensor, surface: np.ndarray, clamp: float, placed, pose, up: np.ndarray,
+                 floor: float, fit: dict) -> dict:
+    """``info["pose"]``: the placed pose (model -> capture), the yaw where it is identifiable
+    (``pose.yaw_identifiable`` on the fit's ``surface`` points, model frame), up, floor, losses."""
+    from sdfnet.pose import yaw_identifiable
+
+    identifiable = yaw_identifiable(decoder, code, surface[::max(1, len(surface) // 2000)], clamp)
+    return {"transform": placed.matrix().tolist(), "scale": placed.scale,
+            "yaw_deg": float(np.degrees(pose.yaw)) if identifiable else None, "yaw_identifiable": identifiable,
+            "up": [float(x) for x in np.asarray(up) / np.linalg.norm(up)], "floor": floor,
+            "start_losses": fit["losses"], "kept_start": fit["kept_start"]}
 
 
 def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
                         capture_cfg: CaptureConfig = CaptureConfig(), infer_cfg: InferConfig = InferConfig(),
                         extract_cfg: ExtractConfig = ExtractConfig(), name: str = "capture",
-                        progress: Callable[[int, int, float], None] | None = None):
+                        progress: Callable[[int, int, float], None] | None = None, pose: str = "given",
+                        up: np.ndarray | None = None, heights: np.ndarray | None = None):
     """``reconstruct_cloud`` on a depth capture ``depth (h, w)`` (units, NaN = no return) seen by
     ``camera`` (extrinsic into the dataset frame): the object's pixels as the cloud, the camera
-    centre as the viewpoint, and every empty ray as evidence (``evidence.observe``). Returns
-    ``(ExtractResult, info)``; info adds ``plane`` (the support plane or None) and ``pixels``
-    (counts per kind)."""
+    centre as the viewpoint, and every empty ray as evidence (``evidence.observe``). With ``pose
+    = "auto"`` (implied by a camera without an extrinsic) the capture is in a frame of its own:
+    ``evidence.observe_posed`` finds up and the floor (``up`` overrides the guess) and the
+    object, and ``reconstruct_posed`` fits its pose (``heights`` as there); the mesh comes back in
+    the extrinsic's world, or the camera's frame. Returns ``(ExtractResult, info)``; info adds
+    ``plane`` (the support plane or None) and ``pixels`` (counts per kind)."""
     t0 = time.perf_counter()
-    obs = observe(depth, camera, capture_cfg, name)
-    t_obs = time.perf_counter() - t0
-    res, info = reconstruct_cloud(model, obs.points, obs.viewpoint, infer_cfg, extract_cfg, name=name,
-                                  progress=progress, empty=obs.empty)
+    if pose == "auto" or camera.extrinsic is None:
+        obs = observe_posed(depth, camera, capture_cfg, up, name)
+        t_obs = time.perf_counter() - t0
+        res, info = reconstruct_posed(model, obs.points, obs.viewpoint, obs.up, infer_cfg, extract_cfg, obs.floor,
+                                      name, heights, obs.empty)
+    else:
+        obs = observe(depth, camera, capture_cfg, name)
+        t_obs = time.perf_counter() - t0
+        res, info = reconstruct_cloud(model, obs.points, obs.viewpoint, infer_cfg, extract_cfg, name=name,
+                                      progress=progress, empty=obs.empty)
     info["seconds"] = {"observe": t_obs, **info["seconds"]}
     info["warnings"] = obs.warnings + info["warnings"]
     info.update(plane=obs.plane, pixels=obs.counts, empty_rays=0 if obs.empty is None else len(obs.empty.near))
@@ -360,7 +410,9 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     without one only the surface constraints are used (weaker: nothing says which side is empty).
     ``pose = "auto"``: the cloud is in its own frame and units, standing on a floor normal to
     ``up`` (at height ``floor`` along it, default its lowest point): ``reconstruct_posed``; the
-    mesh is written in the cloud's frame and the report's ``pose`` holds the transform.
+    mesh is written in the cloud's frame and the report's ``pose`` holds the transform. A
+    capture with ``pose = "auto"``, or whose camera file has no extrinsic, is reconstructed in
+    its own world (or camera) frame, up and floor from its support plane (``up``: the guess).
     With ``budget`` (seconds) iterations and resolution are chosen by ``plan_budget``.
     ``column_normals``: columns 4-6 of a text/NPY cloud are normals. Returns a report: settings,
     per-stage seconds, decoder queries, iterations, loss and warnings (and, for a capture, the
@@ -375,13 +427,13 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     notes: list[str] = []
     if pose not in ("given", "auto"):
         raise SdfnetError(f"--pose must be given or auto, got {pose!r}")
-    if pose == "given" and (up is not None or floor is not None):
-        raise SdfnetError("--up and --floor only apply with --pose auto")
     kind, obs, extra = _load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
-    if pose == "auto" and kind == "capture":
-        raise SdfnetError(f"{cloud_path}: --pose auto takes point clouds so far, not depth captures: back-project the "
-                          f"capture to a cloud (sdfnet scan writes one) and pass --up")
-    if pose == "auto" and up is None:
+    posed = pose == "auto" or (kind == "capture" and extra.extrinsic is None)
+    if not posed and (up is not None or floor is not None):
+        raise SdfnetError("--up and --floor only apply with --pose auto (or a camera file without an extrinsic)")
+    if kind == "capture" and floor is not None:
+        raise SdfnetError(f"{cloud_path}: a depth capture's floor is the support plane found in it; drop --floor")
+    if pose == "auto" and kind == "cloud" and up is None:
         raise SdfnetError(f"{cloud_path}: --pose auto needs the up direction: pass --up X,Y,Z, the floor's normal in "
                           f"the cloud's frame (0,1,0 for +y up; 0,-1,0 for a camera frame with y down)")
     if kind == "capture" and viewpoint is not None:
@@ -398,9 +450,10 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
             log(f"budget {budget:g} s: chose {plan['iters']} iterations, resolution {plan['resolution']}")
     load_s = time.perf_counter() - t_total
     if kind == "capture":
-        res, info = reconstruct_capture(model, obs, extra, capture_cfg, infer_cfg, extract_cfg, str(cloud_path), progress)
-        viewpoint = extra.centre()
-    elif pose == "auto":
+        res, info = reconstruct_capture(model, obs, extra, capture_cfg, infer_cfg, extract_cfg, str(cloud_path), progress,
+                                        "auto" if posed else "given", up)
+        viewpoint = extra.centre() if extra.extrinsic is not None else np.zeros(3)
+    elif posed:
         res, info = reconstruct_posed(model, obs, viewpoint, np.asarray(up, dtype=np.float64), infer_cfg, extract_cfg,
                                       floor, str(cloud_path))
     else:
@@ -414,7 +467,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
               "extract": dataclasses.asdict(extract_cfg), **_fit_report(info, res), "seconds": seconds,
               "device": str(model.device), "threads": threads, "budget_plan": plan, "versions": versions()}
     report["warnings"] = notes + report["warnings"]
-    if pose == "auto":
+    if "pose" in info:
         report["pose"] = info["pose"]
     if kind == "capture":
         report.update(camera=str(camera or sidecar_path(cloud_path)), capture=dataclasses.asdict(capture_cfg),

@@ -24,8 +24,8 @@ import time
 import numpy as np
 import torch
 
+from sdfnet.capture import up_rotation  # noqa: F401  (part of this stage's interface)
 from sdfnet.config import InferConfig
-from sdfnet.errors import SdfnetError
 from sdfnet.infer import Constraints, LR_DROP_FACTOR, SELECT_ROWS, _tensors, adam_step, constraint_loss
 from sdfnet.model import Decoder
 from sdfnet.shapes import FLOOR_Y
@@ -53,22 +53,6 @@ START_ROWS = 256
 """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
 height-matched scale (``code_heights`` reads heights to ~10 %, which the fit refines): one decoder
 pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, half a fit's 300 steps)."""
-
-
-def up_rotation(up: np.ndarray) -> np.ndarray:
-    """``(3, 3)`` proper rotation taking the direction ``up (3,)`` to +y (the shortest turn;
-    a half turn about x when ``up`` points down). One-line error for a zero or non-finite vector."""
-    u = np.asarray(up, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(u)
-    if not np.isfinite(n) or n == 0:
-        raise SdfnetError(f"up direction must be a finite non-zero vector, got {u.tolist()}")
-    u = u / n
-    y = np.array([0.0, 1.0, 0.0])
-    v, c = np.cross(u, y), float(u @ y)
-    if c < -1 + 1e-12:
-        return np.diag([1.0, -1.0, -1.0])
-    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + k + k @ k / (1 + c)
 
 
 def yaw_matrix(yaw: float) -> np.ndarray:

@@ -197,6 +197,7 @@ def cap(tiny_run, tmp_path_factory) -> SimpleNamespace:
     shutil.copytree(tiny_run, run)
     good = root / "good.png"
     scan_file(mesh, (1.5, 1.0, 2.0), good, ScanConfig(floor=True, width=64, height=48))
+    scan_file(mesh, (1.5, 1.0, 2.0), root / "bare.png", ScanConfig(width=64, height=48))  # no floor in view
     cam = json.loads((root / "good.json").read_text())
     depth = read_depth(good)
 
@@ -230,7 +231,7 @@ def cap(tiny_run, tmp_path_factory) -> SimpleNamespace:
         malformed=capture("malformed", camera={"intrinsic": {"width": 64}}),
         small=capture("small", camera={**cam, "intrinsic": {**cam["intrinsic"], "width": 32}}),
         sheared=capture("sheared", camera=sheared),
-        intrinsic_only=capture("intrinsic_only", camera=cam["intrinsic"]),
+        intrinsic_only=capture("intrinsic_only", read_depth(root / "bare.png"), cam["intrinsic"]),
         scale=good, floor_only=capture("floor_only", floor_only), few=capture("few", few))
 
 
@@ -248,7 +249,8 @@ CAPTURE_CASES = [
     ("camera-malformed", lambda c: [c.malformed], "not an Open3D camera file"),
     ("camera-size", lambda c: [c.small], "describes 32x48"),
     ("non-rigid", lambda c: [c.sheared], "not a rigid transform"),
-    ("no-extrinsic", lambda c: [c.intrinsic_only], "pose estimation"),
+    ("no-extrinsic-no-floor", lambda c: [c.intrinsic_only], "pass --up X,Y,Z"),
+    ("floor-flag-on-a-capture", lambda c: [c.good, "--pose", "auto", "--floor", "0"], "drop --floor"),
     ("depth-scale-1000x", lambda c: [c.scale, "--depth-scale", "1"], "--depth-scale"),
     ("depth-scale-1000x-small", lambda c: [c.scale, "--depth-scale", "1000000"], "--depth-scale"),
     ("inf-depth", lambda c: [c.root / "inf.npy"], "Inf"),

@@ -1,0 +1,126 @@
+"""Depth captures in their own frame (``--pose auto``, ``evidence.observe_posed``): up and the
+floor from the support plane, in an extrinsic's room frame or the camera's own; the object as the
+largest cluster above the floor; empty rays that stay outside the object; hard cases in one line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from sdfnet.capture import camera_json, write_depth
+from sdfnet.config import CaptureConfig, ScanConfig
+from sdfnet.distance import MeshSDF
+from sdfnet.errors import SdfnetError
+from sdfnet.evidence import observe_posed
+from sdfnet.scan import scan_depth
+
+ROOM_SCALE, ROOM_SHIFT = 1.8, np.array([2.5, 0.7, -1.5])
+"""The object's room: 1.8x the model's units, its floor at y = 0.7 - 0.75 * 1.8 off the origin."""
+
+
+def _sphere(radius: float, x: float, floor: float) -> trimesh.Trimesh:
+    m = trimesh.creation.icosphere(4, radius=radius)
+    m.apply_translation([x, floor + radius, 0.0])
+    return m
+
+
+def _room_capture(meshes, floor: bool = True, eye=(1.5, 1.2, 2.2)):
+    """A capture of ``meshes`` standing on y = 0 scaled and shifted into the room frame, seen
+    from ``eye`` (model units, moved the same way)."""
+    mesh = trimesh.util.concatenate(meshes)
+    mesh.apply_scale(ROOM_SCALE)
+    mesh.apply_translation(ROOM_SHIFT)
+    eye = np.asarray(eye) * ROOM_SCALE + ROOM_SHIFT
+    depth, cam = scan_depth(mesh, eye, ScanConfig(floor=floor, width=96, height=72))
+    return mesh, depth, cam
+
+
+@pytest.mark.parametrize("extrinsic", [True, False], ids=["room-frame", "camera-frame"])
+def test_observe_posed_finds_up_floor_and_the_object_in_its_own_frame(extrinsic):
+    """With the extrinsic, up is the room's +y and the floor its height; without one, both come
+    out in the camera's frame (up = R @ +y). Either way the object points lie on the sphere,
+    none on the floor, and every empty-ray sample lies outside the sphere."""
+    from scipy.spatial import cKDTree
+
+    from sdfnet.infer import empty_ray_points
+
+    mesh, depth, cam = _room_capture([_sphere(0.5, 0.0, 0.0)])
+    floor_room = ROOM_SHIFT[1]
+    seen = cam if extrinsic else dataclasses.replace(cam, extrinsic=None)
+    obs = observe_posed(depth, seen, CaptureConfig(plane_threshold=0.01 * ROOM_SCALE))
+    R, t = cam.extrinsic[:3, :3], cam.extrinsic[:3, 3]
+    up = np.array([0.0, 1.0, 0.0]) if extrinsic else R @ [0.0, 1.0, 0.0]
+    floor = floor_room if extrinsic else float(up @ (R @ [0.0, floor_room, 0.0] + t))
+    assert np.degrees(np.arccos(np.clip(obs.up @ up, -1, 1))) < 0.5
+    assert abs(obs.floor - floor) < 1e-3 * ROOM_SCALE
+    room = obs.points if extrinsic else (obs.points - t) @ R
+    sdf = MeshSDF(mesh.vertices, mesh.faces)
+    assert np.abs(sdf(room)).max() < 1e-6 and len(room) > 500
+    assert any("no extrinsic" in w for w in obs.warnings) != extrinsic
+    pts, _ = empty_ray_points(obs.empty, 2000, cKDTree(obs.points), 0.1, np.random.default_rng(0))
+    pts_room = pts if extrinsic else (pts - t) @ R
+    assert (sdf(pts_room) >= -1e-9).all()
+    assert (pts_room[:, 1] >= floor_room - 1e-9).all()  # the box around the object starts at the floor
+
+
+def test_two_objects_in_view_warn_and_keep_the_largest():
+    mesh, depth, cam = _room_capture([_sphere(0.45, -0.7, 0.0), _sphere(0.3, 0.8, 0.0)], eye=(0.3, 1.2, 2.6))
+    obs = observe_posed(depth, cam, CaptureConfig(plane_threshold=0.01 * ROOM_SCALE))
+    big = _sphere(0.45, -0.7, 0.0)
+    big.apply_scale(ROOM_SCALE)
+    big.apply_translation(ROOM_SHIFT)
+    assert np.abs(MeshSDF(big.vertices, big.faces)(obs.points)).max() < 1e-6
+    assert any(w.startswith("2 objects in view") and "only the largest" in w for w in obs.warnings), obs.warnings
+    assert obs.counts["other_objects"] > 50
+
+
+def test_no_floor_and_no_extrinsic_asks_for_up_and_up_alone_works():
+    _, depth, cam = _room_capture([_sphere(0.5, 0.0, 0.0)], floor=False)
+    bare = dataclasses.replace(cam, extrinsic=None)
+    with pytest.raises(SdfnetError, match=r"no floor found.*pass --up X,Y,Z"):
+        observe_posed(depth, bare)
+    obs = observe_posed(depth, bare, up=cam.extrinsic[:3, :3] @ [0.0, 1.0, 0.0])
+    assert obs.floor is None and obs.plane is None and len(obs.points) > 500
+
+
+def test_depths_in_millimetres_are_refused_naming_depth_scale():
+    _, depth, cam = _room_capture([_sphere(0.5, 0.0, 0.0)])
+    with pytest.raises(SdfnetError, match="millimetres.*--depth-scale"):
+        observe_posed(depth * 1000, dataclasses.replace(cam, extrinsic=None))
+
+
+def test_intrinsic_only_capture_reconstructs_in_the_camera_frame(tiny_run, tiny_dataset, tmp_path):
+    """``sdfnet reconstruct RUN CAP.png`` with a bare intrinsic camera file: pose auto implied
+    (said in a warning), up and floor from the plane, the mesh written in the camera's frame
+    around the object's pixels, the transform in ``--json``."""
+    from conftest import run_cli
+    from sdfnet.data import read_manifest
+    from sdfnet.files import load_mesh
+
+    shape = [s for s in read_manifest(tiny_dataset)["shapes"] if s["split"] == "train"][0]
+    gt = load_mesh(tiny_dataset / shape["mesh"])
+    gt.apply_scale(2.0)
+    depth, cam = scan_depth(gt, np.array([3.0, 2.4, 3.6]), ScanConfig(floor=True, width=96, height=72))
+    path = tmp_path / "cap.png"
+    write_depth(path, depth)
+    (tmp_path / "cap.json").write_text(json.dumps(camera_json(dataclasses.replace(cam, extrinsic=None))))
+    out = tmp_path / "rec.ply"
+    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--iters", "40", "--resolution", "24",
+                "--adapt-iters", "0", "--json")
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(p.stdout)
+    assert any("no extrinsic" in w for w in rep["warnings"]) and rep["plane"]["removed"]
+    m = np.array(rep["pose"]["transform"])
+    assert 1.0 < rep["pose"]["scale"] < 4.0  # a tiny model: the size within 2x of the truth's 2
+    # the model's floor lands on the camera-frame floor: the transform carries it along up
+    up = np.array(rep["pose"]["up"])
+    assert abs(up @ (m @ [0.0, -0.75, 0.0, 1.0])[:3] - rep["pose"]["floor"]) < 1e-6
+    R, t = cam.extrinsic[:3, :3], cam.extrinsic[:3, 3]
+    truth_cam = gt.vertices @ R.T + t
+    lo, hi = truth_cam.min(0), truth_cam.max(0)
+    centre = load_mesh(out).vertices.mean(0)
+    assert ((centre > lo - 0.5 * (hi - lo)) & (centre < hi + 0.5 * (hi - lo))).all(), (centre, lo, hi)
