@@ -345,6 +345,36 @@ def _wider_than_the_rest(points: np.ndarray, on_plane: np.ndarray, normal: np.nd
     return extent(flat[on_plane]) >= FLOOR_SPREAD_MIN * extent(flat[~on_plane])
 
 
+NEAR_FRAGMENT_GROW = 0.1
+"""Clusters too small to be objects are kept as part of the object when they lie inside its box
+grown by 10 % of its size (a thin leg that a sparse cloud breaks off its seat), dropped
+elsewhere (strays). Not measured."""
+
+
+def object_mask(points: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """``(mask (n,), other_sizes)``: the points of ``points (n, 3)`` that belong to the largest
+    object (its cluster, ``object_clusters``, and the small fragments inside its grown box) and the
+    point counts of the other clusters large enough to be objects (``OTHER_OBJECT_FRACTION``)."""
+    labels = object_clusters(points)
+    sizes = np.bincount(labels)
+    big = sizes >= max(MIN_OBJECT_POINTS, OTHER_OBJECT_FRACTION * sizes[0])
+    big[0] = True
+    main = points[labels == 0]
+    lo, hi = main.min(0), main.max(0)
+    grow = NEAR_FRAGMENT_GROW * (hi - lo).max()
+    inside = ((points >= lo - grow) & (points <= hi + grow)).all(1)
+    mask = (labels == 0) | (~big[labels] & inside)
+    return mask, [int(c) for c in sizes[1:][big[1:]]]
+
+
+def other_objects_warning(main: int, others: list[int]) -> list[str]:
+    """The warning that only the largest of several objects in view is reconstructed (or none)."""
+    if not others:
+        return []
+    return [f"{len(others) + 1} objects in view ({main} and {', '.join(map(str, others))} points): only the largest "
+            f"is reconstructed; the others count as empty space in front of them"]
+
+
 def _find_up(world: np.ndarray, camera_has_extrinsic: bool, up: np.ndarray | None, cfg: CaptureConfig,
              name: str) -> tuple[np.ndarray, dict | None, np.ndarray]:
     """``(up (3,), plane | None, floor-layer mask)``: the support plane's normal when a plane
@@ -375,7 +405,7 @@ def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
     """``observe`` for a capture whose world is not the dataset frame (``--pose auto``): an
     extrinsic's world (+y up unless ``up (3,)`` says otherwise), or, without one, the camera's
     own frame. Up and the floor height along it come from the support plane (``_find_up``); the
-    object is the largest cluster of the points above it (``object_clusters``; a warning names
+    object is the largest cluster of the points above it (``object_mask``; a warning names
     the others), and empty rays are clipped to a box around it (``BOX_MARGIN_SIZES``). The
     returned ``Observation`` is in that frame, with ``up`` and ``floor`` set."""
     if depth.shape != (camera.height, camera.width):
@@ -403,14 +433,10 @@ def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
     if above.sum() < MIN_OBJECT_POINTS:
         raise SdfnetError(f"{name}: only {int(above.sum())} pixels see something above the floor (need "
                           f"{MIN_OBJECT_POINTS}): no object in view")
-    labels = object_clusters(turned[above])
-    sizes = np.bincount(labels)
-    others = [int(c) for c in sizes[1:] if c >= max(MIN_OBJECT_POINTS, OTHER_OBJECT_FRACTION * sizes[0])]
-    if others:
-        warnings.append(f"{len(others) + 1} objects in view ({int(sizes[0])} and {', '.join(map(str, others))} points): "
-                        f"only the largest is reconstructed; the others count as empty space in front of them")
+    mask, others = object_mask(turned[above])
+    warnings += other_objects_warning(int(mask.sum()), others)
     is_object = np.zeros(len(world), bool)
-    is_object[np.flatnonzero(above)[labels == 0]] = True
+    is_object[np.flatnonzero(above)[mask]] = True
     if is_object.sum() < MIN_OBJECT_POINTS:
         raise SdfnetError(f"{name}: the largest object in view has only {int(is_object.sum())} pixels (need "
                           f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")

@@ -21,7 +21,7 @@ from sdfnet.capture import Camera, read_camera, read_depth
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, check_suffix, load_cloud, load_mesh, versions, write_json, write_mesh
-from sdfnet.evidence import EmptyRays, observe, observe_posed
+from sdfnet.evidence import EmptyRays, object_mask, observe, observe_posed, other_objects_warning
 from sdfnet.infer import Constraints, build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
@@ -271,14 +271,16 @@ def _start_centre(frame: _PosedFrame) -> np.ndarray:
 def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None,
-                      empty: EmptyRays | None = None):
+                      empty: EmptyRays | None = None, split_objects: bool = True):
     """``reconstruct_cloud`` for a cloud in its own frame and units (``--pose auto``): the
     object stands on a floor whose normal is ``up (3,)``, at any yaw, place and size. Turns the
     cloud so up is +y, takes the floor height ``floor`` (along ``up``; None: the lowest point),
     scores every training code at the footprint's yaws and at the scale that makes it as tall as
     the cloud (``pose.pose_starts``), fits pose and code together (``pose.fit_pose``), adapts the
     decoder in the model's frame, and extracts the mesh, written back in the cloud's frame.
-    ``empty``: a depth capture's empty rays, in the cloud's frame.
+    ``empty``: a depth capture's empty rays, in the cloud's frame. ``split_objects``: keep only
+    the largest object in view (``evidence.object_mask``, with a warning naming the others);
+    False when the caller has (``observe_posed``).
 
     Returns ``(ExtractResult (capture frame), info)``; ``info["pose"]`` holds the 4x4 model ->
     capture ``transform``, ``scale``, ``yaw_deg`` (None where the fitted shape is turned into
@@ -291,6 +293,10 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
     n_in = len(cloud)
     cloud, _ = prepare_cloud(cloud, infer_cfg, name)
+    warnings = []
+    if split_objects:
+        keep, others = object_mask(cloud)
+        warnings, cloud = other_objects_warning(int(keep.sum()), others), cloud[keep]
     heights = code_heights(decoder, codes, model.clamp) if heights is None else heights
     frame = _posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
@@ -310,8 +316,8 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"], "final_loss": fit["final_loss"],
             "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,
-            "adapt": adapted, "warnings": [] if viewpoint is not None else
-            ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"],
+            "adapt": adapted, "warnings": warnings + ([] if viewpoint is not None else
+            ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"]),
             "pose": _pose_report(decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
                                  frame.floor * frame.unit, fit)}
     return res, info
@@ -348,7 +354,7 @@ def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
         obs = observe_posed(depth, camera, capture_cfg, up, name)
         t_obs = time.perf_counter() - t0
         res, info = reconstruct_posed(model, obs.points, obs.viewpoint, obs.up, infer_cfg, extract_cfg, obs.floor,
-                                      name, heights, obs.empty)
+                                      name, heights, obs.empty, split_objects=False)
     else:
         obs = observe(depth, camera, capture_cfg, name)
         t_obs = time.perf_counter() - t0

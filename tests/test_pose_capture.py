@@ -124,3 +124,38 @@ def test_intrinsic_only_capture_reconstructs_in_the_camera_frame(tiny_run, tiny_
     lo, hi = truth_cam.min(0), truth_cam.max(0)
     centre = load_mesh(out).vertices.mean(0)
     assert ((centre > lo - 0.5 * (hi - lo)) & (centre < hi + 0.5 * (hi - lo))).all(), (centre, lo, hi)
+
+
+def test_noise_of_one_percent_of_size_still_finds_up_and_the_floor():
+    """Depth noise sigma = 1 % of the object's size (its diameter, 1 unit in the model frame):
+    up within 1 degree, the floor within 2 sigma, and almost no floor left among the object's
+    points."""
+    _, clean, cam = _room_capture([_sphere(0.5, 0.0, 0.0)])
+    sigma = 0.01 * ROOM_SCALE
+    noisy = clean + np.random.default_rng(0).normal(scale=sigma, size=clean.shape)
+    obs = observe_posed(noisy, dataclasses.replace(cam, extrinsic=None))
+    up = cam.extrinsic[:3, :3] @ [0.0, 1.0, 0.0]
+    assert np.degrees(np.arccos(np.clip(obs.up @ up, -1, 1))) < 1.0
+    floor = float(up @ (cam.extrinsic[:3, :3] @ [0.0, ROOM_SHIFT[1], 0.0] + cam.extrinsic[:3, 3]))
+    assert abs(obs.floor - floor) < 2 * sigma
+    assert ((obs.points @ obs.up - floor) > sigma).mean() > 0.97
+
+
+def test_two_objects_in_a_cloud_keep_the_largest_with_a_warning_and_fragments_stay():
+    """A posed cloud of two objects keeps the bigger one; a leg-like fragment beside the big one
+    (a sparse cloud's gap) stays with it, a stray far away does not."""
+    from sdfnet.evidence import object_clusters, object_mask, other_objects_warning
+
+    rng = np.random.default_rng(0)
+    big = rng.normal(size=(3000, 3))
+    big = 0.5 * big / np.linalg.norm(big, axis=1, keepdims=True)
+    small = 0.3 * big[:1200] + [2.0, 0.0, 0.0]
+    fragment = rng.uniform(-0.01, 0.01, (10, 3)) + [0.575, -0.1, 0.0]  # 0.08 off: beyond 4 spacings, inside the box
+    stray = rng.uniform(-0.02, 0.02, (5, 3)) + [0.0, 0.0, 5.0]
+    pts = np.concatenate([big, small, fragment, stray])
+    labels = object_clusters(pts)
+    assert len(set(labels[4200:4210]) & set(labels[:3000])) == 0  # the fragment is a cluster of its own
+    mask, others = object_mask(pts)
+    assert mask[:3000].all() and not mask[3000:4200].any()
+    assert mask[4200:4210].all() and not mask[4210:].any()
+    assert others == [1200] and other_objects_warning(int(mask.sum()), others)[0].startswith("2 objects in view")

@@ -1,26 +1,36 @@
-"""Unknown pose: the same held-out scans reconstructed in the model's frame and moved into a frame of their own.
+"""Unknown pose: the same held-out captures reconstructed in the model's frame and moved into a frame of their own.
 
     python tools/bench_pose.py RUN_DIR DATASET [--shapes 18] [--out tools/results/bench_pose] [--seed 0]
+                               [--methods given-cloud,auto-cloud,given-depth,auto-depth,auto-camera]
 
-Per held-out shape (``sdfnet.bench.pick_shapes``), one cloud scan from the standard bench's view
-(3000 points, ``sdfnet.bench.viewpoints``):
+Per held-out shape (``sdfnet.bench.pick_shapes``), from the standard bench's view
+(``sdfnet.bench.viewpoints(1)``), the object is moved by a random yaw, a shift of up to 2 units
+along the floor, a scale in [0.5, 2] (log-uniform) and a floor height in [-1, 1]; the camera moves
+with it, so every capture sees the object as before:
 
-  (a) given   the cloud in the model's frame, ``reconstruct_cloud`` (the pose is known)
-  (b) auto    the cloud and its viewpoint moved by a random yaw, a shift of up to 2 units along
-              the floor and a scale in [0.5, 2] (log-uniform), floor height random in [-1, 1];
-              ``reconstruct_posed`` with up = +y and the floor's height given, scored against
-              the truth moved the same way
+  given-cloud   (a) a 3000-point cloud scan in the model's frame, ``reconstruct_cloud``
+  auto-cloud    (b) the same cloud and viewpoint moved; ``reconstruct_posed`` with up = +y and
+                    the floor's height given
+  given-depth   (a) a depth capture with the floor in view, extrinsic into the model's frame,
+                    ``reconstruct_capture``
+  auto-depth    (b) the moved object's capture, extrinsic into the room (+y up, the origin
+                    nowhere near it): ``reconstruct_capture(pose="auto")`` finds floor and object
+  auto-camera   (c) the same capture with an intrinsic-only camera file: reconstructed in the
+                    camera's frame, up and floor from the plane alone
 
-F@1 % (ConvONet's, longest edge: scale-free) and Chamfer-L1 (longest edges) per row; for (b) the
-yaw error where the fit reports the yaw identifiable, and the scale error. Writes OUT.md / OUT.csv.
-The third row of the issue, (c) a depth capture with an intrinsic-only camera, needs the capture
-path in its own frame and is not built yet.
+F@1 % (ConvONet's, longest edge: scale-free) and Chamfer-L1 (longest edges) against the truth in
+the row's frame; for posed rows the rotation error (the angle of the fitted model -> capture
+rotation against the true one: yaw, plus any tilt of up), reported where the fit calls the yaw
+identifiable, the scale error of the pose, and the size error (the mesh's bounding-box diagonal
+against the truth's: what a user measures; the pose's scale alone trades against the code's own
+size, since the training shapes' sizes vary 2x within a family). Writes OUT.md / OUT.csv.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -30,57 +40,91 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sdfnet.bench import pick_shapes, viewpoints  # noqa: E402
-from sdfnet.config import BenchConfig, ExtractConfig, InferConfig, ScanConfig  # noqa: E402
+from sdfnet.config import BenchConfig, CaptureConfig, ExtractConfig, InferConfig, ScanConfig  # noqa: E402
 from sdfnet.data import read_manifest  # noqa: E402
 from sdfnet.files import load_mesh  # noqa: E402
 from sdfnet.metrics import evaluate_meshes  # noqa: E402
-from sdfnet.scan import scan_mesh  # noqa: E402
+from sdfnet.scan import scan_depth, scan_mesh  # noqa: E402
 from sdfnet.shapes import FLOOR_Y  # noqa: E402
 
 SHIFT_MAX, SCALE_RANGE, FLOOR_RANGE = 2.0, (0.5, 2.0), (-1.0, 1.0)
 """The issue's moves: a shift of up to 2 units, a scale in [0.5, 2]; the floor anywhere near the origin."""
 
-
-def _angle_error(a_deg: float, b_deg: float) -> float:
-    return abs((a_deg - b_deg + 180.0) % 360.0 - 180.0)
+METHODS = ("given-cloud", "auto-cloud", "given-depth", "auto-depth", "auto-camera")
 
 
-def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg) -> list[dict]:
-    import trimesh
+def rotation_error_deg(fitted: np.ndarray, true: np.ndarray) -> float:
+    """Angle (degrees) between the rotations of two 4x4 similarity transforms."""
+    ra = fitted[:3, :3] / np.cbrt(np.linalg.det(fitted[:3, :3]))
+    rb = true[:3, :3] / np.cbrt(np.linalg.det(true[:3, :3]))
+    return float(np.degrees(np.arccos(np.clip((np.trace(ra.T @ rb) - 1) / 2, -1.0, 1.0))))
 
-    from sdfnet.pipeline import reconstruct_cloud, reconstruct_posed
+
+def _diagonal(vertices: np.ndarray) -> float:
+    return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
+
+
+def _moved(rng):
     from sdfnet.pose import Pose
 
-    gt = load_mesh(root / shape["mesh"])
-    vp = viewpoints(1)[0]
-    cloud = scan_mesh(gt, vp, ScanConfig(points=BenchConfig.scan_points, seed=BenchConfig.seed))
     yaw = rng.uniform(0, 2 * np.pi)
     scale = float(np.exp(rng.uniform(*np.log(SCALE_RANGE))))
     floor = rng.uniform(*FLOOR_RANGE)
     xz = rng.uniform(-SHIFT_MAX, SHIFT_MAX, 2)
-    true = Pose(yaw, np.array([xz[0], floor - FLOOR_Y * scale, xz[1]]), scale)
+    return Pose(yaw, np.array([xz[0], floor - FLOOR_Y * scale, xz[1]]), scale), floor
+
+
+def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, methods=METHODS) -> list[dict]:
+    import trimesh
+
+    from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud, reconstruct_posed
+
+    gt = load_mesh(root / shape["mesh"])
+    vp = viewpoints(1)[0]
+    true, floor = _moved(rng)
     moved_gt = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
+    depth_cfg = ScanConfig(floor=True, seed=BenchConfig.seed)
+    cloud = scan_mesh(gt, vp, ScanConfig(points=BenchConfig.scan_points, seed=BenchConfig.seed))
+    room = true.to_capture(vp[None])[0]
+    captures = {}
+    if {"given-depth"} & set(methods):
+        captures["model"] = scan_depth(gt, vp, depth_cfg)
+    if {"auto-depth", "auto-camera"} & set(methods):
+        captures["room"] = scan_depth(moved_gt, room, depth_cfg)
+    up, cap_cfg = np.array([0.0, 1.0, 0.0]), CaptureConfig()
     rows = []
-    for method in ("given", "auto"):
+    for method in methods:
         t0 = time.perf_counter()
-        if method == "given":
+        to_frame = np.eye(4)  # row frame -> the frame the truth is scored in
+        if method == "given-cloud":
             res, info = reconstruct_cloud(model, cloud, vp, infer_cfg, extract_cfg, name=shape["id"])
-            truth = gt
-        else:
-            res, info = reconstruct_posed(model, true.to_capture(cloud), true.to_capture(vp[None])[0],
-                                          np.array([0.0, 1.0, 0.0]), infer_cfg, extract_cfg, floor=floor,
+        elif method == "auto-cloud":
+            res, info = reconstruct_posed(model, true.to_capture(cloud), room, up, infer_cfg, extract_cfg, floor=floor,
                                           name=shape["id"], heights=heights)
-            truth = moved_gt
+        elif method == "given-depth":
+            res, info = reconstruct_capture(model, *captures["model"], cap_cfg, infer_cfg, extract_cfg, shape["id"])
+        else:
+            depth, cam = captures["room"]
+            if method == "auto-camera":
+                to_frame, cam = cam.extrinsic, dataclasses.replace(cam, extrinsic=None)
+            res, info = reconstruct_capture(model, depth, cam, cap_cfg, infer_cfg, extract_cfg, shape["id"],
+                                            pose="auto", heights=heights)
         seconds = time.perf_counter() - t0
+        posed = method.startswith("auto")
+        truth_pose = to_frame @ true.matrix() if posed else np.eye(4)
+        truth_v = gt.vertices @ truth_pose[:3, :3].T + truth_pose[:3, 3]
+        truth = trimesh.Trimesh(truth_v, gt.faces, process=False)
         m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces, process=False), truth)
         row = {"shape": shape["id"], "family": shape["family"], "method": method, "fscore@0.01": m["fscore@0.01"],
-               "chamfer_l1": m["chamfer_l1"], "seconds": seconds, "yaw_true_deg": np.degrees(yaw),
-               "scale_true": scale, "yaw_deg": "", "yaw_error_deg": "", "scale_error": "", "yaw_identifiable": ""}
-        if method == "auto":
+               "chamfer_l1": m["chamfer_l1"], "seconds": seconds, "yaw_true_deg": np.degrees(true.yaw),
+               "scale_true": true.scale, "rotation_error_deg": "", "scale_error": "", "size_error": "",
+               "yaw_identifiable": ""}
+        if posed:
             p = info["pose"]
-            row.update(scale_error=abs(p["scale"] / scale - 1), yaw_identifiable=p["yaw_identifiable"])
-            if p["yaw_deg"] is not None:
-                row.update(yaw_deg=p["yaw_deg"], yaw_error_deg=_angle_error(p["yaw_deg"], np.degrees(yaw)))
+            row.update(scale_error=abs(p["scale"] / true.scale - 1), yaw_identifiable=p["yaw_identifiable"],
+                       size_error=abs(_diagonal(res.vertices) / _diagonal(truth_v) - 1) if len(res.vertices) else 1.0)
+            if p["yaw_identifiable"]:
+                row.update(rotation_error_deg=rotation_error_deg(np.array(p["transform"]), truth_pose))
         rows.append(row)
     return rows
 
@@ -92,17 +136,38 @@ def _med(rows, method, key, family=None):
 
 
 def summarise(rows: list[dict]) -> str:
+    """Per family and method: median F@1 %, its ratio to the method's pose-given row, seconds and
+    their ratio, and for posed rows the rotation, scale and size errors."""
     fams = list(dict.fromkeys(r["family"] for r in rows))
-    out = ["| family | F@1 % (a) given | F@1 % (b) auto | (b)/(a) | s (a) | s (b) | (b)/(a) time | "
-           "yaw error (b), identifiable | scale error (b) |", "|---|" + "---|" * 8]
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    base = {"auto-cloud": "given-cloud", "auto-depth": "given-depth", "auto-camera": "given-depth"}
+    out = ["| family | row | F@1 % | F vs given | s | time vs given | rotation error, identifiable (n) | "
+           "scale error | size error |", "|---|" + "---|" * 8]
     for f in fams + [None]:
-        fa, fb = _med(rows, "given", "fscore@0.01", f), _med(rows, "auto", "fscore@0.01", f)
-        ta, tb = _med(rows, "given", "seconds", f), _med(rows, "auto", "seconds", f)
-        n_id = sum(1 for r in rows if r["method"] == "auto" and (f is None or r["family"] == f) and r["yaw_deg"] != "")
-        out.append(f"| {f or '**all**'} | {fa:.3f} | {fb:.3f} | {fb / fa:.2f} | {ta:.1f} | {tb:.1f} | {tb / ta:.2f}x | "
-                   f"{_med(rows, 'auto', 'yaw_error_deg', f):.1f} deg ({n_id}) | "
-                   f"{100 * _med(rows, 'auto', 'scale_error', f):.1f} % |")
+        for meth in methods:
+            fb, tb = _med(rows, meth, "fscore@0.01", f), _med(rows, meth, "seconds", f)
+            ref = base.get(meth) if base.get(meth) in methods else None
+            ratio = f"{fb / _med(rows, ref, 'fscore@0.01', f):.2f}" if ref else ""
+            tratio = f"{tb / _med(rows, ref, 'seconds', f):.2f}x" if ref else ""
+            errs = ""
+            if meth.startswith("auto"):
+                n_id = sum(1 for r in rows if r["method"] == meth and (f is None or r["family"] == f)
+                           and r["rotation_error_deg"] != "")
+                errs = (f"{_med(rows, meth, 'rotation_error_deg', f):.1f} deg ({n_id}) | "
+                        f"{100 * _med(rows, meth, 'scale_error', f):.1f} % | {100 * _med(rows, meth, 'size_error', f):.1f} %")
+            else:
+                errs = " | |"
+            out.append(f"| {f or '**all**'} | {meth} | {fb:.3f} | {ratio} | {tb:.1f} | {tratio} | {errs} |")
     return "\n".join(out)
+
+
+def _line(shape_id: str, rows: list[dict]) -> str:
+    parts = [f"{shape_id:<11}"]
+    for r in rows:
+        err = "" if r["rotation_error_deg"] == "" else f" rot {r['rotation_error_deg']:.1f}"
+        size = "" if r["size_error"] == "" else f" size {100 * r['size_error']:.0f}%"
+        parts.append(f"{r['method']} {r['fscore@0.01']:.3f} {r['seconds']:.1f}s{err}{size}")
+    return "  ".join(parts)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,8 +177,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shapes", type=int, default=18)
     ap.add_argument("--out", default="tools/results/bench_pose")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random moves")
+    ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, of {', '.join(METHODS)}")
     ap.add_argument("--device", default="auto")
     a = ap.parse_args(argv)
+    methods = tuple(m for m in a.methods.split(",") if m)
+    if not methods or set(methods) - set(METHODS):
+        ap.error(f"--methods takes {', '.join(METHODS)}")
     from sdfnet.model import TrainedModel
     from sdfnet.pose import code_heights
 
@@ -127,12 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     infer_cfg, extract_cfg = InferConfig(), ExtractConfig()
     rows = []
     for s in shapes:
-        r = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg)
+        r = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg, methods)
         rows += r
-        b = r[1]
-        print(f"{s['id']:<11} (a) F@1 {r[0]['fscore@0.01']:.3f} {r[0]['seconds']:.1f}s  (b) F@1 {b['fscore@0.01']:.3f} "
-              f"{b['seconds']:.1f}s  yaw err {b['yaw_error_deg'] if b['yaw_error_deg'] == '' else round(b['yaw_error_deg'], 1)}"
-              f"  scale err {100 * b['scale_error']:.1f} %", flush=True)
+        print(_line(s["id"], r), flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_suffix(".csv"), "w", newline="") as f:
@@ -142,13 +208,16 @@ def main(argv: list[str] | None = None) -> int:
     table = summarise(rows)
     cmd = " ".join(["python tools/bench_pose.py", *(argv if argv is not None else sys.argv[1:])])
     out.with_suffix(".md").write_text(
-        f"# Unknown pose: (a) the pose given against (b) `--pose auto`\n\n`{cmd}`: {len(shapes)} held-out shapes, one "
-        f"cloud scan each ({BenchConfig.scan_points} points, view {np.round(viewpoints(1)[0], 3).tolist()}); (b) moves "
-        f"cloud and truth by a random yaw, a shift of up to {SHIFT_MAX:g} along the floor, a scale in "
-        f"{list(SCALE_RANGE)} and a floor height in {list(FLOOR_RANGE)}, up = +y and the floor height given. "
-        f"Medians; F@1 % is ConvONet's (longest edge, scale-free); default settings; run `{a.run}` (epoch "
-        f"{model.epoch}); the training codes' heights (`pose.code_heights`, computed once and shared by every (b) "
-        f"row) took {t_heights:.1f} s. (c), an intrinsic-only depth capture, is not built yet.\n\n{table}\n")
+        f"# Unknown pose: (a) the pose given against (b, c) `--pose auto`\n\n`{cmd}`: {len(shapes)} held-out shapes, "
+        f"one view each ({np.round(viewpoints(1)[0], 3).tolist()}; clouds {BenchConfig.scan_points} points, depth "
+        f"captures {ScanConfig.width}x{ScanConfig.height} with the floor in view). The posed rows move object and camera "
+        f"by a random yaw, a shift of up to {SHIFT_MAX:g} along the floor, a scale in {list(SCALE_RANGE)} and a floor "
+        f"height in {list(FLOOR_RANGE)}: auto-cloud is told up = +y and the floor height; auto-depth has the room's "
+        f"extrinsic (+y up) and finds the floor; auto-camera has an intrinsic-only camera and finds up and floor. "
+        f"Medians; F@1 % is ConvONet's (longest edge, scale-free); 'F vs given' and 'time vs given' divide by the "
+        f"pose-given row of the same input (auto-camera by given-depth); default settings; run `{a.run}` (epoch "
+        f"{model.epoch}); the training codes' heights (`pose.code_heights`, computed once and shared by every posed "
+        f"row) took {t_heights:.1f} s.\n\n{table}\n")
     print(table)
     return 0
 
