@@ -258,6 +258,13 @@ def _posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray
     return _PosedFrame(pts / unit, None if vp is None else vp / unit, floor_y / unit, empty, scales / unit, turn, unit)
 
 
+POOR_FIT_RESIDUAL = 0.02
+"""A posed fit whose field lies farther than this (model units, median over the observed surface
+points) from the points it was fitted to is reported as poor: an object lying on its side, of a
+family the run never saw, or two objects fitted as one. Calibrated on tools/bench_pose.py: see
+the README's pose section."""
+
+
 def _start_centre(frame: _PosedFrame) -> np.ndarray:
     """``(2,)`` first guess of the object's xz centre: its points' centroid, ``SHIFT_BEHIND``
     farther from the camera."""
@@ -306,6 +313,14 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, infer_cfg)
     model_cons = to_model_constraints(cons, pose)
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
+    if infer_cfg.pose_refit_iters > 0:
+        t1 = time.perf_counter()
+        init = torch.cat([initial_code(decoder, codes, model_cons, infer_cfg, families).reshape(-1, code.shape[-1]),
+                          code[None]])
+        code, refit = fit_latent(decoder, model_cons, init, dataclasses.replace(infer_cfg,
+                                                                                iters=infer_cfg.pose_refit_iters))
+        fit["refit"] = {"kept_joint_code": refit["kept_start"] == len(init) - 1, "final_loss": refit["final_loss"]}
+        seconds["refit"] = time.perf_counter() - t1
     adapted = None
     if infer_cfg.adapt_iters > 0:
         decoder, adapted = adapt_decoder(decoder, code, model_cons, infer_cfg)
@@ -320,20 +335,29 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
             ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"]),
             "pose": _pose_report(decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
                                  frame.floor * frame.unit, fit)}
+    if info["pose"]["surface_residual"] > POOR_FIT_RESIDUAL:
+        info["warnings"].append(f"the fitted shape fits poorly (median distance to the observed points "
+                                f"{info['pose']['surface_residual']:.3f} model units, over {POOR_FIT_RESIDUAL:g}): is the "
+                                f"object lying on its side, or of a family the run was not trained on?")
     return res, info
 
 
 def _pose_report(decoder: Decoder, code: torch.Tensor, surface: np.ndarray, clamp: float, placed, pose, up: np.ndarray,
                  floor: float, fit: dict) -> dict:
     """``info["pose"]``: the placed pose (model -> capture), the yaw where it is identifiable
-    (``pose.yaw_identifiable`` on the fit's ``surface`` points, model frame), up, floor, losses."""
+    (``pose.yaw_identifiable`` on the fit's ``surface`` points, model frame), the fitted field's
+    median |sdf| on those points (``surface_residual``, model units), up, floor, losses."""
     from sdfnet.pose import yaw_identifiable
 
-    identifiable = yaw_identifiable(decoder, code, surface[::max(1, len(surface) // 2000)], clamp)
-    return {"transform": placed.matrix().tolist(), "scale": placed.scale,
+    sub = surface[::max(1, len(surface) // 2000)]
+    identifiable = yaw_identifiable(decoder, code, sub, clamp)
+    with torch.no_grad():
+        pts = torch.as_tensor(sub, dtype=torch.float32, device=code.device)
+        residual = float(decoder(code.expand(len(pts), -1), pts).float().abs().median())
+    return {"transform": placed.matrix().tolist(), "scale": placed.scale, "surface_residual": residual,
             "yaw_deg": float(np.degrees(pose.yaw)) if identifiable else None, "yaw_identifiable": identifiable,
             "up": [float(x) for x in np.asarray(up) / np.linalg.norm(up)], "floor": floor,
-            "start_losses": fit["losses"], "kept_start": fit["kept_start"]}
+            "start_losses": fit["losses"], "kept_start": fit["kept_start"], **({"refit": fit["refit"]} if "refit" in fit else {})}
 
 
 def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,

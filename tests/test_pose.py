@@ -148,3 +148,58 @@ def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run,
     assert ((centre > lo - (hi - lo)) & (centre < hi + (hi - lo))).all(), (centre, lo, hi)
     # the model's floor lands on the cloud's lowest point (no --floor given), up to the float32 cloud
     assert abs((m @ [0.0, FLOOR_Y, 0.0, 1.0])[1] - moved.to_capture(cloud)[:, 1].min()) < 1e-5 * s
+
+
+class TwoBoxesDecoder(TwoBoxes):
+    """``TwoBoxes`` with one (unused) parameter, so the fit finds its device like a trained decoder's."""
+
+    def __init__(self):
+        super().__init__()
+        self.anchor = torch.nn.Parameter(torch.zeros(1))
+
+
+def _two_boxes_mesh(code):
+    """The ``TwoBoxes`` shape of ``code (2,)`` as a triangle mesh (two overlapping boxes)."""
+    import trimesh
+
+    a, b = np.exp(code)
+    seat = trimesh.creation.box([0.8 * a, 0.5, 0.7 * a])
+    seat.apply_translation([0.0, FLOOR_Y + 0.25, 0.0])
+    back = trimesh.creation.box([0.8 * a, 1.4 * b, 0.1])
+    back.apply_translation([0.0, FLOOR_Y + 0.7, -0.3])
+    return trimesh.util.concatenate([seat, back])
+
+
+@pytest.mark.parametrize("lying", [False, True], ids=["standing", "on-its-side"])
+def test_an_object_on_its_side_is_fitted_without_a_crash_and_warned_about(lying):
+    """``reconstruct_posed`` with the exact ``TwoBoxes`` field as the prior: a standing copy,
+    moved and scaled, fits to a surface residual far under ``POOR_FIT_RESIDUAL`` with no
+    warning; the same shape lying on its side (no code stands like that) still gives a mesh and
+    pose, with the poor-fit warning."""
+    import trimesh
+
+    from sdfnet.config import ExtractConfig, ModelConfig, TrainConfig
+    from sdfnet.model import TrainedModel
+    from sdfnet.pipeline import POOR_FIT_RESIDUAL, reconstruct_posed
+    from sdfnet.scan import scan_mesh
+    from sdfnet.config import ScanConfig
+
+    codes = torch.tensor([[0.0, 0.0], [0.2, -0.2], [-0.2, 0.1], [0.1, 0.3]])
+    model = TrainedModel(TwoBoxesDecoder(), codes, ["a", "b", "c", "d"], ["box"] * 4, ModelConfig(latent_dim=2),
+                         TrainConfig(clamp=0.1))
+    mesh = _two_boxes_mesh(np.array([0.1, -0.1]))
+    if lying:
+        mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+        mesh.apply_translation([0.0, FLOOR_Y - mesh.bounds[0, 1], 0.0])
+    placed = Pose(0.7, np.array([1.0, 0.3 - FLOOR_Y * 1.5, -2.0]), 1.5)
+    vp = np.array([1.5, 1.2, 2.2])
+    cloud = placed.to_capture(scan_mesh(mesh, vp, ScanConfig(points=1500, seed=0)))
+    res, info = reconstruct_posed(model, cloud, placed.to_capture(vp[None])[0], np.array([0.0, 1.0, 0.0]),
+                                  InferConfig(iters=150, adapt_iters=0), ExtractConfig(resolution=32), floor=0.3)
+    assert len(res.faces) > 0 and np.isfinite(info["pose"]["transform"]).all()
+    poor = [w for w in info["warnings"] if "fits poorly" in w]
+    if lying:
+        assert info["pose"]["surface_residual"] > POOR_FIT_RESIDUAL and len(poor) == 1, info["warnings"]
+    else:
+        assert info["pose"]["surface_residual"] < 0.2 * POOR_FIT_RESIDUAL and not poor, info["warnings"]
+        assert abs(info["pose"]["scale"] / 1.5 - 1) < 0.05

@@ -118,10 +118,11 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
         row = {"shape": shape["id"], "family": shape["family"], "method": method, "fscore@0.01": m["fscore@0.01"],
                "chamfer_l1": m["chamfer_l1"], "seconds": seconds, "yaw_true_deg": np.degrees(true.yaw),
                "scale_true": true.scale, "rotation_error_deg": "", "scale_error": "", "size_error": "",
-               "yaw_identifiable": ""}
+               "yaw_identifiable": "", "surface_residual": "", "kept_joint_code": ""}
         if posed:
             p = info["pose"]
             row.update(scale_error=abs(p["scale"] / true.scale - 1), yaw_identifiable=p["yaw_identifiable"],
+                       surface_residual=p["surface_residual"], kept_joint_code=p.get("refit", {}).get("kept_joint_code", ""),
                        size_error=abs(_diagonal(res.vertices) / _diagonal(truth_v) - 1) if len(res.vertices) else 1.0)
             if p["yaw_identifiable"]:
                 row.update(rotation_error_deg=rotation_error_deg(np.array(p["transform"]), truth_pose))
