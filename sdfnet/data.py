@@ -261,6 +261,11 @@ def sample_dataset(dataset_dir: str | Path, cfg: SampleConfig | None = None, wor
     return manifest
 
 
+SURFACE_SDF_BAND = 0.01
+"""``sample_heights`` reads a shape's top from its samples within this distance of the surface
+(frame units; the surface share of the samples lies on it or within the sampling noise)."""
+
+
 @dataclasses.dataclass
 class SampleSet:
     """All samples of a split in one contiguous block: ``points (s, n, 3)``, ``sdf (s, n)`` float32."""
@@ -294,6 +299,18 @@ def _check_tied(path: Path, drawn_from: str | None, shape: dict, dataset_dir: Pa
     if drawn_from != shape[MESH_HASH]:
         raise SdfnetError(f"{path}: stale, drawn from another version of {shape['mesh']} (mesh SHA-256 "
                           f"differs from {MANIFEST}); {fix}")
+
+
+def sample_heights(samples: SampleSet) -> np.ndarray:
+    """``(s,)`` height of each shape's top above the floor ``FLOOR_Y`` (frame units): the highest
+    ``y - |sdf|`` among its samples within ``SURFACE_SDF_BAND`` of the surface (exact for a
+    sample straight above the top, lower for any other). What ``--pose auto`` sizes each
+    training code's start by; a train-time fact, stored in the checkpoint."""
+    near = np.abs(samples.sdf) < SURFACE_SDF_BAND
+    lowered = np.where(near, samples.points[..., 1] - np.abs(samples.sdf), -np.inf)
+    top = lowered.max(axis=1)
+    top = np.where(np.isfinite(top), top, samples.points[..., 1].max(axis=1))  # no surface sample: the highest
+    return (top - FLOOR_Y).astype(np.float64)
 
 
 def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:

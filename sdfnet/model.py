@@ -183,6 +183,9 @@ class TrainedModel:
     train_cfg: TrainConfig
     epoch: int = 0
     dataset_id: str | None = None
+    heights: np.ndarray | None = None
+    """Each training shape's height above the floor (frame units, ``data.sample_heights``), or
+    None for a checkpoint written before it was stored."""
 
     @property
     def clamp(self) -> float:
@@ -210,6 +213,12 @@ class TrainedModel:
             raise SdfnetError(f"--family {family}: this run has no training shapes of that family (it has: {known})")
         return self.codes[torch.as_tensor(mask, device=self.codes.device)], [family] * sum(mask)
 
+    def start_heights(self, family: str = "") -> np.ndarray | None:
+        """The heights of ``start_codes(family)``'s shapes, or None when the checkpoint has none."""
+        if self.heights is None:
+            return None
+        return self.heights if not family else self.heights[[f == family for f in self.families]]
+
     def field(self, code: torch.Tensor) -> "LatentField":
         """The decoder bound to ``code``: a field ``(n, 3) -> (n,)``."""
         return LatentField(self.decoder, code)
@@ -230,8 +239,13 @@ class TrainedModel:
             raise SdfnetError(f"{where}: codes do not match latent_dim {model_cfg.latent_dim}")
         ids = json.loads(state.get("shape_ids", "null")) or [f"shape_{i:03d}" for i in range(len(codes))]
         fams = json.loads(state.get("shape_families", "null")) or [i.rsplit("_", 1)[0] for i in ids]
+        heights = state.get("heights")
+        if heights is not None and not (isinstance(heights, torch.Tensor) and heights.shape == (len(codes),)
+                                        and bool(torch.isfinite(heights).all())):
+            raise SdfnetError(f"{where}: heights do not match the {len(codes)} codes")
         return cls(decoder.to(device).eval(), codes.to(device), list(ids), list(fams), model_cfg, train_cfg,
-                   int(state.get("epoch", 0)), state.get("dataset_id"))
+                   int(state.get("epoch", 0)), state.get("dataset_id"),
+                   None if heights is None else heights.double().numpy())
 
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "auto") -> "TrainedModel":

@@ -292,8 +292,10 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     Returns ``(ExtractResult (capture frame), info)``; ``info["pose"]`` holds the 4x4 model ->
     capture ``transform``, ``scale``, ``yaw_deg`` (None where the fitted shape is turned into
     itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
-    start codes' ``pose.code_heights`` when the caller has them (a second per call otherwise)."""
-    from sdfnet.pose import Pose, code_heights, fit_pose, pose_starts, to_model_constraints, yaw_hypotheses
+    start codes' heights (default: the run's, stored at training; for older runs
+    ``pose.code_heights`` probes them, a second or more per call)."""
+    from sdfnet.pose import (SEARCH_STARTS, Pose, code_heights, fit_pose, pose_starts, to_model_constraints,
+                             yaw_hypotheses)
 
     t0 = time.perf_counter()
     decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
@@ -304,11 +306,14 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     if split_objects:
         keep, others = object_mask(cloud)
         warnings, cloud = other_objects_warning(int(keep.sum()), others), cloud[keep]
-    heights = code_heights(decoder, codes, model.clamp) if heights is None else heights
+    if heights is None:
+        heights = model.start_heights(infer_cfg.family)
+    if heights is None:  # a run trained before heights were stored: probe the codes' fields
+        heights = code_heights(decoder, codes, model.clamp)
     frame = _posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
     starts = pose_starts(decoder, codes, cons, frame.floor, yaw_hypotheses(frame.points), _start_centre(frame),
-                         frame.scales, infer_cfg, families)
+                         frame.scales, infer_cfg, families, SEARCH_STARTS * infer_cfg.starts)
     t_start = time.perf_counter() - t0
     code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, infer_cfg)
     model_cons = to_model_constraints(cons, pose)

@@ -41,8 +41,24 @@ POSE_LR_YAW, POSE_LR_SHIFT, POSE_LR_LOG_SCALE = 0.02, 0.01, 0.01
 about 1 degree, 1 % of the object and 1 % of its size per step, so 300 steps can turn a start a
 quarter turn and move it half its size. Not measured."""
 
+POSE_SCALE_SLACK = 1.5
+"""A start's scale stays within 1.5x of where it began (its code's height-matched scale, read to
+~10 %; the code's own height moves in the fit too): where no code fits, the trained field far
+from its shapes saturates, and shrinking the object always lowered the loss (a mug at 5 % of
+its size)."""
+
 POSE_ONLY = 0.3
 """Share of the iterations in which only the pose moves (the code stays at its start)."""
+
+SEARCH_STARTS = 4
+"""A posed fit aligns ``SEARCH_STARTS x cfg.starts`` hypotheses in its pose-only phase and
+continues with the best ``cfg.starts``: scored before alignment (the centre guessed, the scale
+read from heights), the right code at the right scale ranked below shorter codes scaled up (a
+held-out table's starts all 1.2-1.4x too big, where the true pose's loss was lower). The
+pose-only steps cost the same whatever the number of starts (they share each step's rows)."""
+
+SEARCH_SELECT_ROWS = 4096
+"""Rows on which the aligned hypotheses are ranked (shared by all: 32 x 4096 = 0.13 M rows)."""
 
 POSE_FAMILY_STARTS = 4
 """Of a posed fit's starts, this many go to the best hypothesis of each family not yet among them:
@@ -113,30 +129,37 @@ def _same_rows(P, T, U, F, idx: torch.Tensor, k: int) -> tuple:
 
 
 def _pose_rows(decoder: Decoder, code, yaw, shift_xz, log_scale, P, T, U, F, floor_y: float,
-               cfg: InferConfig, scale0: float) -> torch.Tensor:
+               cfg: InferConfig) -> torch.Tensor:
     """Per-start mean constraint loss ``(k,)`` on the rows ``P (k, b, 3)`` (targets ``T, U, F
-    (k, b)`` in capture units): clamped in the model's units, then weighed in capture units
-    (times scale / ``scale0``). In model units alone a larger scale always costs less (every
-    residual shrinks with it), and the fit blew a chair up 2.6x to fold the rows onto one wall."""
+    (k, b)``), all in capture units: the decoder's sdf at the mapped points times the start's
+    scale is the moved shape's sdf (an sdf scales with its shape), compared at the clamp
+    ``cfg.clamp`` of the capture's units (the caller's ``capture_cfg``). Weighed in model units
+    instead, a larger scale always cost less (every residual shrinks with it: a chair blown up
+    2.6x); clamped in model units and weighed by the scale, a smaller one did (a poorly fitting
+    mug shrank to 5 % of its size, every row at the clamp)."""
     m, s = _to_model(P, yaw, shift_xz, log_scale, floor_y)
     k, b = P.shape[:2]
-    pred = decoder(code.repeat_interleave(b, 0), m.reshape(-1, 3)).view(k, b)
-    rows = constraint_loss(pred.reshape(-1), (T / s[:, None]).reshape(-1), (U / s[:, None]).reshape(-1),
-                           F.reshape(-1), cfg)
-    return rows.view(k, b).mean(1) * s / scale0
+    pred = decoder(code.repeat_interleave(b, 0), m.reshape(-1, 3)).view(k, b).float() * s[:, None]
+    return constraint_loss(pred.reshape(-1), T.reshape(-1), U.reshape(-1), F.reshape(-1), cfg).view(k, b).mean(1)
+
+
+def capture_cfg(cfg: InferConfig, scale0: float) -> InferConfig:
+    """``cfg`` with its clamp in capture units: the model's clamp at the typical scale ``scale0``."""
+    return dataclasses.replace(cfg, clamp=cfg.clamp * scale0)
 
 
 @torch.no_grad()
 def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
                 yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig,
-                families: list[str] | None = None) -> tuple:
-    """The ``cfg.starts`` best (code, yaw, scale) hypotheses: every candidate code (the training
-    ``codes (c, d)``) at every yaw in ``yaws``, at the scale ``scales`` (one number, or ``(c,)``,
-    one per code: where that training shape would be as tall as the observation), scored on
-    ``START_ROWS`` seeded rows. The first ``starts - POSE_FAMILY_STARTS`` are the best hypotheses at
-    distinct yaws (left to the scores alone, every start crowded onto one wrong yaw: a chair a
-    quarter turn off, where its seat still fits), the rest the best of each family (``families``,
-    one per code) not yet chosen (a shelf's front fits one view of almost anything).
+                families: list[str] | None = None, count: int | None = None) -> tuple:
+    """The ``count`` (default ``cfg.starts``) best (code, yaw, scale) hypotheses: every candidate
+    code (the training ``codes (c, d)``) at every yaw in ``yaws``, at the scale ``scales`` (one
+    number, or ``(c,)``, one per code: where that training shape would be as tall as the
+    observation), scored on ``START_ROWS`` seeded rows. The first ``count - POSE_FAMILY_STARTS``
+    are the best hypotheses, at most ``ceil(count / len(yaws))`` per yaw (left to the scores
+    alone, every start crowded onto one wrong yaw: a chair a quarter turn off, where its seat
+    still fits), the rest the best of each family (``families``, one per code) not yet chosen (a
+    shelf's front fits one view of almost anything).
     Returns ``(code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,))`` tensors, best first."""
     device = codes.device
     P, T, U, F = _tensors(constraints, device)
@@ -147,25 +170,28 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
     rows = _same_rows(P, T, U, F, idx, k)
     lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
+    ccfg = capture_cfg(cfg, ref)
     scores = torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
-                                     floor_y, cfg, ref).cpu() for y in yaws])
+                                     floor_y, ccfg).cpu() for y in yaws])
     order = [divmod(int(i), k) for i in scores.flatten().argsort()]
+    n = min(count or cfg.starts, len(order))
+    per_yaw = -(-n // len(yaws))
     fam = families or [None] * k
-    chosen, yaws_used, fams_used = [], set(), set()
+    chosen, per, fams_used = [], {}, set()
     for y, c in order:
-        if len(chosen) >= max(1, cfg.starts - POSE_FAMILY_STARTS):
+        if len(chosen) >= max(1, n - POSE_FAMILY_STARTS):
             break
-        if y not in yaws_used:
+        if per.get(y, 0) < per_yaw:
             chosen.append((y, c))
-            yaws_used.add(y)
+            per[y] = per.get(y, 0) + 1
             fams_used.add(fam[c])
     for y, c in order:
-        if len(chosen) >= cfg.starts:
+        if len(chosen) >= n:
             break
         if fam[c] is not None and fam[c] not in fams_used:
             chosen.append((y, c))
             fams_used.add(fam[c])
-    chosen += [h for h in order if h not in chosen][:cfg.starts - len(chosen)]
+    chosen += [h for h in order if h not in chosen][:n - len(chosen)]
     ys, cs = [y for y, _ in chosen], [c for _, c in chosen]
     yaw = torch.as_tensor(np.asarray(yaws)[ys], dtype=torch.float32, device=device)
     log_scale = torch.as_tensor(base[cs], dtype=torch.float32, device=device)
@@ -173,54 +199,97 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     return codes[torch.as_tensor(cs, device=device)].clone(), yaw, chosen_xz, log_scale
 
 
+class _Starts:
+    """The starts' parameters ``[code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,)]``, their
+    Adam optimiser (one group each) and each scale's bounds (``POSE_SCALE_SLACK``)."""
+
+    def __init__(self, starts: tuple, cfg: InferConfig, scale0: float):
+        self.params = [t.detach().clone().requires_grad_(True) for t in starts]
+        lrs = (cfg.lr, POSE_LR_YAW, POSE_LR_SHIFT * scale0, POSE_LR_LOG_SCALE)
+        self.opt = torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in zip(self.params, lrs)])
+        slack = float(np.log(POSE_SCALE_SLACK))
+        self.scale_bounds = (self.params[3].detach() - slack, self.params[3].detach() + slack)
+
+    def step(self, loss: torch.Tensor, it: int) -> None:
+        adam_step(self.opt, loss, "pose optimisation", it)
+        with torch.no_grad():
+            self.params[3].copy_(torch.clamp(self.params[3], *self.scale_bounds))
+
+    def keep(self, idx: torch.Tensor) -> None:
+        """Continue with the starts ``idx`` alone, each with its Adam moments."""
+        kept = []
+        for grp, p in zip(self.opt.param_groups, self.params):
+            new = p.detach()[idx].clone().requires_grad_(True)
+            state = self.opt.state.pop(p, None)
+            if state:
+                self.opt.state[new] = {"step": state["step"], "exp_avg": state["exp_avg"][idx].clone(),
+                                       "exp_avg_sq": state["exp_avg_sq"][idx].clone()}
+            grp["params"] = [new]
+            kept.append(new)
+        self.params = kept
+        self.scale_bounds = tuple(b[idx] for b in self.scale_bounds)
+
+
 def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts: tuple,
              scale0: float, cfg: InferConfig = InferConfig()) -> tuple[torch.Tensor, Pose, dict]:
     """Optimise code, yaw, shift on the floor and log scale of each start in ``starts``
     (``pose_starts``'s tuple) on ``constraints`` (up-turned capture frame and units), all starts
-    sharing each step's ``cfg.batch`` rows; keep the one with the lowest loss on the same
-    ``SELECT_ROWS`` rows. ``scale0`` sets the shift's step size. Returns ``(code (d,), Pose
-    (up = identity: the caller composes its up rotation), stats)``."""
+    sharing each step's ``cfg.batch`` rows: the pose alone for the first ``POSE_ONLY`` of the
+    iterations, after which the best ``cfg.starts`` of them (on ``SEARCH_SELECT_ROWS`` shared
+    rows) go on with their codes free; keep the one with the lowest loss on ``SELECT_ROWS``
+    shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
+    capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. Returns ``(code
+    (d,), Pose (up = identity: the caller composes its up rotation), stats)``."""
     device = starts[0].device
     decoder.eval()
     for p in decoder.parameters():
         p.requires_grad_(False)
     P, T, U, F = _tensors(constraints, device)
-    params = [t.detach().clone().requires_grad_(True) for t in starts]
-    code, yaw, sxz, log_scale = params
-    opt = torch.optim.Adam([{"params": [code], "lr": cfg.lr}, {"params": [yaw], "lr": POSE_LR_YAW},
-                            {"params": [sxz], "lr": POSE_LR_SHIFT * scale0},
-                            {"params": [log_scale], "lr": POSE_LR_LOG_SCALE}])
+    run = _Starts(starts, cfg, scale0)
     g = torch.Generator().manual_seed(cfg.seed)
-    k = len(code)
-    per = max(1, min(cfg.batch, len(P)) // k)
-    t0, losses = time.perf_counter(), []
+    ccfg = capture_cfg(cfg, scale0)
+    searched = len(starts[0])
+    t0 = time.perf_counter()
     pose_only, drop = int(cfg.iters * POSE_ONLY), int(cfg.iters * cfg.lr_drop_at)
     try:
         for it in range(cfg.iters):
+            if it == pose_only and len(run.params[0]) > cfg.starts:
+                run.keep(_shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg,
+                                        cfg.seed + 2).argsort()[:cfg.starts])
             # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
             # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
-            opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
+            run.opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
             if it == drop:
-                for grp in opt.param_groups[1:]:
+                for grp in run.opt.param_groups[1:]:
                     grp["lr"] /= LR_DROP_FACTOR
-            idx = torch.randint(len(P), (k, per), generator=g).to(device)
-            per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y, cfg,
-                                   scale0) + cfg.code_reg * code.pow(2).mean(1)
-            adam_step(opt, per_start.sum(), "pose optimisation", it)
-            losses.append(float(per_start.detach().min()))
+            code, yaw, sxz, log_scale = run.params
+            k = len(code)
+            idx = torch.randint(len(P), (k, max(1, min(cfg.batch, len(P)) // k)), generator=g).to(device)
+            per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
+                                   ccfg) + cfg.code_reg * code.pow(2).mean(1)
+            run.step(per_start.sum(), it)
     finally:
         for p in decoder.parameters():
             p.requires_grad_(True)
-    with torch.no_grad():
-        sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed + 1))[:SELECT_ROWS].to(device)
-        final = _pose_rows(decoder, code, yaw, sxz, log_scale, *_same_rows(P, T, U, F, sel, k), floor_y, cfg, scale0)
+    final = _shared_losses(decoder, run.params, P, T, U, F, SELECT_ROWS, floor_y, ccfg, cfg.seed + 1)
+    code, yaw, sxz, log_scale = (t.detach() for t in run.params)
     j = int(final.argmin())
-    s = float(log_scale.detach()[j].exp())
-    shift = np.array([float(sxz.detach()[j, 0]), floor_y - FLOOR_Y * s, float(sxz.detach()[j, 1])])
-    pose = Pose(float(yaw.detach()[j]) % (2 * np.pi), shift, s)
+    s = float(log_scale[j].exp())
+    pose = Pose(float(yaw[j]) % (2 * np.pi), np.array([float(sxz[j, 0]), floor_y - FLOOR_Y * s, float(sxz[j, 1])]), s)
     stats = {"iters": cfg.iters, "final_loss": float(final[j]), "losses": final.tolist(), "kept_start": j,
-             "starts": k, "seconds": time.perf_counter() - t0}
-    return code.detach()[j], pose, stats
+             "starts": len(code), "searched": searched, "seconds": time.perf_counter() - t0}
+    return code[j], pose, stats
+
+
+@torch.no_grad()
+def _shared_losses(decoder: Decoder, params: list, P, T, U, F, rows: int, floor_y: float, cfg: InferConfig,
+                   seed: int) -> torch.Tensor:
+    """Each start's loss ``(k,)`` on the same ``rows`` seeded constraint rows (code prior included)."""
+    sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(seed))[:rows].to(P.device)
+    code = params[0].detach()
+    k = len(code)
+    return (_pose_rows(decoder, code, *(t.detach() for t in params[1:]), *_same_rows(P, T, U, F, sel, k), floor_y, cfg)
+            + cfg.code_reg * code.pow(2).mean(1)).cpu()
 
 
 HEIGHT_COLUMNS, HEIGHT_LEVELS = 8, 20

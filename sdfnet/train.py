@@ -24,7 +24,7 @@ import torch.distributed as dist
 from torch import nn
 
 from sdfnet.config import ModelConfig, TrainConfig
-from sdfnet.data import SampleSet
+from sdfnet.data import SampleSet, sample_heights
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
 from sdfnet.model import (
@@ -372,6 +372,7 @@ def _save(out: Path, epoch: int, rows: list[dict], model_cfg: ModelConfig, cfg: 
         "train_config": json.dumps(dataclasses.asdict(cfg)), "shape_ids": json.dumps(samples.ids),
         "shape_families": json.dumps(samples.families), "dataset_id": samples.dataset_id,
         "decoder": run.decoder.state_dict(), "codes": run.codes.weight.detach().cpu(),
+        "heights": torch.as_tensor(sample_heights(samples)),
         "optimizer": run.opt.state_dict(), "rng": run.gen.get_state()})
 
 

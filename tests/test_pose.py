@@ -203,3 +203,29 @@ def test_an_object_on_its_side_is_fitted_without_a_crash_and_warned_about(lying)
     else:
         assert info["pose"]["surface_residual"] < 0.2 * POOR_FIT_RESIDUAL and not poor, info["warnings"]
         assert abs(info["pose"]["scale"] / 1.5 - 1) < 0.05
+
+
+def test_training_stores_each_shapes_height_and_posed_starts_use_it(tiny_run, tiny_dataset):
+    """The checkpoint holds each training shape's height above the floor, read from its samples:
+    never above the mesh's true top (a sample's y - |sdf| is a lower bound of it) and within
+    0.03 below it; a family's subset follows ``start_codes``; a checkpoint without heights loads
+    with None (the probe's fallback)."""
+    from sdfnet.data import read_manifest
+    from sdfnet.files import load_mesh
+    from sdfnet.model import TrainedModel, load_checkpoint
+
+    model = TrainedModel.load(tiny_run, "cpu")
+    manifest = {s["id"]: s for s in read_manifest(tiny_dataset)["shapes"]}
+    tops = np.array([load_mesh(tiny_dataset / manifest[i]["mesh"]).bounds[1, 1] - FLOOR_Y for i in model.shape_ids])
+    assert model.heights.shape == (len(model.codes),)
+    assert (model.heights <= tops + 1e-5).all() and (model.heights > tops - 0.03).all(), (model.heights, tops)
+    fam = model.families[0]
+    codes, _ = model.start_codes(fam)
+    assert np.array_equal(model.start_heights(fam), model.heights[[f == fam for f in model.families]])
+    assert len(model.start_heights(fam)) == len(codes)
+    state = load_checkpoint(tiny_run)
+    del state["heights"]
+    assert TrainedModel.from_state(state).heights is None
+    state["heights"] = torch.ones(len(model.codes) + 1)
+    with pytest.raises(SdfnetError, match="heights do not match"):
+        TrainedModel.from_state(state)

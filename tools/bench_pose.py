@@ -2,6 +2,7 @@
 
     python tools/bench_pose.py RUN_DIR DATASET [--shapes 18] [--out tools/results/bench_pose] [--seed 0]
                                [--methods given-cloud,auto-cloud,given-depth,auto-depth,auto-camera]
+                               [--set key=value ...]
 
 Per held-out shape (``sdfnet.bench.pick_shapes``), from the standard bench's view
 (``sdfnet.bench.viewpoints(1)``), the object is moved by a random yaw, a shift of up to 2 units
@@ -179,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="tools/results/bench_pose")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random moves")
     ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, of {', '.join(METHODS)}")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override an InferConfig field (extract.KEY: ExtractConfig), as tools/bench_real.py")
     ap.add_argument("--device", default="auto")
     a = ap.parse_args(argv)
     methods = tuple(m for m in a.methods.split(",") if m)
@@ -191,10 +194,13 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(a.dataset)
     shapes = pick_shapes([s for s in read_manifest(root)["shapes"] if s["split"] == "test"], a.shapes)
     t0 = time.perf_counter()
-    heights = code_heights(model.decoder, model.codes, model.clamp)
+    heights = model.heights if model.heights is not None else code_heights(model.decoder, model.codes, model.clamp)
     t_heights = time.perf_counter() - t0
+    heights_from = "stored in the checkpoint" if model.heights is not None else f"probed, {t_heights:.1f} s"
     rng = np.random.default_rng(a.seed)
-    infer_cfg, extract_cfg = InferConfig(), ExtractConfig()
+    from bench_real import apply_sets
+
+    infer_cfg, extract_cfg, _ = apply_sets(a.set, InferConfig(), ExtractConfig())
     rows = []
     for s in shapes:
         r = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg, methods)
@@ -217,8 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         f"extrinsic (+y up) and finds the floor; auto-camera has an intrinsic-only camera and finds up and floor. "
         f"Medians; F@1 % is ConvONet's (longest edge, scale-free); 'F vs given' and 'time vs given' divide by the "
         f"pose-given row of the same input (auto-camera by given-depth); default settings; run `{a.run}` (epoch "
-        f"{model.epoch}); the training codes' heights (`pose.code_heights`, computed once and shared by every posed "
-        f"row) took {t_heights:.1f} s.\n\n{table}\n")
+        f"{model.epoch}); the training shapes' heights: {heights_from}.\n\n{table}\n")
     print(table)
     return 0
 
