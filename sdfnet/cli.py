@@ -134,6 +134,13 @@ def _vec3(s: str):
     return v
 
 
+def _direction(s: str):
+    v = _vec3(s)
+    if not any(v):
+        raise argparse.ArgumentTypeError(f"expected a direction X,Y,Z (not all zero), got '{s}'")
+    return v
+
+
 def _shard(s: str):
     try:
         i, n = (int(x) for x in s.split("/"))
@@ -481,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="given (default): the cloud or capture is in the dataset frame; auto: in its own frame and "
                         "units, the object standing on a floor at any yaw, place and size: fit the pose with the code "
                         "and write the mesh in the input's frame (implied by a camera file without an extrinsic)")
-    s.add_argument("--up", type=_vec3, default=None,
+    s.add_argument("--up", type=_direction, default=None,
                    help="with --pose auto: the floor's normal X,Y,Z in the input's frame (a cloud needs it; a capture "
                         "finds its floor near it, default its world +y, or the image's up without an extrinsic)")
     s.add_argument("--floor", type=float, default=None,

@@ -360,10 +360,10 @@ class InferConfig(Checked):
     end: pruning at 0.5 scored 0.02-0.06 lower on the worst family, as a start's loss at half
     time does not yet tell the right mode)."""
     pose_refit_iters: int = bounded(0, lo=0, hi=1_000_000)
-    """--pose auto: after the joint fit of pose and code, fit the code again for this many
-    iterations in the fitted pose's model frame, from the best training codes there and the
-    joint fit's own code (the unposed fit's search, now that the pose is about right), keeping
-    whichever fits best; 0 = off."""
+    """--pose auto: a second round of this many iterations after the joint fit of pose and code:
+    every training code scored again at the fitted place and yaw, each at its own height-matched
+    scale, and the best ``starts`` fitted beside the first round's winner (``pose.second_round``);
+    0 = off."""
     adapt_iters: int = bounded(50, lo=0, hi=1_000_000)
     """After the code fit, Adam steps that fine-tune a copy of the decoder's weights on the same
     constraints, anchored to the prior where nothing was observed (sdfnet/adapt.py); 0 = off.

@@ -221,8 +221,7 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
                           f"describes {camera.width}x{camera.height}")
     if camera.extrinsic is None:
         raise SdfnetError(f"{name}: the camera file has no extrinsic, so the object's pose in the model's frame "
-                          f"is unknown; pose estimation does not exist yet: pass a PinholeCameraParameters file "
-                          f"with the world->camera extrinsic")
+                          f"is unknown: reconstruct it with --pose auto (evidence.observe_posed)")
     warnings: list[str] = []
     fly = flying_pixels(depth, cfg.flying_jump)
     hit = np.isfinite(depth) & ~fly
@@ -299,8 +298,8 @@ OTHER_OBJECT_FRACTION = 0.2
 is reported as another object in view; smaller ones are stray pixels. Not measured."""
 
 BOX_MARGIN_SIZES = 1.0
-"""Empty rays are clipped to the object's visible box grown by its own size on every side (up
-to twice its height above the floor): one view sees the near half of an object, so its hidden
+"""Empty rays are clipped to the object's visible box grown by its own size (the larger of its
+height above the floor and its footprint's longest side) on every side but the floor: one view sees the near half of an object, so its hidden
 half lies within about one visible size behind it. The frame cube plays this part for captures
 in the dataset frame."""
 

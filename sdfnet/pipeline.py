@@ -294,8 +294,8 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
     start codes' heights (default: the run's, stored at training; for older runs
     ``pose.code_heights`` probes them, a second or more per call)."""
-    from sdfnet.pose import (SEARCH_STARTS, Pose, code_heights, fit_pose, pose_starts, to_model_constraints,
-                             yaw_hypotheses)
+    from sdfnet.pose import (SEARCH_STARTS, Pose, code_heights, fit_pose, pose_starts, second_round,
+                             to_model_constraints, yaw_hypotheses)
 
     t0 = time.perf_counter()
     decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
@@ -320,11 +320,11 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
     if infer_cfg.pose_refit_iters > 0:
         t1 = time.perf_counter()
-        init = torch.cat([initial_code(decoder, codes, model_cons, infer_cfg, families).reshape(-1, code.shape[-1]),
-                          code[None]])
-        code, refit = fit_latent(decoder, model_cons, init, dataclasses.replace(infer_cfg,
-                                                                                iters=infer_cfg.pose_refit_iters))
-        fit["refit"] = {"kept_joint_code": refit["kept_start"] == len(init) - 1, "final_loss": refit["final_loss"]}
+        code, pose, refit = second_round(decoder, codes, cons, frame.floor, code, pose, frame.scales, infer_cfg,
+                                         infer_cfg.pose_refit_iters, families)
+        fit["refit"] = {"kept_first_round": refit["kept_first_round"], "final_loss": refit["final_loss"]}
+        fit["final_loss"] = refit["final_loss"]
+        model_cons = to_model_constraints(cons, pose)
         seconds["refit"] = time.perf_counter() - t1
     adapted = None
     if infer_cfg.adapt_iters > 0:
@@ -338,7 +338,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
             "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,
             "adapt": adapted, "warnings": warnings + ([] if viewpoint is not None else
             ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"]),
-            "pose": _pose_report(decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
+            "pose": _pose_report(model.decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
                                  frame.floor * frame.unit, fit)}
     if info["pose"]["surface_residual"] > POOR_FIT_RESIDUAL:
         info["warnings"].append(f"the fitted shape fits poorly (median distance to the observed points "
@@ -351,7 +351,9 @@ def _pose_report(decoder: Decoder, code: torch.Tensor, surface: np.ndarray, clam
                  floor: float, fit: dict) -> dict:
     """``info["pose"]``: the placed pose (model -> capture), the yaw where it is identifiable
     (``pose.yaw_identifiable`` on the fit's ``surface`` points, model frame), the fitted field's
-    median |sdf| on those points (``surface_residual``, model units), up, floor, losses."""
+    median |sdf| on those points (``surface_residual``, model units), up, floor, losses. The
+    ``decoder`` is the run's own, not the adapted copy: adaptation bends the field onto these
+    very points, which would hide a poor fit of the prior."""
     from sdfnet.pose import yaw_identifiable
 
     sub = surface[::max(1, len(surface) // 2000)]
@@ -379,6 +381,8 @@ def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
     the extrinsic's world, or the camera's frame. Returns ``(ExtractResult, info)``; info adds
     ``plane`` (the support plane or None) and ``pixels`` (counts per kind)."""
     t0 = time.perf_counter()
+    if pose not in ("given", "auto"):
+        raise SdfnetError(f"pose must be given or auto, got {pose!r}")
     if pose == "auto" or camera.extrinsic is None:
         obs = observe_posed(depth, camera, capture_cfg, up, name)
         t_obs = time.perf_counter() - t0

@@ -1,6 +1,6 @@
 """Pose: the similarity transform from the model's frame into a capture's, fitted with the code.
 
-Groundwork for ``--pose auto`` (issue 13); ``pipeline`` does not call it yet.
+What ``--pose auto`` runs (``pipeline.reconstruct_posed``).
 
 A capture's points are first turned so that its up direction is +y (``up_rotation``; the
 support plane's normal, an extrinsic's world +y, or the user's ``--up``). What is left is a yaw
@@ -11,9 +11,10 @@ about +y, a shift and a scale: a point ``m`` of the model's frame lands at
 with ``shift[1]`` tied to the floor, so the model's floor (y = ``FLOOR_Y``) lands on the capture's
 floor height. ``fit_pose`` optimises yaw, the shift on the floor, log scale and the code together
 (DSP-SLAM fits the same 7-DoF pose with Gauss-Newton; here Adam, several starts batched through the
-decoder as one tensor as ``infer.fit_latent`` does). Constraints stay in capture units; the
-decoder sees their points mapped into its frame and its sdf is compared with ``target / scale``, so
-the loss keeps the model's clamp whatever the capture's units.
+decoder as one tensor as ``infer.fit_latent`` does: many hypotheses aligned pose-only, the best
+few fitted with their codes). Constraints stay in capture units; the decoder sees their points
+mapped into its frame and its sdf, times the scale, is compared with the targets in capture
+units at a fixed clamp (``_pose_rows`` says why neither unit alone works).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import torch
 from sdfnet.capture import up_rotation  # noqa: F401  (part of this stage's interface)
 from sdfnet.config import InferConfig
 from sdfnet.infer import Constraints, LR_DROP_FACTOR, SELECT_ROWS, _tensors, adam_step, constraint_loss
-from sdfnet.model import Decoder
+from sdfnet.model import Decoder, autocast_for
 from sdfnet.shapes import FLOOR_Y
 
 YAW_HYPOTHESES = 12
@@ -42,8 +43,8 @@ about 1 degree, 1 % of the object and 1 % of its size per step, so 300 steps can
 quarter turn and move it half its size. Not measured."""
 
 POSE_SCALE_SLACK = 1.5
-"""A start's scale stays within 1.5x of where it began (its code's height-matched scale, read to
-~10 %; the code's own height moves in the fit too): where no code fits, the trained field far
+"""A start's scale stays within 1.5x of where it began (its code's height-matched scale; the
+code's own height moves in the fit too): where no code fits, the trained field far
 from its shapes saturates, and shrinking the object always lowered the loss (a mug at 5 % of
 its size)."""
 
@@ -61,13 +62,14 @@ SEARCH_SELECT_ROWS = 4096
 """Rows on which the aligned hypotheses are ranked (shared by all: 32 x 4096 = 0.13 M rows)."""
 
 POSE_FAMILY_STARTS = 4
-"""Of a posed fit's starts, this many go to the best hypothesis of each family not yet among them:
-with unknown scale, a shelf code scaled to a chair's height won every start on a held-out chair
-(F@1 % 0.27; with family starts 0.80, the unposed fit's 0.82)."""
+"""Of the hypotheses a posed fit aligns, this many go to the best of each family not yet among
+them: with unknown scale, a shelf code scaled to a chair's height won every start on a held-out
+chair (F@1 % 0.27; with family starts 0.80, the unposed fit's 0.82). Once aligned, the best
+``cfg.starts`` go on whatever their family."""
 
 START_ROWS = 256
 """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
-height-matched scale (``code_heights`` reads heights to ~10 %, which the fit refines): one decoder
+height-matched scale (the training shape's stored height; the fit refines it): one decoder
 pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, half a fit's 300 steps)."""
 
 
@@ -139,7 +141,9 @@ def _pose_rows(decoder: Decoder, code, yaw, shift_xz, log_scale, P, T, U, F, flo
     mug shrank to 5 % of its size, every row at the clamp)."""
     m, s = _to_model(P, yaw, shift_xz, log_scale, floor_y)
     k, b = P.shape[:2]
-    pred = decoder(code.repeat_interleave(b, 0), m.reshape(-1, 3)).view(k, b).float() * s[:, None]
+    with autocast_for(P.device, cfg.precision):  # as the unposed fit: bf16 where it is fast (3.3x on AMX)
+        pred = decoder(code.repeat_interleave(b, 0), m.reshape(-1, 3)).float()
+    pred = pred.view(k, b) * s[:, None]
     return constraint_loss(pred.reshape(-1), T.reshape(-1), U.reshape(-1), F.reshape(-1), cfg).view(k, b).mean(1)
 
 
@@ -290,6 +294,27 @@ def _shared_losses(decoder: Decoder, params: list, P, T, U, F, rows: int, floor_
     k = len(code)
     return (_pose_rows(decoder, code, *(t.detach() for t in params[1:]), *_same_rows(P, T, U, F, sel, k), floor_y, cfg)
             + cfg.code_reg * code.pow(2).mean(1)).cpu()
+
+
+def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float, code: torch.Tensor,
+                 pose: Pose, scales: np.ndarray, cfg: InferConfig, iters: int,
+                 families: list[str] | None = None) -> tuple[torch.Tensor, Pose, dict]:
+    """A second search from the first round's ``pose`` (up = identity) and ``code``: every
+    training code scored again at the fitted place and yaw (and its half turn), each at its own
+    height-matched scale (``scales (c,)``), now that the position is about right (scored at the
+    guessed centre, short tables scaled up 1.4x outranked tables of the right height); the best
+    ``cfg.starts`` and the first round's winner are fitted for ``iters`` steps and the best kept."""
+    yaws = np.array([pose.yaw, pose.yaw + np.pi])
+    fresh = pose_starts(decoder, codes, constraints, floor_y, yaws, pose.shift[[0, 2]], scales, cfg, families)
+    device = code.device
+    winner = (code[None], torch.tensor([pose.yaw], dtype=torch.float32, device=device),
+              torch.as_tensor(pose.shift[[0, 2]][None], dtype=torch.float32, device=device),
+              torch.tensor([np.log(pose.scale)], dtype=torch.float32, device=device))
+    starts = tuple(torch.cat([a, b]) for a, b in zip(fresh, winner))
+    run_cfg = dataclasses.replace(cfg, iters=iters, starts=len(starts[0]))
+    code2, pose2, fit = fit_pose(decoder, constraints, floor_y, starts, 1.0, run_cfg)
+    fit["kept_first_round"] = fit["kept_start"] == len(starts[0]) - 1
+    return code2, pose2, fit
 
 
 HEIGHT_COLUMNS, HEIGHT_LEVELS = 8, 20

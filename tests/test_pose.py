@@ -178,15 +178,11 @@ def test_an_object_on_its_side_is_fitted_without_a_crash_and_warned_about(lying)
     pose, with the poor-fit warning."""
     import trimesh
 
-    from sdfnet.config import ExtractConfig, ModelConfig, TrainConfig
-    from sdfnet.model import TrainedModel
+    from sdfnet.config import ExtractConfig, ScanConfig
     from sdfnet.pipeline import POOR_FIT_RESIDUAL, reconstruct_posed
     from sdfnet.scan import scan_mesh
-    from sdfnet.config import ScanConfig
 
-    codes = torch.tensor([[0.0, 0.0], [0.2, -0.2], [-0.2, 0.1], [0.1, 0.3]])
-    model = TrainedModel(TwoBoxesDecoder(), codes, ["a", "b", "c", "d"], ["box"] * 4, ModelConfig(latent_dim=2),
-                         TrainConfig(clamp=0.1))
+    model = _two_boxes_model()
     mesh = _two_boxes_mesh(np.array([0.1, -0.1]))
     if lying:
         mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
@@ -229,3 +225,38 @@ def test_training_stores_each_shapes_height_and_posed_starts_use_it(tiny_run, ti
     state["heights"] = torch.ones(len(model.codes) + 1)
     with pytest.raises(SdfnetError, match="heights do not match"):
         TrainedModel.from_state(state)
+
+
+def _two_boxes_model():
+    from sdfnet.config import ModelConfig, TrainConfig
+    from sdfnet.model import TrainedModel
+
+    codes = torch.tensor([[0.0, 0.0], [0.2, -0.2], [-0.2, 0.1], [0.1, 0.3]])
+    return TrainedModel(TwoBoxesDecoder(), codes, ["a", "b", "c", "d"], ["box"] * 4, ModelConfig(latent_dim=2),
+                        TrainConfig(clamp=0.1))
+
+
+def test_a_second_object_in_a_posed_cloud_is_dropped_with_a_warning_and_the_refit_keeps_the_fit():
+    """Two two-box shapes side by side in one cloud: the larger is fitted (its scale found), the
+    other named in a warning; ``pose_refit_iters`` runs the second round in the fitted pose's
+    frame and keeps a fit as good (the exact prior: residual near zero)."""
+    import trimesh
+
+    from sdfnet.config import ExtractConfig, ScanConfig
+    from sdfnet.pipeline import POOR_FIT_RESIDUAL, reconstruct_posed
+    from sdfnet.scan import scan_mesh
+
+    big = _two_boxes_mesh(np.array([0.1, -0.1]))
+    small = _two_boxes_mesh(np.array([-0.3, -0.3]))
+    small.apply_scale([0.6, 1.0, 0.6])
+    small.apply_translation([2.2, 0.0, 0.4])
+    vp = np.array([1.5, 1.4, 3.2])
+    cloud = scan_mesh(trimesh.util.concatenate([big, small]), vp, ScanConfig(points=3000, seed=0))
+    placed = Pose(-0.4, np.array([0.5, 0.2 - FLOOR_Y * 1.3, 1.0]), 1.3)
+    res, info = reconstruct_posed(_two_boxes_model(), placed.to_capture(cloud), placed.to_capture(vp[None])[0],
+                                  np.array([0.0, 1.0, 0.0]), InferConfig(iters=150, adapt_iters=0, pose_refit_iters=30),
+                                  ExtractConfig(resolution=32), floor=0.2)
+    assert any(w.startswith("2 objects in view") for w in info["warnings"]), info["warnings"]
+    assert info["points_used"] < 0.9 * len(cloud)
+    assert abs(info["pose"]["scale"] / 1.3 - 1) < 0.05 and "refit" in info["pose"]
+    assert info["pose"]["surface_residual"] < 0.2 * POOR_FIT_RESIDUAL and "refit" in info["seconds"]

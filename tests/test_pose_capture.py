@@ -159,3 +159,34 @@ def test_two_objects_in_a_cloud_keep_the_largest_with_a_warning_and_fragments_st
     assert mask[:3000].all() and not mask[3000:4200].any()
     assert mask[4200:4210].all() and not mask[4210:].any()
     assert others == [1200] and other_objects_warning(int(mask.sum()), others)[0].startswith("2 objects in view")
+
+
+def test_room_capture_with_pose_auto_through_the_cli(tiny_run, tiny_dataset, tmp_path):
+    """A capture whose extrinsic puts the object 1.8x larger far from the origin: `--pose auto`
+    finds the room's floor, and the mesh comes back in the room frame around the object; a zero
+    --up is a one-line error."""
+    from conftest import assert_user_error, run_cli
+    from sdfnet.data import read_manifest
+    from sdfnet.files import load_mesh
+
+    shape = [s for s in read_manifest(tiny_dataset)["shapes"] if s["split"] == "train"][0]
+    gt = load_mesh(tiny_dataset / shape["mesh"])
+    gt.apply_scale(ROOM_SCALE)
+    gt.apply_translation(ROOM_SHIFT)
+    eye = np.array([1.6, 1.3, 2.1]) * ROOM_SCALE + ROOM_SHIFT
+    depth, cam = scan_depth(gt, eye, ScanConfig(floor=True, width=96, height=72))
+    path = tmp_path / "room.png"
+    write_depth(path, depth)
+    (tmp_path / "room.json").write_text(json.dumps(camera_json(cam)))
+    out = tmp_path / "rec.ply"
+    flags = ["--iters", "40", "--resolution", "24", "--adapt-iters", "0"]
+    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--up", "0,0,0", *flags),
+                      "not all zero")
+    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--json", *flags)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(p.stdout)
+    floor = ROOM_SHIFT[1] + gt.bounds[0, 1] - ROOM_SHIFT[1]
+    assert rep["plane"]["removed"] and abs(rep["pose"]["floor"] - floor) < 0.01 and rep["warnings"] == []
+    lo, hi = gt.bounds
+    centre = load_mesh(out).vertices.mean(0)
+    assert ((centre > lo - 0.5 * (hi - lo)) & (centre < hi + 0.5 * (hi - lo))).all(), (centre, lo, hi)

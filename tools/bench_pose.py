@@ -2,7 +2,7 @@
 
     python tools/bench_pose.py RUN_DIR DATASET [--shapes 18] [--out tools/results/bench_pose] [--seed 0]
                                [--methods given-cloud,auto-cloud,given-depth,auto-depth,auto-camera]
-                               [--set key=value ...]
+                               [--set key=value ...] [--gallery SHAPE_ID] [--device auto]
 
 Per held-out shape (``sdfnet.bench.pick_shapes``), from the standard bench's view
 (``sdfnet.bench.viewpoints(1)``), the object is moved by a random yaw, a shift of up to 2 units
@@ -75,7 +75,8 @@ def _moved(rng):
     return Pose(yaw, np.array([xz[0], floor - FLOOR_Y * scale, xz[1]]), scale), floor
 
 
-def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, methods=METHODS) -> list[dict]:
+def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, methods=METHODS
+              ) -> tuple[list[dict], dict]:
     import trimesh
 
     from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud, reconstruct_posed
@@ -93,7 +94,7 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
     if {"auto-depth", "auto-camera"} & set(methods):
         captures["room"] = scan_depth(moved_gt, room, depth_cfg)
     up, cap_cfg = np.array([0.0, 1.0, 0.0]), CaptureConfig()
-    rows = []
+    rows, meshes = [], {}
     for method in methods:
         t0 = time.perf_counter()
         to_frame = np.eye(4)  # row frame -> the frame the truth is scored in
@@ -115,20 +116,43 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
         truth_pose = to_frame @ true.matrix() if posed else np.eye(4)
         truth_v = gt.vertices @ truth_pose[:3, :3].T + truth_pose[:3, 3]
         truth = trimesh.Trimesh(truth_v, gt.faces, process=False)
-        m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces, process=False), truth)
+        pred = trimesh.Trimesh(res.vertices, res.faces, process=False)
+        m = evaluate_meshes(pred, truth)
+        meshes[method] = (pred, truth, to_frame)
         row = {"shape": shape["id"], "family": shape["family"], "method": method, "fscore@0.01": m["fscore@0.01"],
                "chamfer_l1": m["chamfer_l1"], "seconds": seconds, "yaw_true_deg": np.degrees(true.yaw),
                "scale_true": true.scale, "rotation_error_deg": "", "scale_error": "", "size_error": "",
-               "yaw_identifiable": "", "surface_residual": "", "kept_joint_code": ""}
+               "yaw_identifiable": "", "surface_residual": "", "kept_first_round": ""}
         if posed:
             p = info["pose"]
             row.update(scale_error=abs(p["scale"] / true.scale - 1), yaw_identifiable=p["yaw_identifiable"],
-                       surface_residual=p["surface_residual"], kept_joint_code=p.get("refit", {}).get("kept_joint_code", ""),
+                       surface_residual=p["surface_residual"], kept_first_round=p.get("refit", {}).get("kept_first_round", ""),
                        size_error=abs(_diagonal(res.vertices) / _diagonal(truth_v) - 1) if len(res.vertices) else 1.0)
             if p["yaw_identifiable"]:
                 row.update(rotation_error_deg=rotation_error_deg(np.array(p["transform"]), truth_pose))
         rows.append(row)
-    return rows
+    if "room" in captures:
+        depth, cam = captures["room"]
+        meshes["room_points"] = cam.back_project(depth, np.isfinite(depth))
+    return rows, meshes
+
+
+def render_gallery(path: Path, shape_id: str, meshes: dict) -> None:
+    """One PNG row in the camera's own frame (the intrinsic-only row, auto-camera): the moved
+    object's capture (floor included), the mesh fitted there coloured by its exact distance to
+    the truth, and the truth, seen from beside the capture's camera (OpenCV axes: y down)."""
+    from sdfnet.viz import Panel, distance_to, render_panels
+
+    pred, truth, to_camera = meshes["auto-camera"]
+    pts = meshes["room_points"] @ to_camera[:3, :3].T + to_camera[:3, 3]
+    size = float(np.linalg.norm(truth.extents))
+    centre = truth.bounds.mean(0)
+    camera = [tuple(centre + np.array([0.8, -0.6, -1.6]) * size), tuple(centre), (0.0, -1.0, 0.0)]
+    row = [Panel(clouds=[pts[np.linalg.norm(pts - centre, axis=1) < size]], title=f"{shape_id} moved: capture (camera frame)"),
+           Panel(meshes=[(pred.vertices, pred.faces)], scalars=[distance_to(truth, pred.vertices)],
+                 title="--pose auto, intrinsic-only camera", clim=(0.0, 0.02 * size)),
+           Panel(meshes=[(truth.vertices, truth.faces)], title="truth (camera frame)")]
+    render_panels([row], path, camera=camera)
 
 
 def _med(rows, method, key, family=None):
@@ -149,8 +173,9 @@ def summarise(rows: list[dict]) -> str:
         for meth in methods:
             fb, tb = _med(rows, meth, "fscore@0.01", f), _med(rows, meth, "seconds", f)
             ref = base.get(meth) if base.get(meth) in methods else None
-            ratio = f"{fb / _med(rows, ref, 'fscore@0.01', f):.2f}" if ref else ""
-            tratio = f"{tb / _med(rows, ref, 'seconds', f):.2f}x" if ref else ""
+            fa, ta = (_med(rows, ref, "fscore@0.01", f), _med(rows, ref, "seconds", f)) if ref else (0.0, 0.0)
+            ratio = f"{fb / fa:.2f}" if fa > 0 else ""
+            tratio = f"{tb / ta:.2f}x" if ta > 0 else ""
             errs = ""
             if meth.startswith("auto"):
                 n_id = sum(1 for r in rows if r["method"] == meth and (f is None or r["family"] == f)
@@ -180,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="tools/results/bench_pose")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random moves")
     ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, of {', '.join(METHODS)}")
+    ap.add_argument("--gallery", default="", help="shape id whose posed meshes make OUT_gallery.png ('': none)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override an InferConfig field (extract.KEY: ExtractConfig), as tools/bench_real.py")
     ap.add_argument("--device", default="auto")
@@ -187,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     methods = tuple(m for m in a.methods.split(",") if m)
     if not methods or set(methods) - set(METHODS):
         ap.error(f"--methods takes {', '.join(METHODS)}")
+    if a.gallery and "auto-camera" not in methods:
+        ap.error("--gallery draws the auto-camera row: add it to --methods")
     from sdfnet.model import TrainedModel
     from sdfnet.pose import code_heights
 
@@ -194,20 +222,24 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(a.dataset)
     shapes = pick_shapes([s for s in read_manifest(root)["shapes"] if s["split"] == "test"], a.shapes)
     t0 = time.perf_counter()
-    heights = model.heights if model.heights is not None else code_heights(model.decoder, model.codes, model.clamp)
+    from bench_real import apply_sets
+
+    infer_cfg, extract_cfg, changes = apply_sets(a.set, InferConfig(), ExtractConfig())
+    heights = model.start_heights(infer_cfg.family)
+    if heights is None:
+        heights = code_heights(model.decoder, model.start_codes(infer_cfg.family)[0], model.clamp)
     t_heights = time.perf_counter() - t0
     heights_from = "stored in the checkpoint" if model.heights is not None else f"probed, {t_heights:.1f} s"
     rng = np.random.default_rng(a.seed)
-    from bench_real import apply_sets
-
-    infer_cfg, extract_cfg, _ = apply_sets(a.set, InferConfig(), ExtractConfig())
     rows = []
-    for s in shapes:
-        r = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg, methods)
-        rows += r
-        print(_line(s["id"], r), flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    for s in shapes:
+        r, meshes = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg, methods)
+        rows += r
+        if s["id"] == a.gallery and "auto-camera" in meshes:
+            render_gallery(out.parent / f"{out.name}_gallery.png", s["id"], meshes)
+        print(_line(s["id"], r), flush=True)
     with open(out.with_suffix(".csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -222,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
         f"height in {list(FLOOR_RANGE)}: auto-cloud is told up = +y and the floor height; auto-depth has the room's "
         f"extrinsic (+y up) and finds the floor; auto-camera has an intrinsic-only camera and finds up and floor. "
         f"Medians; F@1 % is ConvONet's (longest edge, scale-free); 'F vs given' and 'time vs given' divide by the "
-        f"pose-given row of the same input (auto-camera by given-depth); default settings; run `{a.run}` (epoch "
+        f"pose-given row of the same input (auto-camera by given-depth); settings: "
+        f"{'defaults' if not a.set else 'defaults but ' + ', '.join(a.set)}; run `{a.run}` (epoch "
         f"{model.epoch}); the training shapes' heights: {heights_from}.\n\n{table}\n")
     print(table)
     return 0
