@@ -295,7 +295,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
     start codes' heights (default: the run's, stored at training; for older runs
     ``pose.code_heights`` probes them, a second or more per call)."""
-    from sdfnet.pose import (SEARCH_STARTS, Pose, code_heights, fit_pose, pose_starts, second_round,
+    from sdfnet.pose import (POSE_ITERS_FACTOR, SEARCH_STARTS, Pose, code_heights, fit_pose, pose_starts, second_round,
                              to_model_constraints, yaw_hypotheses)
 
     t0 = time.perf_counter()
@@ -316,7 +316,8 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     starts = pose_starts(decoder, codes, cons, frame.floor, yaw_hypotheses(frame.points), _start_centre(frame),
                          frame.scales, infer_cfg, families, SEARCH_STARTS * infer_cfg.starts)
     t_start = time.perf_counter() - t0
-    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, infer_cfg)
+    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0,
+                               dataclasses.replace(infer_cfg, iters=POSE_ITERS_FACTOR * infer_cfg.iters))
     model_cons = to_model_constraints(cons, pose)
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
     if infer_cfg.pose_refit_iters > 0:

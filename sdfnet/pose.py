@@ -58,6 +58,12 @@ read from heights), the right code at the right scale ranked below shorter codes
 held-out table's starts all 1.2-1.4x too big, where the true pose's loss was lower). The
 pose-only steps cost the same whatever the number of starts (they share each step's rows)."""
 
+POSE_ITERS_FACTOR = 2
+"""A posed fit runs twice the unposed fit's iterations (``cfg.iters``): it has four more degrees
+of freedom to settle. On 8 held-out depth captures (tools/bench_pose.py --shapes 8 --methods
+auto-depth) 600 steps against 300 took the median F@1 % from 0.556 to 0.612 (shelf 0.46 -> 0.60)
+for 8.5 -> 11 s a shape."""
+
 SEARCH_SELECT_ROWS = 4096
 """Rows on which the aligned hypotheses are ranked (shared by all: 32 x 4096 = 0.13 M rows)."""
 
