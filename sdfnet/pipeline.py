@@ -262,7 +262,7 @@ POOR_FIT_RESIDUAL = 0.02
 """A posed fit whose field lies farther than this (model units, median over the observed surface
 points) from the points it was fitted to is reported as poor: an object lying on its side, of a
 family the run never saw, or two objects fitted as one. The 54 posed fits of tools/bench_pose.py
-(18 held-out shapes, 3 inputs) stayed at or under 0.0021 (median 0.0004), a two-box shape lying
+(18 held-out shapes, 3 inputs) stayed at or under 0.0019 (median 0.0004), a two-box shape lying
 on its side gave 3.2: gross misfits only (a table fitted 1.4x too big is not one)."""
 
 
