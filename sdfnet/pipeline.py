@@ -380,7 +380,8 @@ def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
     = "auto"`` (implied by a camera without an extrinsic) the capture is in a frame of its own:
     ``evidence.observe_posed`` finds up and the floor (``up`` overrides the guess) and the
     object, and ``reconstruct_posed`` fits its pose (``heights`` as there); the mesh comes back in
-    the extrinsic's world, or the camera's frame. Returns ``(ExtractResult, info)``; info adds
+    the extrinsic's world, or the camera's frame. ``progress``: the unposed fit's per-iteration
+    callback (the posed fit calls none yet). Returns ``(ExtractResult, info)``; info adds
     ``plane`` (the support plane or None) and ``pixels`` (counts per kind)."""
     t0 = time.perf_counter()
     if pose not in ("given", "auto"):
