@@ -126,7 +126,6 @@ def up_rotation(up: np.ndarray) -> np.ndarray:
     return np.eye(3) + k + k @ k / (1 + c)
 
 
-
 # ---------------------------------------------------------------------------- camera files
 
 def _numbers(value, count: int, what: str, where: Path) -> np.ndarray:

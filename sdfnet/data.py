@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import os
 import re
@@ -286,6 +287,11 @@ class SampleSet:
             h.update(np.ascontiguousarray(self.points, np.float32).tobytes())
             h.update(np.ascontiguousarray(self.sdf, np.float32).tobytes())
             self.dataset_id = h.hexdigest()
+
+    @functools.cached_property
+    def heights(self) -> np.ndarray:
+        """``sample_heights`` of this set, computed once (every checkpoint stores them)."""
+        return sample_heights(self)
 
 
 def _check_tied(path: Path, drawn_from: str | None, shape: dict, dataset_dir: Path) -> None:

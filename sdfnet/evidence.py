@@ -216,20 +216,16 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
     plane found and removed (when it lies near the dataset floor), object points = the other hits
     inside the frame cube, empty rays from the misses (``cfg.misses == "free"``) and from hits
     beyond the object (support plane, outside the cube)."""
-    if depth.shape != (camera.height, camera.width):
-        raise SdfnetError(f"{name}: the image is {depth.shape[1]}x{depth.shape[0]} pixels but its camera file "
-                          f"describes {camera.width}x{camera.height}")
+    fly, hit = _usable_pixels(depth, camera, cfg, name)
     if camera.extrinsic is None:
         raise SdfnetError(f"{name}: the camera file has no extrinsic, so the object's pose in the model's frame "
                           f"is unknown: reconstruct it with --pose auto (evidence.observe_posed)")
-    warnings: list[str] = []
-    fly = flying_pixels(depth, cfg.flying_jump)
-    hit = np.isfinite(depth) & ~fly
+    notes: list[str] = []
     world = camera.back_project(depth, hit)
     up = np.array([0.0, 1.0, 0.0])
     plane, on_plane = support_plane(world, up, cfg.plane_threshold, cfg.seed)
     if plane is not None and abs(plane["height"] - FLOOR_Y) > cfg.floor_tolerance:
-        warnings.append(f"the support plane lies at y = {plane['height']:.3f}, not on the dataset floor y = {FLOOR_Y} "
+        notes.append(f"the support plane lies at y = {plane['height']:.3f}, not on the dataset floor y = {FLOOR_Y} "
                         f"(tolerance {cfg.floor_tolerance:g}): is the extrinsic or --depth-scale wrong? Its "
                         f"points are kept as object points")
         plane["removed"], on_plane = False, np.zeros(len(world), bool)
@@ -250,7 +246,17 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
                           f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")
     margin = BACKGROUND_MARGIN_BANDS * (plane["band"] if plane is not None else cfg.plane_threshold)
     empty = _empty_rays(depth, hit, is_object, camera, margin, cfg.misses == "free")
-    return Observation(world[is_object], camera.centre(), empty, plane, counts, warnings)
+    return Observation(world[is_object], camera.centre(), empty, plane, counts, notes)
+
+
+def _usable_pixels(depth: np.ndarray, camera: Camera, cfg: CaptureConfig, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(flying (h, w), hit (h, w))`` masks of ``depth``: its flying pixels and the returns that
+    are evidence; one-line error when the image and its camera file disagree in size."""
+    if depth.shape != (camera.height, camera.width):
+        raise SdfnetError(f"{name}: the image is {depth.shape[1]}x{depth.shape[0]} pixels but its camera file "
+                          f"describes {camera.width}x{camera.height}")
+    fly = flying_pixels(depth, cfg.flying_jump)
+    return fly, np.isfinite(depth) & ~fly
 
 
 def _empty_rays(depth, hit, is_object, camera: Camera, margin: float, misses_free: bool,
@@ -407,15 +413,11 @@ def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
     object is the largest cluster of the points above it (``object_mask``; a warning names
     the others), and empty rays are clipped to a box around it (``BOX_MARGIN_SIZES``). The
     returned ``Observation`` is in that frame, with ``up`` and ``floor`` set."""
-    if depth.shape != (camera.height, camera.width):
-        raise SdfnetError(f"{name}: the image is {depth.shape[1]}x{depth.shape[0]} pixels but its camera file "
-                          f"describes {camera.width}x{camera.height}")
+    fly, hit = _usable_pixels(depth, camera, cfg, name)
     has_extrinsic = camera.extrinsic is not None
     cam = camera if has_extrinsic else dataclasses.replace(camera, extrinsic=np.eye(4))
-    warnings = [] if has_extrinsic else ["the camera file has no extrinsic: reconstructing in the camera's frame "
-                                         "with the pose estimated (--pose auto)"]
-    fly = flying_pixels(depth, cfg.flying_jump)
-    hit = np.isfinite(depth) & ~fly
+    notes = [] if has_extrinsic else ["the camera file has no extrinsic: reconstructing in the camera's frame "
+                                      "with the pose estimated (--pose auto)"]
     if not hit.any():
         raise SdfnetError(f"{name}: no pixel has a depth: nothing in view")
     median_depth = float(np.median(depth[hit]))
@@ -433,7 +435,7 @@ def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
         raise SdfnetError(f"{name}: only {int(above.sum())} pixels see something above the floor (need "
                           f"{MIN_OBJECT_POINTS}): no object in view")
     mask, others = object_mask(turned[above])
-    warnings += other_objects_warning(int(mask.sum()), others)
+    notes += other_objects_warning(int(mask.sum()), others)
     is_object = np.zeros(len(world), bool)
     is_object[np.flatnonzero(above)[mask]] = True
     if is_object.sum() < MIN_OBJECT_POINTS:
@@ -445,7 +447,7 @@ def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
               "object": int(is_object.sum())}
     margin = BACKGROUND_MARGIN_BANDS * (plane["band"] if plane is not None else cfg.plane_threshold)
     empty = _empty_rays(depth, hit, is_object, cam, margin, cfg.misses == "free", box, turn)
-    return Observation(world[is_object], cam.centre(), empty, plane, counts, warnings, up_dir, floor)
+    return Observation(world[is_object], cam.centre(), empty, plane, counts, notes, up_dir, floor)
 
 
 def _object_box(points: np.ndarray, floor: float | None) -> np.ndarray:

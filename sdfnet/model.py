@@ -9,6 +9,7 @@ nor the dataset builder.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from pathlib import Path
@@ -84,6 +85,7 @@ def resolve_device(name: str = "auto") -> torch.device:
     return torch.device(name)
 
 
+@functools.lru_cache(maxsize=1)
 def cpu_has_fast_bf16() -> bool:
     """Whether this CPU has AMX tiles (bf16 matmuls several times faster than fp32)."""
     try:

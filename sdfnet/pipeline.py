@@ -17,7 +17,7 @@ import torch
 
 from sdfnet.config import CaptureConfig, DemoConfig, ExtractConfig, InferConfig
 from sdfnet.adapt import adapt_decoder
-from sdfnet.capture import Camera, read_camera, read_depth
+from sdfnet.capture import Camera, read_camera, read_depth, up_rotation
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, check_suffix, load_cloud, load_mesh, versions, write_json, write_mesh
@@ -242,8 +242,6 @@ def _posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray
                  heights: np.ndarray, empty: EmptyRays | None, name: str) -> _PosedFrame:
     """The ``_PosedFrame`` of ``cloud (n, 3)`` standing on a floor normal to ``up`` at height
     ``floor`` along it (None: its lowest point); ``heights (c,)``: the start codes' heights."""
-    from sdfnet.pose import up_rotation
-
     turn = up_rotation(up)
     pts = cloud @ turn.T
     vp = None if viewpoint is None else turn @ check_viewpoint(cloud, viewpoint, name)
@@ -264,6 +262,21 @@ points) from the points it was fitted to is reported as poor: an object lying on
 family the run never saw, or two objects fitted as one. The 54 posed fits of tools/bench_pose.py
 (18 held-out shapes, 3 inputs) stayed at or under 0.0019 (median 0.0004), a two-box shape lying
 on its side gave 3.2: gross misfits only (a table fitted 1.4x too big is not one)."""
+
+
+def start_heights(model: TrainedModel, family: str = "") -> np.ndarray:
+    """``(c,)`` heights of ``model.start_codes(family)``'s shapes: stored at training, or, for a
+    run trained before they were, probed from the codes' fields (``pose.code_heights``, a second
+    or more)."""
+    from sdfnet.pose import code_heights
+
+    heights = model.start_heights(family)
+    return code_heights(model.decoder, model.start_codes(family)[0], model.clamp) if heights is None else heights
+
+
+def _check_pose(pose: str) -> None:
+    if pose not in ("given", "auto"):
+        raise SdfnetError(f"--pose must be given or auto, got {pose!r}")
 
 
 def _start_centre(frame: _PosedFrame) -> np.ndarray:
@@ -295,7 +308,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
     start codes' heights (default: the run's, stored at training; for older runs
     ``pose.code_heights`` probes them, a second or more per call)."""
-    from sdfnet.pose import (POSE_ITERS_FACTOR, SEARCH_STARTS, Pose, code_heights, fit_pose, pose_starts, second_round,
+    from sdfnet.pose import (POSE_ITERS_FACTOR, SEARCH_STARTS, Pose, fit_pose, pose_starts, second_round,
                              to_model_constraints, yaw_hypotheses)
 
     t0 = time.perf_counter()
@@ -307,10 +320,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     if split_objects:
         keep, others = object_mask(cloud)
         warnings, cloud = other_objects_warning(int(keep.sum()), others), cloud[keep]
-    if heights is None:
-        heights = model.start_heights(infer_cfg.family)
-    if heights is None:  # a run trained before heights were stored: probe the codes' fields
-        heights = code_heights(decoder, codes, model.clamp)
+    heights = start_heights(model, infer_cfg.family) if heights is None else heights
     frame = _posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
     starts = pose_starts(decoder, codes, cons, frame.floor, yaw_hypotheses(frame.points), _start_centre(frame),
@@ -384,8 +394,7 @@ def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
     callback (the posed fit calls none yet). Returns ``(ExtractResult, info)``; info adds
     ``plane`` (the support plane or None) and ``pixels`` (counts per kind)."""
     t0 = time.perf_counter()
-    if pose not in ("given", "auto"):
-        raise SdfnetError(f"pose must be given or auto, got {pose!r}")
+    _check_pose(pose)
     if pose == "auto" or camera.extrinsic is None:
         obs = observe_posed(depth, camera, capture_cfg, up, name)
         t_obs = time.perf_counter() - t0
@@ -467,8 +476,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     check_outputs([out], [cloud_path, sidecar_path(cloud_path), run_dir] + ([camera] if camera else []))
     check_suffix(out, MESH_SUFFIXES, "mesh")
     notes: list[str] = []
-    if pose not in ("given", "auto"):
-        raise SdfnetError(f"--pose must be given or auto, got {pose!r}")
+    _check_pose(pose)
     kind, obs, extra = _load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
     posed = pose == "auto" or (kind == "capture" and extra.extrinsic is None)
     if not posed and (up is not None or floor is not None):

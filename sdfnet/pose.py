@@ -25,7 +25,6 @@ import time
 import numpy as np
 import torch
 
-from sdfnet.capture import up_rotation  # noqa: F401  (part of this stage's interface)
 from sdfnet.config import InferConfig
 from sdfnet.infer import Constraints, LR_DROP_FACTOR, SELECT_ROWS, _tensors, adam_step, constraint_loss
 from sdfnet.model import Decoder, autocast_for

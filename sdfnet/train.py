@@ -24,7 +24,7 @@ import torch.distributed as dist
 from torch import nn
 
 from sdfnet.config import ModelConfig, TrainConfig
-from sdfnet.data import SampleSet, sample_heights
+from sdfnet.data import SampleSet
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path, versions, write_json
 from sdfnet.model import (
@@ -372,20 +372,8 @@ def _save(out: Path, epoch: int, rows: list[dict], model_cfg: ModelConfig, cfg: 
         "train_config": json.dumps(dataclasses.asdict(cfg)), "shape_ids": json.dumps(samples.ids),
         "shape_families": json.dumps(samples.families), "dataset_id": samples.dataset_id,
         "decoder": run.decoder.state_dict(), "codes": run.codes.weight.detach().cpu(),
-        "heights": torch.as_tensor(_heights(samples)),
+        "heights": torch.as_tensor(samples.heights),
         "optimizer": run.opt.state_dict(), "rng": run.gen.get_state()})
-
-
-_HEIGHTS: dict[str, np.ndarray] = {}
-"""``data.sample_heights`` per sample set (by its ``dataset_id``): every checkpoint stores them,
-and they take a pass over all the samples."""
-
-
-def _heights(samples: SampleSet) -> np.ndarray:
-    if samples.dataset_id not in _HEIGHTS:
-        _HEIGHTS.clear()
-        _HEIGHTS[samples.dataset_id] = sample_heights(samples)
-    return _HEIGHTS[samples.dataset_id]
 
 
 def _gather(table: torch.Tensor, scene: torch.Tensor, idx: torch.Tensor, n_per: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,7 +8,8 @@ import torch
 from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.infer import Constraints
-from sdfnet.pose import YAW_HYPOTHESES, Pose, fit_pose, pose_starts, up_rotation, yaw_hypotheses, yaw_matrix
+from sdfnet.capture import up_rotation
+from sdfnet.pose import YAW_HYPOTHESES, Pose, fit_pose, pose_starts, yaw_hypotheses, yaw_matrix
 from sdfnet.shapes import FLOOR_Y
 
 

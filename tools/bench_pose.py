@@ -216,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.gallery and "auto-camera" not in methods:
         ap.error("--gallery draws the auto-camera row: add it to --methods")
     from sdfnet.model import TrainedModel
-    from sdfnet.pose import code_heights
+    from sdfnet.pipeline import start_heights
 
     model = TrainedModel.load(a.run, a.device)
     root = Path(a.dataset)
@@ -225,9 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     from bench_real import apply_sets
 
     infer_cfg, extract_cfg, changes = apply_sets(a.set, InferConfig(), ExtractConfig())
-    heights = model.start_heights(infer_cfg.family)
-    if heights is None:
-        heights = code_heights(model.decoder, model.start_codes(infer_cfg.family)[0], model.clamp)
+    heights = start_heights(model, infer_cfg.family)  # once for every posed row (a probe for old runs)
     t_heights = time.perf_counter() - t0
     heights_from = "stored in the checkpoint" if model.heights is not None else f"probed, {t_heights:.1f} s"
     rng = np.random.default_rng(a.seed)
