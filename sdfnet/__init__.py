@@ -2,7 +2,7 @@
 
 Stages, in data-flow order (each module imports only those before it):
 ``errors`` → ``config`` → ``files`` → ``runtime`` → ``shapes`` → ``meshes`` → ``distance`` →
-``sampling`` → ``capture`` → ``evidence`` → ``scan`` → ``data`` → ``ingest`` → ``model`` → ``train`` → ``infer`` → ``pose`` → ``adapt`` → ``extract`` → ``metrics`` →
+``sampling`` → ``capture`` → ``evidence`` → ``scan`` → ``data`` → ``ingest`` → ``model`` → ``train`` → ``amortised`` → ``infer`` → ``pose`` → ``adapt`` → ``extract`` → ``metrics`` →
 ``baselines`` → ``viz`` → ``pipeline`` → ``report`` → ``bench`` → ``cli``.
 
 A *field* is any callable mapping ``points : (n, 3) float`` to ``sdf : (n,) float``

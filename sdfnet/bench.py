@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Callable, Iterator
 import numpy as np
 
 from sdfnet.baselines import METHODS as CLASSICAL, reconstruct_classical
-from sdfnet.config import BenchConfig, ExtractConfig, InferConfig, Recipe, ScanConfig, TrainConfig
+from sdfnet.config import BenchConfig, EncoderConfig, ExtractConfig, InferConfig, Recipe, ScanConfig, TrainConfig
 from sdfnet.data import MANIFEST, generate_dataset, load_recipe, load_samples, read_manifest, sample_dataset
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
@@ -39,7 +39,8 @@ GALLERY_ROWS = 4
 def quick_config(cfg: BenchConfig) -> BenchConfig:
     """The ``--quick`` variant of a config."""
     return dataclasses.replace(cfg, recipe="demo" if cfg.recipe == "standard" else cfg.recipe, shapes=3,
-                               viewpoints=1, resolutions=(64, 128), oracle_shapes=2, epochs=cfg.epochs or 600)
+                               viewpoints=1, resolutions=(64, 128), oracle_shapes=2, epochs=cfg.epochs or 600,
+                               encoder_steps=cfg.encoder_steps or 1500)
 
 
 def viewpoints(n: int, radius: float = 2.6) -> list[np.ndarray]:
@@ -107,8 +108,13 @@ def train_default(run: Path, data: Path, cfg: BenchConfig, log: Callable[[str], 
     tcfg = TrainConfig(seed=cfg.seed)
     if cfg.epochs:
         tcfg = dataclasses.replace(tcfg, epochs=cfg.epochs)
-    log(f"training the default model ({tcfg.epochs} epochs)")
-    train(load_samples(data), run, PRESETS["small"], tcfg, resume=True, extra={"dataset": str(data)})
+    from sdfnet.amortised import train_encoder
+
+    log(f"training the default model ({tcfg.epochs} epochs, then its encoder)")
+    samples = load_samples(data)
+    train(samples, run, PRESETS["small"], tcfg, resume=True, extra={"dataset": str(data)})
+    enc = EncoderConfig(steps=cfg.encoder_steps) if cfg.encoder_steps else EncoderConfig()
+    train_encoder(run, samples, enc, log=log)
     return run
 
 
@@ -145,16 +151,20 @@ def ours(model: TrainedModel, scan: Scan, infer_cfg: InferConfig, extract_cfg: E
 
 
 def ours_sweep(model: TrainedModel, scan: Scan, cfg: BenchConfig) -> tuple[list[dict], trimesh.Trimesh]:
-    """Rows for every (iterations, resolution) of the sweep, and the mesh of the largest (for the gallery)."""
+    """Rows for every (iterations, resolution) of the sweep, and the mesh of the largest (for the
+    gallery); a run with an encoder sweeps both starts: ``ours`` (the encoder's, the default)
+    and ``ours-best`` (the best training codes')."""
     rows, best = [], None
-    base = InferConfig(seed=cfg.seed)
-    for iters in cfg.iters:
-        for res in cfg.resolutions:
-            mesh, sec, queries, _ = ours(model, scan, dataclasses.replace(base, iters=iters),
-                                         ExtractConfig(resolution=res))
-            rows.append(scan.row("ours", f"it{iters}-r{res}", mesh, sec, queries=queries))
-            if (iters, res) == (max(cfg.iters), max(cfg.resolutions)):
-                best = mesh
+    inits = [("ours", "auto")] + ([("ours-best", "best")] if model.encoder is not None else [])
+    for method, init in inits:
+        base = InferConfig(seed=cfg.seed, init=init)
+        for iters in cfg.iters:
+            for res in cfg.resolutions:
+                mesh, sec, queries, _ = ours(model, scan, dataclasses.replace(base, iters=iters),
+                                             ExtractConfig(resolution=res))
+                rows.append(scan.row(method, f"it{iters}-r{res}", mesh, sec, queries=queries))
+                if method == "ours" and (iters, res) == (max(cfg.iters), max(cfg.resolutions)):
+                    best = mesh
     return rows, best
 
 

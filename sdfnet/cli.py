@@ -62,33 +62,49 @@ def show_default(value: Any) -> str:
     return str(value) if value != "" else "none"
 
 
-def add_config_args(parser: argparse.ArgumentParser, cls, skip: Sequence[str] = (), group: str | None = None) -> None:
-    """Add ``--field-name`` for every field of dataclass ``cls`` (default None = keep the dataclass default)."""
+def add_config_args(parser: argparse.ArgumentParser, cls, skip: Sequence[str] = (), group: str | None = None,
+                    prefix: str = "") -> None:
+    """Add ``--field-name`` for every field of dataclass ``cls`` (default None = keep the dataclass
+    default); with ``prefix`` (e.g. ``encoder_``) ``--encoder-field-name``, read back by
+    ``given_flags(cls, args, prefix=prefix)``."""
     g = parser.add_argument_group(group or cls.__name__)
     docs = field_docs(cls)
     for f in dataclasses.fields(cls):
         if f.name in skip or f.default is dataclasses.MISSING:
             continue
         default = f.default
-        flag = "--" + f.name.replace("_", "-")
+        dest = prefix + f.name
+        flag = "--" + dest.replace("_", "-")
         choices = f.metadata.get("choices")
         rule = f" One of: {', '.join(map(str, choices))}." if choices and isinstance(default, str) else ""
         helptext = f"{docs.get(f.name, '')}{rule} (default: {show_default(default)})".replace("%", "%%")
         if isinstance(default, bool):
-            g.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=helptext)
+            g.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=None, help=helptext)
         elif isinstance(default, tuple):
             kind = type(default[0]) if default else int
-            g.add_argument(flag, dest=f.name, type=_tuple_of(kind), default=None, metavar="A,B,..", help=helptext)
+            g.add_argument(flag, dest=dest, type=_tuple_of(kind), default=None, metavar="A,B,..", help=helptext)
         elif dataclasses.is_dataclass(default):
             continue
         else:
-            g.add_argument(flag, dest=f.name, type=type(default), default=None, help=helptext)
+            g.add_argument(flag, dest=dest, type=type(default), default=None, help=helptext)
 
 
-def given_flags(cls, args: argparse.Namespace, skip: Sequence[str] = ()) -> dict[str, Any]:
-    """The fields of ``cls`` the user set on the command line."""
-    return {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
-            if f.name not in skip and getattr(args, f.name, None) is not None}
+def given_flags(cls, args: argparse.Namespace, skip: Sequence[str] = (), prefix: str = "") -> dict[str, Any]:
+    """The fields of ``cls`` the user set on the command line (as ``--PREFIX-field``)."""
+    return {f.name: getattr(args, prefix + f.name) for f in dataclasses.fields(cls)
+            if f.name not in skip and getattr(args, prefix + f.name, None) is not None}
+
+
+def prefixed_config(cls, args: argparse.Namespace, prefix: str):
+    """``cls`` with the ``--PREFIX-field`` flags the user gave; a bad value's error names the
+    flag as given."""
+    try:
+        return cls(**given_flags(cls, args, prefix=prefix))
+    except SdfnetError as e:
+        msg = str(e)
+        if msg.startswith("--"):
+            msg = "--" + prefix.replace("_", "-") + msg[2:]
+        raise SdfnetError(msg) from None
 
 
 def config_from_args(cls, args: argparse.Namespace, base=None, skip: Sequence[str] = ()):
@@ -263,7 +279,7 @@ def cmd_sample(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from sdfnet.config import ModelConfig, TrainConfig, train_configs
+    from sdfnet.config import EncoderConfig, ModelConfig, TrainConfig, train_configs
 
     overrides = {**given_flags(ModelConfig, args), **given_flags(TrainConfig, args)}
     ckpt = Path(args.out) / "checkpoints" / "latest.pt"
@@ -273,6 +289,7 @@ def cmd_train(args) -> int:
 
         base = recorded_configs(load_checkpoint(ckpt))
     model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
+    enc_cfg = prefixed_config(EncoderConfig, args, "encoder_")
     check_writable(Path(args.out) / "config.json")
     from sdfnet.data import load_samples, merge_samples
     from sdfnet.train import train
@@ -282,8 +299,13 @@ def cmd_train(args) -> int:
     r = train(samples, args.out, model_cfg, train_cfg, resume=args.resume, force=args.force,
               extra={"dataset": datasets[0] if len(datasets) == 1 else datasets,
                      "preset": args.preset or ("as recorded" if base else "small")})
-    if r.get("rank", 0) == 0:
-        print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
+    if r.get("rank", 0) != 0:
+        return 0
+    print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
+    if not args.no_encoder:
+        from sdfnet.amortised import train_encoder
+
+        train_encoder(args.out, samples, enc_cfg, log=print)
     return 0
 
 
@@ -411,7 +433,7 @@ FRAME_HELP = ("The dataset frame: right-handed, +y up, the floor at y = -0.75, e
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sdfnet.config import (BenchConfig, CaptureConfig, DemoConfig, EvalConfig, ExtractConfig, GenerateConfig, ImportConfig,
+    from sdfnet.config import (BenchConfig, CaptureConfig, DemoConfig, EncoderConfig, EvalConfig, ExtractConfig, GenerateConfig, ImportConfig,
                                InferConfig, ModelConfig, PRESETS, Recipe, SampleConfig, ScanConfig, TrainConfig)
 
     p = _Parser(prog="sdfnet", description="Reconstruct 3D shapes from partial point clouds with a learned SDF prior.")
@@ -457,8 +479,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue from RUN/checkpoints/latest.pt with the run's recorded settings (flags "
                         "override training settings; another model is refused)")
     s.add_argument("--force", action="store_true", help="replace a trained run already in --out")
+    s.add_argument("--no-encoder", action="store_true",
+                   help="skip the point encoder trained after the decoder (reconstruct then starts from the "
+                        "best training codes, --init best)")
     add_config_args(s, TrainConfig)
     add_config_args(s, ModelConfig)
+    add_config_args(s, EncoderConfig, group="EncoderConfig (after the decoder; --encoder-*)", prefix="encoder_")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("scan", help="virtual depth scan of a mesh from one viewpoint", description=FRAME_HELP)

@@ -309,16 +309,55 @@ class TrainConfig(Checked):
 
 
 @dataclasses.dataclass
+class EncoderConfig(Checked):
+    """The point encoder that proposes a code from one view (amortised inference), trained after
+    the decoder on synthetic scans of the training shapes (``sdfnet/amortised.py``)."""
+    width: int = bounded(128, lo=8, hi=2048)
+    """Per-point features of the first PointNet stage; the second stage has twice as many."""
+    points: int = bounded(512, lo=8, hi=65_536)
+    """Points the encoder sees per view: a cloud is subsampled to this many (or repeated up to it:
+    a max-pool is blind to repeats). Training draws between ``points // 8`` and this many."""
+    views: int = bounded(32, lo=1, hi=4096)
+    """Training views scanned per training shape, from random directions above the floor."""
+    steps: int = bounded(12_000, lo=1, hi=10_000_000)
+    """Adam steps of the encoder's training (on standard.toml: the held-out proposal's SDF loss
+    still fell from 3000 to 6000 steps)."""
+    shapes_per_batch: int = bounded(16, lo=1, hi=4096)
+    """Views per step, each of another training shape."""
+    samples_per_shape: int = bounded(512, lo=1, hi=1 << 16)
+    """SDF samples of each view's shape on which the proposed code is scored through the frozen
+    decoder."""
+    lr: float = bounded(1e-3, gt=0.0, hi=1.0)
+    """Adam learning rate, divided by 10 for the last quarter of the steps."""
+    loss: str = bounded("code", choices=("sdf", "code", "both"))
+    """code: squared distance to the shape's auto-decoded code | sdf: the proposed code's clamped
+    L1 through the frozen decoder on the shape's SDF samples | both: their sum. On standard.toml
+    after 1000 steps the held-out proposals' SDF loss was about equal (0.030-0.032), but sdf
+    wandered 6.8 from the training codes (code: 1.1) and code fell further with more steps
+    (0.019 at 6000)."""
+    noise: float = bounded(0.005, lo=0.0, hi=0.5)
+    """Largest std (frame units) of the depth noise added to a training view, drawn per view."""
+    outliers: float = bounded(0.1, lo=0.0, hi=0.9)
+    """Largest share of a training view replaced by points drawn uniformly in the frame cube.
+    (Seed, device and precision are the run's: ``TrainConfig``.)"""
+
+
+@dataclasses.dataclass
 class InferConfig(Checked):
     """Test-time latent optimisation (DeepSDF's protocol in brackets)."""
-    iters: int = bounded(300, lo=1, hi=1_000_000)
-    """Adam iterations [DeepSDF: 800]."""
-    lr: float = bounded(1e-2, gt=0.0, hi=10.0)
-    """Adam learning rate [DeepSDF: 5e-3]."""
+    iters: int = bounded(100, lo=0, hi=1_000_000)
+    """Adam iterations [DeepSDF: 800]; 0 = keep the best start. 100 from the encoder's starts at
+    batch 1024 beat 300 at batch 4096 from the best codes (tools/bench_encoder.py; the README's
+    "Amortised inference")."""
+    lr: float = bounded(2e-2, gt=0.0, hi=10.0)
+    """Adam learning rate [DeepSDF: 5e-3] (2e-2 against 1e-2 at 100 iterations: held-out median
+    F@1 % 0.735 -> 0.759 on 8 shapes, tools/bench_encoder.py)."""
     lr_drop_at: float = bounded(0.75, lo=0.0, hi=1.0)
     """Fraction of the iterations after which the lr is divided by 10 [DeepSDF: 0.5]."""
-    batch: int = bounded(4096, lo=1, bytes_each=lambda v: v * _BYTES_PER_BATCH_ROW)
-    """Constraints evaluated per iteration [DeepSDF: 8000]."""
+    batch: int = bounded(1024, lo=1, bytes_each=lambda v: v * _BYTES_PER_BATCH_ROW)
+    """Constraints evaluated per iteration, shared by the starts [DeepSDF: 8000]. At 100
+    iterations 1024 rows scored better than 4096 (held-out median F@1 % 0.786 against 0.759 on 8
+    shapes) in 0.6 of the time: more small steps beat fewer exact ones."""
     code_reg: float = bounded(1e-4, lo=0.0)
     """Weight of the code prior mean(z^2) [DeepSDF: 1e-4]."""
     eta: float = bounded(0.01, gt=0.0, hi=0.5)
@@ -336,10 +375,13 @@ class InferConfig(Checked):
     """Clouds with more points are subsampled (at random, seeded) to this many."""
     normals_k: int = bounded(10, lo=3, hi=1000)
     """Neighbours for normal estimation (pymeshlab; a plane needs at least 3 points)."""
-    init: str = bounded("best", choices=("best", "mean", "zero", "random"))
-    """Initial code: best (the training code, or their mean, that fits the cloud best at the
-    start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against mean) | mean | zero |
-    random (DeepSDF's N(0, 0.01^2))."""
+    init: str = bounded("auto", choices=("auto", "encoder", "proposal", "best", "mean", "zero", "random"))
+    """Initial codes: auto (encoder when the run has one, else best) | encoder (half the starts
+    are the training codes nearest the code the run's point encoder proposes in one forward
+    pass, the rest the best-fitting others) | proposal (the encoder's code itself: worse as a
+    start, measured in ``infer.initial_code``) | best (the training codes, or their mean, that
+    fit the cloud best at the start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against
+    mean) | mean | zero | random (DeepSDF's N(0, 0.01^2))."""
     starts: int = bounded(8, lo=1, hi=64)
     """With init = best: fit this many of the best-fitting training codes at once, sharing each
     iteration's batch (the same cost per step as one start), and keep the one with the lowest
@@ -359,6 +401,15 @@ class InferConfig(Checked):
     """Fraction of the iterations after which only the best start continues (1 = all run to the
     end: pruning at 0.5 scored 0.02-0.06 lower on the worst family, as a start's loss at half
     time does not yet tell the right mode)."""
+    pose_iters: int = bounded(600, lo=1, hi=1_000_000)
+    """--pose auto: iterations of the joint fit of pose and code (it has four more degrees of
+    freedom to settle than a code fit: on 8 held-out depth captures 600 against 300 took the
+    median F@1 % from 0.556 to 0.612; tools/bench_pose.py)."""
+    pose_batch: int = bounded(4096, lo=1, bytes_each=lambda v: v * _BYTES_PER_BATCH_ROW)
+    """--pose auto: constraints per iteration of the posed fit, shared by its starts."""
+    pose_lr: float = bounded(1e-2, gt=0.0, hi=10.0)
+    """--pose auto: the code's Adam learning rate in the posed fit (the pose's own are fixed:
+    ``pose.POSE_LR_*``)."""
     pose_refit_iters: int = bounded(0, lo=0, hi=1_000_000)
     """--pose auto: a second round of this many iterations after the joint fit of pose and code:
     every training code scored again at the fitted place and yaw, each at its own height-matched
@@ -416,8 +467,9 @@ class CaptureConfig(Checked):
 @dataclasses.dataclass
 class ExtractConfig(Checked):
     """Grid and clean-up settings."""
-    resolution: int = bounded(128, lo=RESOLUTION_MIN, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
-    """Grid points per axis (the grid includes both bounds exactly)."""
+    resolution: int = bounded(96, lo=RESOLUTION_MIN, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
+    """Grid points per axis (the grid includes both bounds exactly). 96 against 128: the same
+    held-out F@1 % in half the extraction time (tools/bench_encoder.py)."""
     method: str = bounded("sparse", choices=("dense", "sparse"))
     """dense | sparse. sparse refines blocks from a coarse grid and gives the same mesh."""
     coarse_stride: int = bounded(16, choices=(2, 4, 8, 16, 32, 64, 128, 256))
@@ -482,6 +534,8 @@ class BenchConfig(Checked):
     """Training shapes meshed from their own training code (prior error, no inference error)."""
     epochs: int = bounded(0, lo=0, hi=10_000_000)
     """Training epochs when no --run is given (0 = the TrainConfig default; quick: 600)."""
+    encoder_steps: int = bounded(0, lo=0, hi=10_000_000)
+    """Encoder training steps when no --run is given (0 = the EncoderConfig default; quick: 1500)."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
 
     def __post_init__(self) -> None:

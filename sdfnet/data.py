@@ -278,6 +278,9 @@ class SampleSet:
     dataset_id: str = ""
     """SHA-256 of the ids and the sample arrays: what a checkpoint records, so resuming onto
     other data (even with as many shapes) is refused."""
+    meshes: list[Path] = dataclasses.field(default_factory=list)
+    """Each shape's mesh file (same order as ``ids``; empty when unknown): what the encoder's
+    training views are scanned from."""
 
     def __post_init__(self):
         if not self.families:
@@ -347,7 +350,7 @@ def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:
         sdf.append(d)
     n = min(len(p) for p in pts)
     return SampleSet([s["id"] for s in shapes], np.stack([p[:n] for p in pts]), np.stack([d[:n] for d in sdf]),
-                     [s["family"] for s in shapes])
+                     [s["family"] for s in shapes], meshes=[dataset_dir / s["mesh"] for s in shapes])
 
 
 def merge_samples(sets: list[SampleSet], names: list[str]) -> SampleSet:
@@ -363,5 +366,6 @@ def merge_samples(sets: list[SampleSet], names: list[str]) -> SampleSet:
         names = [f"{name}{k}" for k, name in enumerate(names)]
     ids = [f"{name}/{i}" if clash else i for s, name in zip(sets, names) for i in s.ids]
     n = min(s.points.shape[1] for s in sets)
+    meshes = [m for s in sets for m in s.meshes] if all(len(s.meshes) == len(s.ids) for s in sets) else []
     return SampleSet(ids, np.concatenate([s.points[:, :n] for s in sets]), np.concatenate([s.sdf[:, :n] for s in sets]),
-                     [f for s in sets for f in s.families])
+                     [f for s in sets for f in s.families], meshes=meshes)

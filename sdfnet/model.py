@@ -1,6 +1,6 @@
-"""Model: the conditional SDF decoder f(z, x) -> sdf, its presets, a decoder bound to a latent
-code as a field, and a trained model (decoder + codes + what they were trained with) with its
-checkpoint format.
+"""Model: the conditional SDF decoder f(z, x) -> sdf, the point encoder that proposes a code
+from one view, a decoder bound to a latent code as a field, and a trained model (decoder, codes,
+encoder and what they were trained with) with its checkpoint format.
 
 Inference needs only this module: it imports neither the trainer (nor ``torch.distributed``)
 nor the dataset builder.
@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
+from sdfnet.config import EncoderConfig, ModelConfig, TrainConfig, config_from_dict
 from sdfnet.errors import SdfnetError
 from sdfnet.files import atomic_path
 
@@ -66,6 +66,41 @@ class Decoder(nn.Module):
             h = self.drop(self.act(lin(h)))
         y = self.out(h).squeeze(-1)
         return torch.tanh(y) if self.cfg.output == "tanh" else y
+
+
+class PointEncoder(nn.Module):
+    """PointNet with one global-feature concatenation (as ConvONet's point encoder): ``points
+    (b, n, 3)`` in the model's frame and ``view (b, n, 3)`` (unit direction from each point to
+    the camera, zeros where unknown) -> a code ``(b, latent_dim)``. Max-pooled, so the order of
+    the points and repeats of them do not matter."""
+
+    def __init__(self, cfg: EncoderConfig, latent_dim: int):
+        super().__init__()
+        self.cfg, w = cfg, cfg.width
+        self.first = nn.Sequential(nn.Linear(6, w), nn.ReLU(), nn.Linear(w, w), nn.ReLU())
+        self.second = nn.Sequential(nn.Linear(2 * w, 2 * w), nn.ReLU(), nn.Linear(2 * w, 2 * w), nn.ReLU())
+        self.head = nn.Sequential(nn.Linear(2 * w, 2 * w), nn.ReLU(), nn.Linear(2 * w, latent_dim))
+
+    def forward(self, points: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+        h = self.first(torch.cat([points, view], -1))
+        h = torch.cat([h, h.amax(1, keepdim=True).expand_as(h)], -1)
+        return self.head(self.second(h).amax(1))
+
+
+def encoder_inputs(cloud: np.ndarray, viewpoint: np.ndarray | None, count: int,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``(points (count, 3), view (count, 3))`` float32 for ``PointEncoder`` from ``cloud (n, 3)``
+    seen from ``viewpoint (3,)`` (None: zero view directions): ``count`` points drawn without
+    repeats when the cloud has as many, else all of them and repeats."""
+    cloud = np.asarray(cloud, dtype=np.float64)
+    pick = rng.choice(len(cloud), count, replace=len(cloud) < count)
+    pts = cloud[pick]
+    if viewpoint is None:
+        view = np.zeros_like(pts)
+    else:
+        view = np.asarray(viewpoint, dtype=np.float64) - pts
+        view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
+    return pts.astype(np.float32), view.astype(np.float32)
 
 
 def resolve_device(name: str = "auto") -> torch.device:
@@ -162,6 +197,21 @@ def load_checkpoint(path: str | Path) -> dict:
     return state
 
 
+def _encoder_of(state: dict, model_cfg: ModelConfig, device: torch.device | str) -> PointEncoder | None:
+    """The checkpoint's encoder (None when it has none), or a one-line error if it does not fit."""
+    if "encoder" not in state:
+        return None
+    where = state.get("path", "checkpoint")
+    try:
+        cfg = config_from_dict(EncoderConfig, json.loads(state["encoder_config"]), f"{where} encoder_config")
+        encoder = PointEncoder(cfg, model_cfg.latent_dim)
+        encoder.load_state_dict(state["encoder"])
+    except (SdfnetError, RuntimeError, ValueError, TypeError, KeyError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise SdfnetError(f"{where}: encoder does not match its recorded config ({msg})") from None
+    return encoder.to(device).eval()
+
+
 def recorded_configs(state: dict) -> tuple[ModelConfig, TrainConfig]:
     """The ``(ModelConfig, TrainConfig)`` a checkpoint dict records (one-line error if unreadable)."""
     where = state.get("path", "checkpoint")
@@ -188,6 +238,9 @@ class TrainedModel:
     heights: np.ndarray | None = None
     """Each training shape's height above the floor (frame units, ``data.sample_heights``), or
     None for a checkpoint written before it was stored."""
+    encoder: PointEncoder | None = None
+    """The code proposer trained after the decoder (``sdfnet/amortised.py``), or None for a run
+    trained with ``--no-encoder`` or before encoders existed."""
 
     @property
     def clamp(self) -> float:
@@ -221,6 +274,18 @@ class TrainedModel:
             return None
         return self.heights if not family else self.heights[[f == family for f in self.families]]
 
+    @torch.no_grad()
+    def propose(self, clouds: list[np.ndarray], viewpoints: list[np.ndarray | None], seed: int = 0) -> torch.Tensor:
+        """The encoder's codes ``(k, latent_dim)`` for ``clouds`` (each ``(n, 3)``, model frame)
+        seen from ``viewpoints`` (each ``(3,)`` or None): one forward for all k."""
+        if self.encoder is None:
+            raise SdfnetError("this run has no encoder (trained with --no-encoder or before encoders existed): "
+                              "use --init best, or train one with `sdfnet train DATA --out RUN --resume`")
+        rng = np.random.default_rng(seed)
+        pts, view = zip(*(encoder_inputs(c, v, self.encoder.cfg.points, rng) for c, v in zip(clouds, viewpoints)))
+        dev = self.device
+        return self.encoder(torch.as_tensor(np.stack(pts), device=dev), torch.as_tensor(np.stack(view), device=dev))
+
     def field(self, code: torch.Tensor) -> "LatentField":
         """The decoder bound to ``code``: a field ``(n, 3) -> (n,)``."""
         return LatentField(self.decoder, code)
@@ -247,7 +312,7 @@ class TrainedModel:
             raise SdfnetError(f"{where}: heights do not match the {len(codes)} codes")
         return cls(decoder.to(device).eval(), codes.to(device), list(ids), list(fams), model_cfg, train_cfg,
                    int(state.get("epoch", 0)), state.get("dataset_id"),
-                   None if heights is None else heights.double().numpy())
+                   None if heights is None else heights.double().numpy(), _encoder_of(state, model_cfg, device))
 
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "auto") -> "TrainedModel":

@@ -156,18 +156,30 @@ def check_frame(cloud: np.ndarray, name: str = "cloud") -> list[str]:
     return []
 
 
-def _fit(decoder: Decoder, codes: tuple[torch.Tensor, list[str]], cloud: np.ndarray, viewpoint: np.ndarray | None,
-         normals: np.ndarray | None, cfg: InferConfig, progress=None,
-         empty: EmptyRays | None = None) -> tuple[torch.Tensor, dict, float, Constraints]:
-    """Constraints, initial code (from ``codes``: the start codes and their families) and latent
-    fit: ``(code, fit stats, constraint seconds, constraints)``."""
+def resolve_init(cfg: InferConfig, model: TrainedModel) -> InferConfig:
+    """``cfg`` with ``init = "auto"`` made ``encoder`` when the run has one, else ``best``;
+    ``encoder`` for a run without one is a one-line error."""
+    if cfg.init == "auto":
+        return dataclasses.replace(cfg, init="encoder" if model.encoder is not None else "best")
+    if cfg.init in ("encoder", "proposal") and model.encoder is None:
+        model.propose([], [])  # raises the one-line "this run has no encoder"
+    return cfg
+
+
+def _fit(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, normals: np.ndarray | None,
+         cfg: InferConfig, progress=None, empty: EmptyRays | None = None) -> tuple[torch.Tensor, dict, dict, Constraints]:
+    """Constraints, initial code (``cfg.init`` from ``model.start_codes(cfg.family)`` and, with
+    ``encoder``, the encoder's proposal) and latent fit: ``(code, fit stats, seconds of the
+    constraints and of the start, constraints)``."""
     t0 = time.perf_counter()
-    start_codes, families = codes
+    start_codes, families = model.start_codes(cfg.family)
     cons = build_constraints(cloud, viewpoint, cfg, normals, empty)
-    init = initial_code(decoder, start_codes, cons, cfg, families)
-    t_cons = time.perf_counter() - t0
-    code, fit = fit_latent(decoder, cons, init, cfg, progress)
-    return code, fit, t_cons, cons
+    t1 = time.perf_counter()
+    proposal = model.propose([cloud], [viewpoint], cfg.seed) if cfg.init in ("encoder", "proposal") else None
+    init = initial_code(model.decoder, start_codes, cons, cfg, families, proposal)
+    seconds = {"constraints": t1 - t0, "start": time.perf_counter() - t1}
+    code, fit = fit_latent(model.decoder, cons, init, cfg, progress)
+    return code, fit, seconds, cons
 
 
 def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None,
@@ -183,8 +195,8 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     Returns ``(ExtractResult, info)`` where info holds per-stage seconds, iterations, loss,
     warnings and the settings used. Raises SdfnetError for unusable clouds or an empty result.
     """
-    decoder, codes = model.decoder, model.start_codes(infer_cfg.family)
-    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
+    decoder = model.decoder
+    infer_cfg = resolve_init(dataclasses.replace(infer_cfg, clamp=model.clamp), model)
     n_in = len(cloud)
     cloud, normals = prepare_cloud(cloud, infer_cfg, name, normals)
     warnings = check_frame(cloud, name)
@@ -192,8 +204,8 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         warnings.append("no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)")
     else:
         viewpoint = check_viewpoint(cloud, viewpoint, name)
-    code, fit, t_cons, cons = _fit(decoder, codes, cloud, viewpoint, normals, infer_cfg, progress, empty)
-    seconds = {"constraints": t_cons, "optimise": fit["seconds"]}
+    code, fit, seconds, cons = _fit(model, cloud, viewpoint, normals, infer_cfg, progress, empty)
+    seconds["optimise"] = fit["seconds"]
     lo, hi = FRAME_BOUNDS
     if viewpoint is not None and ((viewpoint >= lo) & (viewpoint <= hi)).all() \
             and LatentField(decoder, code)(viewpoint[None])[0] < 0:
@@ -201,9 +213,9 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         # viewpoint (a camera cannot see a surface from inside a solid); refit on the points alone
         warnings.append(f"viewpoint {viewpoint.tolist()} lies inside the fitted shape, so it cannot be where "
                         f"the scan was taken: refitted on surface points only")
-        code, fit, t_cons, cons = _fit(decoder, codes, cloud, None, None, infer_cfg, progress)
-        seconds["constraints"] += t_cons
-        seconds["optimise"] += fit["seconds"]
+        code, fit, again, cons = _fit(model, cloud, None, None, infer_cfg, progress)
+        for stage, t in [*again.items(), ("optimise", fit["seconds"])]:
+            seconds[stage] += t
     adapted = None
     if infer_cfg.adapt_iters > 0:
         decoder, adapted = adapt_decoder(decoder, code, cons, infer_cfg)
@@ -308,12 +320,12 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
     start codes' heights (default: the run's, stored at training; for older runs
     ``pose.code_heights`` probes them, a second or more per call)."""
-    from sdfnet.pose import (POSE_ITERS_FACTOR, SEARCH_STARTS, Pose, fit_pose, pose_starts, second_round,
-                             to_model_constraints, yaw_hypotheses)
+    from sdfnet.pose import (SEARCH_STARTS, Pose, fit_pose, join_starts, pose_starts, posed_fit_config,
+                             proposal_starts, second_round, to_model_constraints, yaw_hypotheses)
 
     t0 = time.perf_counter()
     decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
-    infer_cfg = dataclasses.replace(infer_cfg, clamp=model.clamp)
+    infer_cfg = resolve_init(dataclasses.replace(infer_cfg, clamp=model.clamp), model)
     n_in = len(cloud)
     cloud, _ = prepare_cloud(cloud, infer_cfg, name)
     warnings = []
@@ -323,11 +335,15 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     heights = start_heights(model, infer_cfg.family) if heights is None else heights
     frame = _posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
-    starts = pose_starts(decoder, codes, cons, frame.floor, yaw_hypotheses(frame.points), _start_centre(frame),
-                         frame.scales, infer_cfg, families, SEARCH_STARTS * infer_cfg.starts)
+    yaws, centre = yaw_hypotheses(frame.points), _start_centre(frame)
+    starts = pose_starts(decoder, codes, cons, frame.floor, yaws, centre, frame.scales, infer_cfg, families,
+                         SEARCH_STARTS * infer_cfg.starts)
+    if infer_cfg.init in ("encoder", "proposal"):
+        starts = join_starts(starts, proposal_starts(model.propose, decoder, cons, frame.points, frame.viewpoint,
+                                                     frame.floor, yaws, centre, frame.scales, infer_cfg))
     t_start = time.perf_counter() - t0
     code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0,
-                               dataclasses.replace(infer_cfg, iters=POSE_ITERS_FACTOR * infer_cfg.iters))
+                               posed_fit_config(infer_cfg))
     model_cons = to_model_constraints(cons, pose)
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
     if infer_cfg.pose_refit_iters > 0:

@@ -57,11 +57,11 @@ read from heights), the right code at the right scale ranked below shorter codes
 held-out table's starts all 1.2-1.4x too big, where the true pose's loss was lower). The
 pose-only steps cost the same whatever the number of starts (they share each step's rows)."""
 
-POSE_ITERS_FACTOR = 2
-"""A posed fit runs twice the unposed fit's iterations (``cfg.iters``): it has four more degrees
-of freedom to settle. On 8 held-out depth captures (tools/bench_pose.py --shapes 8 --methods
-auto-depth) 600 steps against 300 took the median F@1 % from 0.556 to 0.612 (shelf 0.46 -> 0.60)
-for 8.5 -> 11 s a shape."""
+def posed_fit_config(cfg: InferConfig) -> InferConfig:
+    """``cfg`` as ``fit_pose`` runs it: ``pose_iters`` iterations of ``pose_batch`` rows at
+    ``pose_lr`` (the posed fit was measured at these; the code fit's own are tuned apart)."""
+    return dataclasses.replace(cfg, iters=cfg.pose_iters, batch=cfg.pose_batch, lr=cfg.pose_lr)
+
 
 SEARCH_SELECT_ROWS = 4096
 """Rows on which the aligned hypotheses are ranked (shared by all: 32 x 4096 = 0.13 M rows)."""
@@ -208,6 +208,50 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     return codes[torch.as_tensor(cs, device=device)].clone(), yaw, chosen_xz, log_scale
 
 
+PROPOSAL_SCALE_QUANTILES = (0.1, 0.3, 0.5, 0.7, 0.9)
+"""The encoder proposes a code for every yaw hypothesis at each of these quantiles of the
+training codes' height-matched scales: the scale is what the training codes' scoring got wrong
+(a short table scaled up 1.4x outranked the right one), and the encoder sees the points at each
+candidate size. Not measured."""
+
+PROPOSAL_STARTS = 8
+"""Of the encoder's (yaw, scale) hypotheses, the best this many join the training codes' in
+the pose-only alignment (which costs the same whatever the number of starts). Not measured."""
+
+
+@torch.no_grad()
+def proposal_starts(propose, decoder: Decoder, constraints: Constraints, points: np.ndarray,
+                    viewpoint: np.ndarray | None, floor_y: float, yaws: np.ndarray, shift_xz: np.ndarray,
+                    scales, cfg: InferConfig, count: int = PROPOSAL_STARTS) -> tuple:
+    """``pose_starts``'s tuple for the encoder: the observed ``points (n, 3)`` (up-turned capture
+    frame, seen from ``viewpoint``) mapped into the model's frame by every yaw in ``yaws`` and
+    every scale at ``PROPOSAL_SCALE_QUANTILES`` of ``scales``, a code proposed for each
+    (``propose(clouds, viewpoints)``, ``TrainedModel.propose``: one forward for all), each
+    hypothesis scored on ``START_ROWS`` seeded rows; the best ``count``, best first."""
+    device = next(decoder.parameters()).device
+    qs = np.quantile(np.asarray(scales, dtype=np.float64).reshape(-1), PROPOSAL_SCALE_QUANTILES)
+    yaw = torch.as_tensor(np.repeat(yaws, len(qs)), dtype=torch.float32, device=device)
+    log_scale = torch.as_tensor(np.tile(np.log(qs), len(yaws)), dtype=torch.float32, device=device)
+    k = len(yaw)
+    sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
+    pts = torch.as_tensor(points, dtype=torch.float32, device=device)
+    clouds, _ = _to_model(pts.expand(k, -1, -1), yaw, sxz, log_scale, floor_y)
+    eyes = None if viewpoint is None else _to_model(torch.as_tensor(viewpoint, dtype=torch.float32, device=device)
+                                                    .expand(k, 1, 3), yaw, sxz, log_scale, floor_y)[0][:, 0]
+    codes = propose(list(clouds.cpu().numpy()), [None] * k if eyes is None else list(eyes.cpu().numpy()))
+    P, T, U, F = _tensors(constraints, device)
+    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:START_ROWS].to(device)
+    scores = _pose_rows(decoder, codes, yaw, sxz, log_scale, *_same_rows(P, T, U, F, idx, k), floor_y,
+                        capture_cfg(cfg, float(np.median(qs))))
+    best = scores.argsort()[:count]
+    return codes[best].clone(), yaw[best], sxz[best], log_scale[best]
+
+
+def join_starts(*starts: tuple) -> tuple:
+    """Several ``pose_starts``-like tuples as one (for ``fit_pose``)."""
+    return tuple(torch.cat(parts) for parts in zip(*starts))
+
+
 class _Starts:
     """The starts' parameters ``[code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,)]``, their
     Adam optimiser (one group each) and each scale's bounds (``POSE_SCALE_SLACK``)."""
@@ -316,7 +360,7 @@ def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
               torch.as_tensor(pose.shift[[0, 2]][None], dtype=torch.float32, device=device),
               torch.tensor([np.log(pose.scale)], dtype=torch.float32, device=device))
     starts = tuple(torch.cat([a, b]) for a, b in zip(fresh, winner))
-    run_cfg = dataclasses.replace(cfg, iters=iters, starts=len(starts[0]))
+    run_cfg = dataclasses.replace(posed_fit_config(cfg), iters=iters, starts=len(starts[0]))
     code2, pose2, fit = fit_pose(decoder, constraints, floor_y, starts, 1.0, run_cfg)
     fit["kept_first_round"] = fit["kept_start"] == len(starts[0]) - 1
     return code2, pose2, fit

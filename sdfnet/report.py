@@ -108,7 +108,7 @@ def markdown_report(rows: list[dict], summ: list[dict], cfg: BenchConfig, run: P
         lines += ["", "Ratios to screened Poisson (median Chamfer-L1):", ""]
         lines += [f"- {s['method']} {s['setting']}: {s['chamfer_l1'] / poisson['chamfer_l1']:.2f}x"
                   for s in summ if s["method"].startswith("ours") or s["method"] == "deepsdf"]
-    front = pareto_front([s for s in summ if s["method"] in ("ours", "ours-budget")])
+    front = pareto_front([s for s in summ if s["method"] in ("ours", "ours-best", "ours-budget")])
     if front:
         lines += ["", "Pareto front of our settings (no other is both faster and more accurate):", ""]
         lines += [f"- {s['method']} {s['setting']}: {s['seconds']:.2f} s, Chamfer-L1 {s['chamfer_l1']:.4f}, "
@@ -125,13 +125,16 @@ def plot_pareto(path: Path, summ: list[dict]) -> None:
 
     fig = Figure(figsize=(7, 4.5))
     ax = fig.subplots()
-    ours = sorted((s for s in summ if s["method"] == "ours"), key=lambda s: s["seconds"])
-    if ours:
-        front = pareto_front(ours)
-        ax.plot([s["seconds"] for s in ours], [s["chamfer_l1"] for s in ours], "o", color="C0", alpha=0.35,
-                label="ours (sweep)")
-        ax.plot([s["seconds"] for s in front], [s["chamfer_l1"] for s in front], "o-", color="C0",
-                label="ours: Pareto front")
+    # the default starts, and (a run with an encoder) the best training codes'
+    for method, colour in (("ours", "C0"), ("ours-best", "C7")):
+        sweep = sorted((s for s in summ if s["method"] == method), key=lambda s: s["seconds"])
+        if not sweep:
+            continue
+        front = pareto_front(sweep)
+        ax.plot([s["seconds"] for s in sweep], [s["chamfer_l1"] for s in sweep], "o", color=colour, alpha=0.35,
+                label=f"{method} (sweep)")
+        ax.plot([s["seconds"] for s in front], [s["chamfer_l1"] for s in front], "o-", color=colour,
+                label=f"{method}: Pareto front")
         for s in front:
             ax.annotate(s["setting"], (s["seconds"], s["chamfer_l1"]), fontsize=7, alpha=0.8,
                         xytext=(3, 3), textcoords="offset points")

@@ -248,7 +248,7 @@ def _open_run(held: contextlib.ExitStack, out: Path, samples: SampleSet, model_c
     Refuses a folder holding a run that it was asked neither to continue nor to replace."""
     ckpt = out / "checkpoints" / "latest.pt"
     if rank == 0:
-        held.enter_context(_folder_lock(out))
+        held.enter_context(folder_lock(out))
     if ckpt.is_file() and not (resume or force):
         raise SdfnetError(f"{out} already holds a trained run (epoch {_epoch_of(ckpt)}); "
                           f"pass --resume to continue it or --force to replace it")
@@ -320,7 +320,7 @@ def _fields(d: dict, keys: list[str]) -> str:
 
 
 @contextlib.contextmanager
-def _folder_lock(out: Path) -> Iterator[None]:
+def folder_lock(out: Path) -> Iterator[None]:
     """Hold an exclusive ``flock`` on ``out/.lock`` (holder's pid and host inside) or refuse.
     The OS drops a flock when its process dies, so a killed run leaves no stale lock. The file
     stays after the run: unlinking it would let a process still waiting on the old file and one

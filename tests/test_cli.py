@@ -33,13 +33,13 @@ def test_whole_chain_through_the_cli(tmp_path):
     cfg = tmp_path / "train.toml"
     cfg.write_text("[model]\nlatent_dim = 8\nhidden = 48\nlayers = 3\nskip = [2]\n[train]\nscenes_per_batch = 4\n")
     p = run_cli("train", d, "--out", run, "--config", cfg, "--epochs", "5", "--samples-per-scene", "256",
-                "--device", "cpu")
+                "--device", "cpu", "--no-encoder")
     assert p.returncode == 0, p.stderr
     assert (run / "log.csv").read_text().splitlines()[0] == "epoch,loss,seconds,samples_per_s"
     conf = json.loads((run / "config.json").read_text())
     assert conf["model"]["hidden"] == 48 and conf["train"]["epochs"] == 5 and "torch" in conf["versions"]
     # --resume without the TOML continues the run with its recorded model (not the default preset)
-    p = run_cli("train", d, "--out", run, "--resume", "--epochs", "7")
+    p = run_cli("train", d, "--out", run, "--resume", "--epochs", "7", "--no-encoder")
     assert p.returncode == 0, p.stderr
     conf = json.loads((run / "config.json").read_text())
     assert conf["model"]["hidden"] == 48 and conf["train"]["epochs"] == 7 and conf["train"]["samples_per_scene"] == 256
@@ -134,7 +134,7 @@ def test_train_mixes_several_datasets_into_one_run(tiny_dataset, tmp_path):
     cfg = tmp_path / "train.toml"
     cfg.write_text("[model]\nlatent_dim = 8\nhidden = 32\nlayers = 3\nskip = [2]\n[train]\nscenes_per_batch = 4\n")
     p = run_cli("train", tiny_dataset, tiny_dataset, "--out", run, "--config", cfg, "--epochs", "2",
-                "--samples-per-scene", "64", "--device", "cpu")
+                "--samples-per-scene", "64", "--device", "cpu", "--no-encoder")
     assert p.returncode == 0, p.stderr
     conf = json.loads((run / "config.json").read_text())
     n = sum(s["split"] == "train" for s in read_manifest(tiny_dataset)["shapes"])

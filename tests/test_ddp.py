@@ -64,7 +64,7 @@ def _torchrun(dataset, run, epochs: int, *extra: str) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MASTER_ADDR": "127.0.0.1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_addr=127.0.0.1",
            f"--master_port={_free_port()}", "-m", "sdfnet", "train", str(dataset), "--out", str(run),
-           "--epochs", str(epochs), *_flags(MODEL), *_flags(TRAIN), *extra]
+           "--epochs", str(epochs), "--no-encoder", *_flags(MODEL), *_flags(TRAIN), *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads((run / "config.json").read_text())["world_size"] == 2
@@ -118,7 +118,7 @@ def test_a_busy_folder_stops_every_rank_with_the_same_message(tiny_dataset, tmp_
         os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
         port = _free_port()
         ranks = [subprocess.Popen([sys.executable, "-m", "sdfnet", "train", str(tiny_dataset), "--out", str(run),
-                                   "--epochs", "3", *_flags(MODEL), *_flags(TRAIN)],
+                                   "--epochs", "3", "--no-encoder", *_flags(MODEL), *_flags(TRAIN)],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                   env={**os.environ, "OMP_NUM_THREADS": "1", "MASTER_ADDR": "127.0.0.1",
                                        "MASTER_PORT": str(port), "WORLD_SIZE": "2", "RANK": str(r),

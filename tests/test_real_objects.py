@@ -193,7 +193,7 @@ def test_bench_real_set_overrides_take_the_fields_types():
     assert (infer.iters, infer.lr, infer.init, extract.resolution) == (40, 0.005, "mean", 96)
     assert changes == {"infer": {"iters": 40, "lr": 0.005, "init": "mean"}, "extract": {"resolution": 96}}
     assert br.convert("false", True, "x") is False and br.convert("1,2", (0,), "x") == (1, 2)
-    for bad in ("no_such_field=1", "iters=abc", "iters", "iters=0"):
+    for bad in ("no_such_field=1", "iters=abc", "iters", "iters=-1"):
         with pytest.raises(SdfnetError) as e:
             br.apply_sets([bad], InferConfig(), ExtractConfig())
         assert "\n" not in str(e.value)

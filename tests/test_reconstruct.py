@@ -169,7 +169,9 @@ def test_noisy_and_other_family_clouds_give_finite_meshes_near_the_cloud(tiny_ru
     for name, cloud in (("lamp", clean), ("noisy", noisy)):
         path = tmp_path / f"{name}.npy"
         np.save(path, cloud)
-        rep = reconstruct(tiny_run, path, tmp_path / f"{name}.ply", viewpoint=vp, infer_cfg=InferConfig(iters=20),
+        # the settings this test was calibrated at (the defaults since take more, smaller steps)
+        cfg = InferConfig(iters=20, batch=4096, lr=1e-2)
+        rep = reconstruct(tiny_run, path, tmp_path / f"{name}.ply", viewpoint=vp, infer_cfg=cfg,
                           extract_cfg=ExtractConfig(resolution=R))
         m = load_mesh(tmp_path / f"{name}.ply")
         assert len(m.faces) > 0 and np.isfinite(m.vertices).all() and np.isfinite(rep["final_loss"])
@@ -250,9 +252,9 @@ def test_several_starts_share_the_batch_and_the_best_one_continues(tiny_run):
     code, stats = fit_latent(model.decoder, cons, starts, cfg)
     hook.remove()
     assert stats["starts"] == 4 and stats["kept_start"] == 2
-    # four starts x 256 rows a step, then one x 1024: the same rows per step; at the prune each
-    # start is scored once on the same rows (all 3000 here, SELECT_ROWS at most)
-    assert calls.count(1024) == cfg.iters and calls.count(3000) == 4 and len(calls) == cfg.iters + 4
+    # four starts x 256 rows a step, then one x 1024: the same rows per step; at the prune the
+    # starts are scored on the same rows (all 3000 here, SELECT_ROWS at most), in one forward
+    assert calls.count(1024) == cfg.iters and calls.count(4 * 3000) == 1 and len(calls) == cfg.iters + 1
     assert float((code - true).abs().max()) < 20 * cfg.lr  # Adam moves each entry <= ~lr per step
 
 

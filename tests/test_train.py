@@ -124,7 +124,7 @@ def test_sigkill_at_any_moment_resumes_to_the_uninterrupted_result(tiny_dataset,
     epochs, every = 300, 2
     args = ["train", str(tiny_dataset), "--epochs", str(epochs), "--checkpoint-every", str(every),
             "--device", "cpu", "--latent-dim", "8", "--hidden", "64", "--layers", "3", "--skip", "2",
-            "--scenes-per-batch", "2", "--samples-per-scene", "256", "--threads", "1"]
+            "--scenes-per-batch", "2", "--samples-per-scene", "256", "--threads", "1", "--no-encoder"]
     cmd = [sys.executable, "-m", "sdfnet"]
     subprocess.run([*cmd, *args, "--out", str(tmp_path / "full")], check=True, capture_output=True, timeout=300)
     run, ckpt = tmp_path / "killed", tmp_path / "killed" / "checkpoints" / "latest.pt"
@@ -201,7 +201,7 @@ def test_a_second_training_into_a_busy_folder_is_refused_and_a_killed_one_leaves
     proc = subprocess.Popen([sys.executable, "-m", "sdfnet", "train", str(tiny_dataset), "--out", str(run),
                              "--epochs", "100000", "--device", "cpu", "--latent-dim", "8", "--hidden", "64",
                              "--layers", "3", "--skip", "2", "--scenes-per-batch", "2", "--samples-per-scene", "64",
-                             "--checkpoint-every", "1", "--threads", "1"],
+                             "--checkpoint-every", "1", "--threads", "1", "--no-encoder"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
