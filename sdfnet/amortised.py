@@ -19,15 +19,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from sdfnet.config import EncoderConfig
+from sdfnet.config import EncoderConfig, ScanConfig, check_memory
 from sdfnet.data import SampleSet
 from sdfnet.errors import SdfnetError
 from sdfnet.files import load_mesh, read_json, write_json
-from sdfnet.model import PointEncoder, TrainedModel, autocast_for, encoder_inputs, load_checkpoint, resolve_device, \
-    save_checkpoint
+from sdfnet.model import (PointEncoder, TrainedModel, autocast_for, encoder_inputs, load_checkpoint, recorded_configs,
+                          resolve_device, save_checkpoint)
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.scan import scan_mesh
-from sdfnet.train import folder_lock
+from sdfnet.train import folder_lock, gather_samples, progress_bar, sample_table
 
 VIEW_ELEVATION_DEG = (5.0, 60.0)
 """Training views look down on the shape from this range of elevations: every bench and demo
@@ -67,8 +67,9 @@ def scan_views(meshes: list[Path], cfg: EncoderConfig, seed: int = 0,
                progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``cfg.views`` scans of each mesh: ``(points (s, v, p, 3), viewpoints (s, v, 3))`` float32,
     ``p = cfg.points`` (a scan with fewer hits repeats some: ``model.encoder_inputs``)."""
-    from sdfnet.config import ScanConfig
-
+    # float32 xyz held for every view, and as much again while a step gathers and augments
+    check_memory(f"{len(meshes)} shapes x {cfg.views} views x {cfg.points} points",
+                 2 * 12 * len(meshes) * cfg.views * cfg.points)
     rng = np.random.default_rng(seed)
     pts = np.zeros((len(meshes), cfg.views, cfg.points, 3), np.float32)
     eyes = np.zeros((len(meshes), cfg.views, 3), np.float32)
@@ -124,13 +125,14 @@ def encoder_loss(code: torch.Tensor, batch: _Batch, model: TrainedModel, table: 
     loss = code.new_zeros(())
     if cfg.loss in ("sdf", "both"):
         k = cfg.samples_per_shape
-        idx = (batch.scene[:, None] * n_per + torch.randint(n_per, (len(code), k), generator=g)).reshape(-1)
-        rows = table[idx.to(table.device)]
+        scene = batch.scene.to(table.device)
+        drawn = torch.randint(n_per, (len(code), k), generator=g).to(table.device)
+        xyz, sdf = gather_samples(table, scene, drawn, n_per)
         with autocast:
-            pred = model.decoder(code.repeat_interleave(k, 0), rows[:, :3]).float()
+            pred = model.decoder(code.repeat_interleave(k, 0), xyz).float()
         c = model.clamp
-        loss = loss + (pred.clamp(-c, c) - rows[:, 3].clamp(-c, c)).abs().mean() \
-            + model.train_cfg.code_reg * code.pow(2).mean()
+        loss = loss + (pred.clamp(-c, c) - sdf.clamp(-c, c)).abs().mean()
+        loss = loss + model.train_cfg.code_reg * code.pow(2).mean()
     if cfg.loss in ("code", "both"):
         loss = loss + (code - model.codes[batch.scene.to(code.device)]).pow(2).sum(1).mean()
     return loss
@@ -168,14 +170,14 @@ def train_encoder(run_dir: str | Path, samples: SampleSet, cfg: EncoderConfig = 
 
 def _train_into(run_dir: Path, state: dict, samples: SampleSet, cfg: EncoderConfig, progress: bool) -> dict:
     """Scan the views, train the encoder, write it into the checkpoint ``state``; its summary."""
-    model = TrainedModel.from_state(state, "cpu")
-    device = resolve_device(model.train_cfg.device)
-    model = TrainedModel.from_state(state, device)
+    # built without the old encoder: one that no longer fits its config must not block a new one
+    device = resolve_device(recorded_configs(state)[1].device)
+    model = TrainedModel.from_state({k: v for k, v in state.items() if not k.startswith("encoder")}, device)
     if model.dataset_id and model.dataset_id != samples.dataset_id:
         raise SdfnetError(f"{run_dir}: its decoder was trained on other samples (dataset "
                           f"{model.dataset_id[:12]}); the encoder must learn the same shapes")
     t0 = time.perf_counter()
-    bar = _bar("scan views", len(samples.meshes), progress)
+    bar = progress_bar(None, progress, desc="scan views", unit="shape", total=len(samples.meshes))
     views, eyes = scan_views(samples.meshes, cfg, model.train_cfg.seed, bar and (lambda done, total: bar.update(1)))
     if bar:
         bar.close()
@@ -201,12 +203,11 @@ def _fit_encoder(model: TrainedModel, samples: SampleSet, views: torch.Tensor, e
     for p in model.decoder.parameters():
         p.requires_grad_(False)
     n_per = samples.sdf.shape[1]
-    table = torch.cat([torch.from_numpy(np.asarray(samples.points, np.float32)),
-                       torch.from_numpy(np.asarray(samples.sdf, np.float32))[..., None]], -1).reshape(-1, 4).to(device)
+    table = sample_table(samples, device)
     opt = torch.optim.Adam(encoder.parameters(), lr=cfg.lr)
     autocast = autocast_for(device, model.train_cfg.precision)
     losses = []
-    bar = _bar("train encoder", cfg.steps, progress)
+    bar = progress_bar(None, progress, desc="train encoder", unit="step", total=cfg.steps)
     for it in range(cfg.steps):
         if it % LOG_EVERY == 0:
             adapt_cpu_threads(0)
@@ -227,14 +228,3 @@ def _fit_encoder(model: TrainedModel, samples: SampleSet, views: torch.Tensor, e
     if bar:
         bar.close()
     return encoder.eval(), losses
-
-
-def _bar(desc: str, total: int, enabled: bool):
-    """A tqdm bar of ``total`` steps (every 10 s when stderr is not a terminal), or None."""
-    if not enabled:
-        return None
-    import sys
-
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 10.0)

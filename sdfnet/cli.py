@@ -95,11 +95,11 @@ def given_flags(cls, args: argparse.Namespace, skip: Sequence[str] = (), prefix:
             if f.name not in skip and getattr(args, prefix + f.name, None) is not None}
 
 
-def prefixed_config(cls, args: argparse.Namespace, prefix: str):
-    """``cls`` with the ``--PREFIX-field`` flags the user gave; a bad value's error names the
-    flag as given."""
+def prefixed_config(cls, args: argparse.Namespace, prefix: str, base=None):
+    """``base`` (or the defaults) with the ``--PREFIX-field`` flags the user gave; a bad value's
+    error names the flag as given."""
     try:
-        return cls(**given_flags(cls, args, prefix=prefix))
+        return dataclasses.replace(base if base is not None else cls(), **given_flags(cls, args, prefix=prefix))
     except SdfnetError as e:
         msg = str(e)
         if msg.startswith("--"):
@@ -278,6 +278,20 @@ def cmd_sample(args) -> int:
     return 0
 
 
+def _recorded_encoder(ckpt: Path):
+    """The ``EncoderConfig`` a run's checkpoint recorded (None: no checkpoint or no encoder), so
+    ``--resume`` keeps the run's encoder settings as it keeps its training settings."""
+    if not ckpt.is_file():
+        return None
+    from sdfnet.config import EncoderConfig, config_from_dict
+    from sdfnet.model import load_checkpoint
+
+    state = load_checkpoint(ckpt)
+    if "encoder_config" not in state:
+        return None
+    return config_from_dict(EncoderConfig, json.loads(state["encoder_config"]), f"{ckpt} encoder_config")
+
+
 def cmd_train(args) -> int:
     from sdfnet.config import EncoderConfig, ModelConfig, TrainConfig, train_configs
 
@@ -289,7 +303,7 @@ def cmd_train(args) -> int:
 
         base = recorded_configs(load_checkpoint(ckpt))
     model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
-    enc_cfg = prefixed_config(EncoderConfig, args, "encoder_")
+    enc_cfg = prefixed_config(EncoderConfig, args, "encoder_", _recorded_encoder(ckpt) if args.resume else None)
     check_writable(Path(args.out) / "config.json")
     from sdfnet.data import load_samples, merge_samples
     from sdfnet.train import train
@@ -480,8 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "override training settings; another model is refused)")
     s.add_argument("--force", action="store_true", help="replace a trained run already in --out")
     s.add_argument("--no-encoder", action="store_true",
-                   help="skip the point encoder trained after the decoder (reconstruct then starts from the "
-                        "best training codes, --init best)")
+                   help="do not train the point encoder after the decoder (reconstruct then starts from the "
+                        "best training codes; a run that already has an encoder keeps it: --init best ignores it)")
     add_config_args(s, TrainConfig)
     add_config_args(s, ModelConfig)
     add_config_args(s, EncoderConfig, group="EncoderConfig (after the decoder; --encoder-*)", prefix="encoder_")

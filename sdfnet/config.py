@@ -383,8 +383,8 @@ class InferConfig(Checked):
     fit the cloud best at the start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against
     mean) | mean | zero | random (DeepSDF's N(0, 0.01^2))."""
     starts: int = bounded(8, lo=1, hi=64)
-    """With init = best: fit this many of the best-fitting training codes at once, sharing each
-    iteration's batch (the same cost per step as one start), and keep the one with the lowest
+    """With init = best (encoder: half of them the proposal's nearest): fit this many of the
+    best-fitting training codes at once, sharing each iteration's batch (the same cost per step as one start), and keep the one with the lowest
     loss (8 against 1: held-out median F@1 % 0.81 -> 0.90 on the cloud path, tables 0.56 ->
     0.68; tools/bench_capture.py)."""
     family_starts: int = bounded(0, lo=0, hi=64)

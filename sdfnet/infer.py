@@ -230,7 +230,8 @@ def score_codes(decoder: Decoder, codes: torch.Tensor, P, T, U, F, cfg: InferCon
         z = codes[s:s + per]
         with autocast:
             pred = decoder(z.repeat_interleave(len(P), 0), P.repeat(len(z), 1)).float()
-        out.append(constraint_loss(pred, T.repeat(len(z)), U.repeat(len(z)), F.repeat(len(z)), cfg).view(len(z), -1).mean(1))
+        rows = constraint_loss(pred, T.repeat(len(z)), U.repeat(len(z)), F.repeat(len(z)), cfg)
+        out.append(rows.view(len(z), -1).mean(1))
     return torch.cat(out)
 
 
@@ -249,10 +250,12 @@ def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
     of them, ``zero``, ``random`` (DeepSDF: N(0, 0.01^2)) (k = 1); ``best``: the ``cfg.starts``
     training codes (or the mean) with the lowest loss on a fixed subset of ``BEST_INIT_SUBSET``
     constraints, best first; with ``families`` (one per code), ``cfg.family_starts`` of them are
-    the best code of each family not yet chosen. ``encoder``: half the starts are the training
-    codes nearest the encoder's ``proposal (1, d)``, the rest the best-scoring others (every code
-    scored on ``PRESCREEN_ROWS`` rows, the best ``PRESCREEN_KEEP x starts`` on all), ordered by
-    score: however wrong the proposal, the best-scoring code is among the starts; ``proposal``: the proposal itself (k = 1). ``auto``: encoder when a
+    the best code of each family not yet chosen. ``encoder``: ``starts // 2`` starts are the
+    training codes nearest the encoder's ``proposal (1, d)``, the rest the best-scoring others
+    (every code scored on ``PRESCREEN_ROWS`` rows, the best ``PRESCREEN_KEEP x starts`` of those
+    on all), ordered by score: however wrong the proposal, the prescreen's best code is among
+    the starts (at ``starts`` 1 it is the only one); ``family_starts`` applies to ``best`` only;
+    ``proposal``: the proposal itself (k = 1). ``auto``: encoder when a
     proposal is given, else best.
 
     Why the proposal's neighbours and not the proposal: on 8 held-out shapes (100 iterations),
@@ -285,7 +288,7 @@ def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
         return cands[_chosen_starts(score_codes(decoder, cands, *rows, cfg).argsort().tolist(), fam, cfg)]
     # encoder: the training codes nearest the proposal, then the best-scoring ones; the fast path
     # scores every code on a few rows first and only the likely winners on all
-    near = (cands - proposal.to(device).reshape(1, -1)).norm(dim=1).argsort()[:-(-cfg.starts // 2)].tolist()
+    near = (cands - proposal.to(device).reshape(1, -1)).norm(dim=1).argsort()[:cfg.starts // 2].tolist()
     few = tuple(r[:PRESCREEN_ROWS] for r in rows)
     ranked = score_codes(decoder, cands, *few, cfg).argsort()[:PRESCREEN_KEEP * cfg.starts].tolist()
     pool = list(dict.fromkeys(near + ranked))

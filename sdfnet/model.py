@@ -274,13 +274,17 @@ class TrainedModel:
             return None
         return self.heights if not family else self.heights[[f == family for f in self.families]]
 
+    def require_encoder(self) -> None:
+        """A one-line error when the run has no encoder."""
+        if self.encoder is None:
+            raise SdfnetError("this run has no encoder (trained with --no-encoder or before encoders existed): "
+                              "use --init best, or train one with `sdfnet train DATA --out RUN --resume`")
+
     @torch.no_grad()
     def propose(self, clouds: list[np.ndarray], viewpoints: list[np.ndarray | None], seed: int = 0) -> torch.Tensor:
         """The encoder's codes ``(k, latent_dim)`` for ``clouds`` (each ``(n, 3)``, model frame)
         seen from ``viewpoints`` (each ``(3,)`` or None): one forward for all k."""
-        if self.encoder is None:
-            raise SdfnetError("this run has no encoder (trained with --no-encoder or before encoders existed): "
-                              "use --init best, or train one with `sdfnet train DATA --out RUN --resume`")
+        self.require_encoder()
         rng = np.random.default_rng(seed)
         pts, view = zip(*(encoder_inputs(c, v, self.encoder.cfg.points, rng) for c, v in zip(clouds, viewpoints)))
         dev = self.device

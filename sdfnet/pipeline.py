@@ -161,8 +161,8 @@ def resolve_init(cfg: InferConfig, model: TrainedModel) -> InferConfig:
     ``encoder`` for a run without one is a one-line error."""
     if cfg.init == "auto":
         return dataclasses.replace(cfg, init="encoder" if model.encoder is not None else "best")
-    if cfg.init in ("encoder", "proposal") and model.encoder is None:
-        model.propose([], [])  # raises the one-line "this run has no encoder"
+    if cfg.init in ("encoder", "proposal"):
+        model.require_encoder()
     return cfg
 
 

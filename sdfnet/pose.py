@@ -75,7 +75,8 @@ chair (F@1 % 0.27; with family starts 0.80, the unposed fit's 0.82). Once aligne
 START_ROWS = 256
 """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
 height-matched scale (the training shape's stored height; the fit refines it): one decoder
-pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, half a fit's 300 steps)."""
+pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, the rows of 150 steps of a
+posed fit)."""
 
 
 def yaw_matrix(yaw: float) -> np.ndarray:
@@ -216,7 +217,10 @@ candidate size. Not measured."""
 
 PROPOSAL_STARTS = 8
 """Of the encoder's (yaw, scale) hypotheses, the best this many join the training codes' in
-the pose-only alignment (which costs the same whatever the number of starts). Not measured."""
+the pose-only alignment (which costs the same whatever the number of starts). Unlike the
+unposed fit's starts these are the raw proposals: on 18 held-out depth captures they lifted the
+median F@1 % from 0.558 to 0.574 (room extrinsic; intrinsic only 0.588 -> 0.589) for ~0.3 s
+(tools/bench_pose.py, tools/results/bench_pose_encoder*.md)."""
 
 
 @torch.no_grad()
@@ -238,7 +242,7 @@ def proposal_starts(propose, decoder: Decoder, constraints: Constraints, points:
     clouds, _ = _to_model(pts.expand(k, -1, -1), yaw, sxz, log_scale, floor_y)
     eyes = None if viewpoint is None else _to_model(torch.as_tensor(viewpoint, dtype=torch.float32, device=device)
                                                     .expand(k, 1, 3), yaw, sxz, log_scale, floor_y)[0][:, 0]
-    codes = propose(list(clouds.cpu().numpy()), [None] * k if eyes is None else list(eyes.cpu().numpy()))
+    codes = propose(list(clouds.cpu().numpy()), [None] * k if eyes is None else list(eyes.cpu().numpy()), cfg.seed)
     P, T, U, F = _tensors(constraints, device)
     idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:START_ROWS].to(device)
     scores = _pose_rows(decoder, codes, yaw, sxz, log_scale, *_same_rows(P, T, U, F, idx, k), floor_y,

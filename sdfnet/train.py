@@ -110,8 +110,8 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
                 "samples_per_shape": n_per, "device": str(device), "world_size": world, "versions": versions(),
                 **(extra or {})})
         rows = _log_rows(out / "log.csv", start)
-        table = _table(samples, device)
-        bar = _progress(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
+        table = sample_table(samples, device)
+        bar = progress_bar(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
         for epoch in bar:
             adapt_cpu_threads(cfg.threads, THREAD_CHECK_S)  # give cores back when others arrive (runtime.py)
             t0 = time.perf_counter()
@@ -147,7 +147,7 @@ def _epoch(run: _Run, epoch: int, table: torch.Tensor, n_per: int, cfg: TrainCon
         idx = torch.randint(n_per, (len(scene), M), generator=run.gen)
         mine = _dist_share(len(scene), rank, world)
         my_scene = scene[mine].to(table.device)
-        xyz, target = _gather(table, my_scene, idx[mine].to(table.device), n_per)
+        xyz, target = gather_samples(table, my_scene, idx[mine].to(table.device), n_per)
         stats = step(run.decoder, run.codes, run.opt, my_scene, xyz, target, cfg, batch_scenes=len(scene),
                      reg_w=reg_w, autocast=autocast, world=world, where=f" at epoch {epoch + 1}, batch {b + 1}")
         total += stats["err"] / M  # = batch mean data loss x scenes in the batch
@@ -235,8 +235,8 @@ def _build(model_cfg: ModelConfig, cfg: TrainConfig, n_scenes: int, device: torc
     return _Run(decoder, codes, opt, torch.Generator().manual_seed(cfg.seed))
 
 
-def _table(samples: SampleSet, device: torch.device) -> torch.Tensor:
-    """One ``(s * n, 4)`` float32 table of ``[x, y, z, sdf]``: a batch is one row gather (_gather)."""
+def sample_table(samples: SampleSet, device: torch.device) -> torch.Tensor:
+    """One ``(s * n, 4)`` float32 table of ``[x, y, z, sdf]``: a batch is one row gather (gather_samples)."""
     pts = torch.from_numpy(np.asarray(samples.points, np.float32))
     sdf = torch.from_numpy(np.asarray(samples.sdf, np.float32))
     return torch.cat([pts, sdf[..., None]], -1).reshape(-1, 4).to(device)
@@ -376,7 +376,7 @@ def _save(out: Path, epoch: int, rows: list[dict], model_cfg: ModelConfig, cfg: 
         "optimizer": run.opt.state_dict(), "rng": run.gen.get_state()})
 
 
-def _gather(table: torch.Tensor, scene: torch.Tensor, idx: torch.Tensor, n_per: int) -> tuple[torch.Tensor, torch.Tensor]:
+def gather_samples(table: torch.Tensor, scene: torch.Tensor, idx: torch.Tensor, n_per: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``xyz (b*m, 3)`` and ``sdf (b*m,)`` of samples ``idx (b, m)`` of shapes ``scene (b,)``
     from the ``(s * n_per, 4)`` table: one row gather (measured on the CPU: 1.2-2x cheaper
     than advanced indexing of separate ``(s, n, 3)`` / ``(s, n)`` arrays on one thread, and
@@ -459,11 +459,13 @@ def _dist_sum_grads(params: list[torch.Tensor], stats: torch.Tensor, world: int)
     return flat[-len(stats):]
 
 
-def _progress(it, enabled: bool, **kw):
+def progress_bar(it, enabled: bool, desc: str = "train", unit: str = "epoch", **kw):
+    """``it`` wrapped in a tqdm bar (``it`` None: a manual bar of ``total``), or ``it`` itself when
+    not ``enabled``."""
     if not enabled:
         return it
     from tqdm import tqdm
 
     # redirected to a file or CI log: update every 10 s instead of filling it with \r frames
     interval = 0.1 if sys.stderr.isatty() else 10.0
-    return tqdm(it, desc="train", unit="epoch", dynamic_ncols=True, mininterval=interval, **kw)
+    return tqdm(it, desc=desc, unit=unit, dynamic_ncols=True, mininterval=interval, **kw)

@@ -1,5 +1,5 @@
 """The point encoder (amortised inference): its invariances, its training after the decoder, the
-start it gives the fit and the fallback to the training codes, and the CLI around it."""
+starts it gives the fit (always beside the best-scoring training codes), and the CLI around it."""
 
 from __future__ import annotations
 
@@ -181,8 +181,8 @@ def test_cli_trains_the_encoder_after_the_decoder(tiny_dataset, tmp_path):
     assert p.returncode == 0, p.stderr
     assert "trained the encoder: 20 steps" in p.stdout
     assert TrainedModel.load(run, "cpu").encoder is not None
-    p = run_cli("train", tiny_dataset, "--out", run, "--resume", "--epochs", "2", "--encoder-steps", "20",
-                "--encoder-views", "2", "--encoder-width", "8", "--encoder-points", "64")
+    # --resume keeps the run's recorded encoder settings, as it keeps its training settings
+    p = run_cli("train", tiny_dataset, "--out", run, "--resume", "--epochs", "2")
     assert p.returncode == 0 and "kept the run's encoder" in p.stdout, p.stderr
     assert_user_error(run_cli("train", tiny_dataset, "--out", tmp_path / "r2", "--encoder-steps", "0"),
                       "--encoder-steps")

@@ -6,7 +6,8 @@ process. ConvONet's metrics (sdfnet/metrics.py).
     python tools/bench_encoder.py RUN_DIR DATASET_DIR [--shapes 18] [--rows NAME:k=v,k=v ...]
         [--out tools/results/bench_encoder]
 
-A row is a name and InferConfig / ExtractConfig overrides, e.g. ``enc+50:init=encoder,iters=50``;
+A row is a name and InferConfig / ExtractConfig overrides, e.g. ``enc+50:init=encoder,iters=50`` or
+``r128:extract.resolution=128``;
 the first row is the baseline the ratios are taken against. Writes OUT.md (medians, 10th
 percentiles, times and ratios per row, per-family medians) and OUT.csv (one line per shape and
 row).
@@ -23,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_real beside this file
+
 from sdfnet.bench import pick_shapes, viewpoints
 from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
 from sdfnet.data import read_manifest
@@ -32,7 +35,7 @@ from sdfnet.pipeline import reconstruct
 from sdfnet.scan import scan_file
 
 DEFAULT_ROWS = (
-    "before:init=best,iters=300,batch=4096,lr=0.01,resolution=128",  # the defaults until 2026-12-15
+    "before:init=best,iters=300,batch=4096,lr=0.01,extract.resolution=128",  # the defaults until 2026-12-15
     "best+100:init=best,adapt_iters=0",
     "proposal+0:init=proposal,iters=0,adapt_iters=0",
     "encoder+0:init=encoder,iters=0,adapt_iters=0",
@@ -40,24 +43,26 @@ DEFAULT_ROWS = (
     "encoder+60:init=encoder,iters=60,adapt_iters=0",
     "encoder+100:init=encoder,adapt_iters=0",
     "encoder+100+adapt:init=encoder",
-    "encoder+100@128:init=encoder,adapt_iters=0,resolution=128",
+    "encoder+100@128:init=encoder,adapt_iters=0,extract.resolution=128",
 )
 """Unless a row sets it, the resolution is ExtractConfig's default."""
 
 
 def parse_row(spec: str) -> tuple[str, InferConfig, ExtractConfig]:
-    """``NAME:k=v,k=v`` -> ``(name, InferConfig, ExtractConfig)`` with those fields replaced."""
+    """``NAME:k=v,k=v`` -> ``(name, InferConfig, ExtractConfig)`` (``bench_real.apply_sets``'s
+    keys: an InferConfig field, or ``extract.FIELD``)."""
+    from bench_real import apply_sets
+
     name, _, rest = spec.partition(":")
-    infer, extract = {}, {}
-    infer_fields = {f.name: f for f in dataclasses.fields(InferConfig)}
-    extract_fields = {f.name: f for f in dataclasses.fields(ExtractConfig)}
-    for kv in filter(None, rest.split(",")):
-        k, _, v = kv.partition("=")
-        fields = infer_fields if k in infer_fields else extract_fields if k in extract_fields else None
-        if fields is None:
-            raise SystemExit(f"row {spec!r}: unknown setting {k!r}")
-        (infer if fields is infer_fields else extract)[k] = type(fields[k].default)(v)
-    return name, InferConfig(**infer), ExtractConfig(**extract)
+    infer, extract, _ = apply_sets([kv for kv in rest.split(",") if kv], InferConfig(), ExtractConfig())
+    return name, infer, extract
+
+
+def _shape_count(text: str) -> int:
+    n = int(text)
+    if not 1 <= n <= 1000:
+        raise argparse.ArgumentTypeError(f"must be in [1, 1000], got {n}")
+    return n
 
 
 def quantile(rows: list[dict], key: str, q: float) -> float:
@@ -90,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("dataset")
-    ap.add_argument("--shapes", type=int, default=18)
+    ap.add_argument("--shapes", type=_shape_count, default=18)
     ap.add_argument("--rows", nargs="+", default=list(DEFAULT_ROWS), help="NAME:k=v,k=v (first = baseline)")
     ap.add_argument("--out", default="tools/results/bench_encoder")
     ap.add_argument("--device", default="auto")
