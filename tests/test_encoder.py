@@ -122,7 +122,7 @@ def test_fit_with_zero_iterations_keeps_the_start(encoder_run, tiny_dataset):
     assert torch.equal(code, start[0]) and stats["iters"] == 0 and np.isfinite(stats["final_loss"])
 
 
-@pytest.mark.parametrize("case", ["ten-points", "outliers", "noise"])
+@pytest.mark.parametrize("case", ["ten-points", "million-points", "outliers", "noise", "other-family"])
 def test_encoder_start_never_fits_worse_than_the_best_training_code(encoder_run, tiny_dataset, case):
     """Hard inputs: whatever the encoder proposes, the starts the fit gets include one that
     scores no worse than the best training code on the same rows."""
@@ -134,6 +134,20 @@ def test_encoder_start_never_fits_worse_than_the_best_training_code(encoder_run,
     rng = np.random.default_rng(0)
     if case == "ten-points":
         cloud = cloud[:10]
+    elif case == "million-points":  # subsampled to max_points before anything sees it
+        from sdfnet.infer import prepare_cloud
+
+        dense = np.repeat(cloud, 2500, axis=0) + rng.normal(scale=1e-3, size=(2500 * len(cloud), 3))
+        cloud, _ = prepare_cloud(dense, InferConfig())
+        assert len(dense) >= 1_000_000 and len(cloud) == InferConfig.max_points
+    elif case == "other-family":  # a lamp: the tiny run knows chairs and mugs only
+        import trimesh
+
+        from sdfnet.scan import scan_mesh
+        from sdfnet.shapes import make_shape
+
+        lamp = make_shape("lamp", 7, segments=24)
+        cloud = scan_mesh(trimesh.Trimesh(lamp.vertices, lamp.faces), eye, ScanConfig(points=400))
     elif case == "outliers":
         stray = rng.random(len(cloud)) < 0.2
         cloud = np.where(stray[:, None], rng.uniform(-1, 1, cloud.shape), cloud)
