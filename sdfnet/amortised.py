@@ -164,7 +164,7 @@ def train_encoder(run_dir: str | Path, samples: SampleSet, cfg: EncoderConfig = 
             f"{summary['seconds']:.1f} s ({summary['scan_seconds']:.1f} s of it scanning {len(samples.ids)} x "
             f"{cfg.views} views)")
     elif log:
-        log(f"kept the run's encoder (already trained with these settings)")
+        log("kept the run's encoder (already trained with these settings)")
     return summary
 
 

@@ -200,3 +200,33 @@ def test_cli_trains_the_encoder_after_the_decoder(tiny_dataset, tmp_path):
     assert p.returncode == 0 and "kept the run's encoder" in p.stdout, p.stderr
     assert_user_error(run_cli("train", tiny_dataset, "--out", tmp_path / "r2", "--encoder-steps", "0"),
                       "--encoder-steps")
+
+
+def test_posed_fit_adds_the_encoders_pose_hypotheses(encoder_run, tiny_dataset):
+    """``--pose auto`` on a run with an encoder: a proposal for every (yaw, scale) hypothesis,
+    the best ``PROPOSAL_STARTS`` of them, best first, at the hypotheses' own yaws and scales; the
+    whole posed reconstruction runs with them and returns a finite mesh and pose."""
+    from sdfnet.config import ExtractConfig
+    from sdfnet.infer import build_constraints
+    from sdfnet.pipeline import reconstruct_posed
+    from sdfnet.pose import PROPOSAL_SCALE_QUANTILES, PROPOSAL_STARTS, Pose, proposal_starts, yaw_hypotheses
+    from sdfnet.shapes import FLOOR_Y
+
+    run, _ = encoder_run
+    model = TrainedModel.load(run, "cpu")
+    cloud, eye = _view_of(model, tiny_dataset, model.shape_ids[0], points=800)
+    moved = Pose(np.deg2rad(60), np.array([1.5, 0.2 - FLOOR_Y * 1.3, -0.5]), 1.3)
+    pts, vp = moved.to_capture(cloud), moved.to_capture(eye[None])[0]
+    cfg = InferConfig(clamp=model.clamp)
+    yaws = yaw_hypotheses(pts)
+    scales = np.array([1.0, 1.2, 1.5, 2.0])
+    codes, yaw, _, log_scale = proposal_starts(model.propose, model.decoder, build_constraints(pts, vp, cfg), pts, vp,
+                                               0.2, yaws, pts[:, [0, 2]].mean(0), scales, cfg)
+    assert codes.shape == (PROPOSAL_STARTS, model.model_cfg.latent_dim) and torch.isfinite(codes).all()
+    assert np.isin(np.round(yaw.numpy(), 5), np.round(yaws.astype(np.float32), 5)).all()
+    allowed = np.log(np.quantile(scales, PROPOSAL_SCALE_QUANTILES)).astype(np.float32)
+    assert np.isclose(log_scale.numpy()[:, None], allowed[None], atol=1e-5).any(1).all()
+    res, info = reconstruct_posed(model, pts, vp, np.array([0.0, 1.0, 0.0]),
+                                  InferConfig(pose_iters=60, adapt_iters=0), ExtractConfig(resolution=24), floor=0.2)
+    assert info["infer"].init == "encoder" and len(res.faces) and np.isfinite(res.vertices).all()
+    assert np.isfinite(info["pose"]["scale"]) and info["pose"]["scale"] > 0

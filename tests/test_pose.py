@@ -129,8 +129,8 @@ def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run,
     path = tmp_path / "moved.ply"
     write_cloud(path, moved.to_capture(cloud))
     out = tmp_path / "rec.ply"
-    flags = ["--viewpoint", ",".join(map(str, moved.to_capture(vp[None])[0])), "--iters", "40", "--resolution", "24",
-             "--adapt-iters", "0"]
+    flags = ["--viewpoint", ",".join(map(str, moved.to_capture(vp[None])[0])), "--pose-iters", "80",
+             "--resolution", "24", "--adapt-iters", "0"]
     assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, *flags), "far outside the dataset frame")
     assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", *flags), "--up X,Y,Z")
     assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--up", "0,1,0", *flags), "--pose auto")
@@ -192,7 +192,7 @@ def test_an_object_on_its_side_is_fitted_without_a_crash_and_warned_about(lying)
     vp = np.array([1.5, 1.2, 2.2])
     cloud = placed.to_capture(scan_mesh(mesh, vp, ScanConfig(points=1500, seed=0)))
     res, info = reconstruct_posed(model, cloud, placed.to_capture(vp[None])[0], np.array([0.0, 1.0, 0.0]),
-                                  InferConfig(iters=150, adapt_iters=0), ExtractConfig(resolution=32), floor=0.3)
+                                  InferConfig(pose_iters=300, adapt_iters=0), ExtractConfig(resolution=32), floor=0.3)
     assert len(res.faces) > 0 and np.isfinite(info["pose"]["transform"]).all()
     poor = [w for w in info["warnings"] if "fits poorly" in w]
     if lying:
@@ -255,7 +255,7 @@ def test_a_second_object_in_a_posed_cloud_is_dropped_with_a_warning_and_the_refi
     cloud = scan_mesh(trimesh.util.concatenate([big, small]), vp, ScanConfig(points=3000, seed=0))
     placed = Pose(-0.4, np.array([0.5, 0.2 - FLOOR_Y * 1.3, 1.0]), 1.3)
     res, info = reconstruct_posed(_two_boxes_model(), placed.to_capture(cloud), placed.to_capture(vp[None])[0],
-                                  np.array([0.0, 1.0, 0.0]), InferConfig(iters=150, adapt_iters=0, pose_refit_iters=30),
+                                  np.array([0.0, 1.0, 0.0]), InferConfig(pose_iters=300, adapt_iters=0, pose_refit_iters=30),
                                   ExtractConfig(resolution=32), floor=0.2)
     assert any(w.startswith("2 objects in view") for w in info["warnings"]), info["warnings"]
     assert info["points_used"] < 0.9 * len(cloud)

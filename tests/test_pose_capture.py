@@ -109,8 +109,8 @@ def test_intrinsic_only_capture_reconstructs_in_the_camera_frame(tiny_run, tiny_
     write_depth(path, depth)
     (tmp_path / "cap.json").write_text(json.dumps(camera_json(dataclasses.replace(cam, extrinsic=None))))
     out = tmp_path / "rec.ply"
-    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--iters", "40", "--resolution", "24",
-                "--adapt-iters", "0", "--json")
+    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--iters", "40", "--pose-iters", "80",
+                "--resolution", "24", "--adapt-iters", "0", "--json")
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     assert any("no extrinsic" in w for w in rep["warnings"]) and rep["plane"]["removed"]
@@ -179,7 +179,7 @@ def test_room_capture_with_pose_auto_through_the_cli(tiny_run, tiny_dataset, tmp
     write_depth(path, depth)
     (tmp_path / "room.json").write_text(json.dumps(camera_json(cam)))
     out = tmp_path / "rec.ply"
-    flags = ["--iters", "40", "--resolution", "24", "--adapt-iters", "0"]
+    flags = ["--iters", "40", "--pose-iters", "80", "--resolution", "24", "--adapt-iters", "0"]
     assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--up", "0,0,0", *flags),
                       "not all zero")
     p = run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--json", *flags)
