@@ -341,6 +341,15 @@ class EncoderConfig(Checked):
     """Largest share of a training view replaced by points drawn uniformly in the frame cube.
     (Seed, device and precision are the run's: ``TrainConfig``.)"""
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        # a step holds each view's points through the encoder (4 layers of up to 2 x width
+        # features) and each shape's sdf samples through the decoder
+        check_memory(f"an encoder batch of {self.shapes_per_batch} views x {self.points} points",
+                     self.shapes_per_batch * self.points * 4 * 2 * self.width * 4 * 3)
+        check_memory(f"an encoder batch of {self.shapes_per_batch} x {self.samples_per_shape} sdf samples",
+                     self.shapes_per_batch * self.samples_per_shape * _BYTES_PER_BATCH_ROW)
+
 
 @dataclasses.dataclass
 class InferConfig(Checked):

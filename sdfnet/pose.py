@@ -363,7 +363,7 @@ def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
     winner = (code[None], torch.tensor([pose.yaw], dtype=torch.float32, device=device),
               torch.as_tensor(pose.shift[[0, 2]][None], dtype=torch.float32, device=device),
               torch.tensor([np.log(pose.scale)], dtype=torch.float32, device=device))
-    starts = tuple(torch.cat([a, b]) for a, b in zip(fresh, winner))
+    starts = join_starts(fresh, winner)
     run_cfg = dataclasses.replace(posed_fit_config(cfg), iters=iters, starts=len(starts[0]))
     code2, pose2, fit = fit_pose(decoder, constraints, floor_y, starts, 1.0, run_cfg)
     fit["kept_first_round"] = fit["kept_start"] == len(starts[0]) - 1

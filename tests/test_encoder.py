@@ -230,3 +230,10 @@ def test_posed_fit_adds_the_encoders_pose_hypotheses(encoder_run, tiny_dataset):
                                   InferConfig(pose_iters=60, adapt_iters=0), ExtractConfig(resolution=24), floor=0.2)
     assert info["infer"].init == "encoder" and len(res.faces) and np.isfinite(res.vertices).all()
     assert np.isfinite(info["pose"]["scale"]) and info["pose"]["scale"] > 0
+
+
+def test_cli_refuses_an_encoder_batch_beyond_memory_before_training(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    assert_user_error(run_cli("train", tiny_dataset, "--out", run, "--encoder-points", "65536",
+                              "--encoder-shapes-per-batch", "4096", "--encoder-width", "2048"), "encoder batch")
+    assert not (run / "checkpoints").exists()
