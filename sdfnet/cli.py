@@ -281,15 +281,9 @@ def cmd_sample(args) -> int:
 def _recorded_encoder(ckpt: Path):
     """The ``EncoderConfig`` a run's checkpoint recorded (None: no checkpoint or no encoder), so
     ``--resume`` keeps the run's encoder settings as it keeps its training settings."""
-    if not ckpt.is_file():
-        return None
-    from sdfnet.config import EncoderConfig, config_from_dict
-    from sdfnet.model import load_checkpoint
+    from sdfnet.model import load_checkpoint, recorded_encoder_config
 
-    state = load_checkpoint(ckpt)
-    if "encoder_config" not in state:
-        return None
-    return config_from_dict(EncoderConfig, json.loads(state["encoder_config"]), f"{ckpt} encoder_config")
+    return recorded_encoder_config(load_checkpoint(ckpt)) if ckpt.is_file() else None
 
 
 def cmd_train(args) -> int:

@@ -308,6 +308,12 @@ class TrainConfig(Checked):
                      rows * _BYTES_PER_BATCH_ROW)
 
 
+INITS = ("auto", "encoder", "proposal", "best", "mean", "zero", "random")
+"""``InferConfig.init``'s choices."""
+ENCODER_INITS = ("encoder", "proposal")
+"""The inits that need the run's encoder."""
+
+
 @dataclasses.dataclass
 class EncoderConfig(Checked):
     """The point encoder that proposes a code from one view (amortised inference), trained after
@@ -384,7 +390,7 @@ class InferConfig(Checked):
     """Clouds with more points are subsampled (at random, seeded) to this many."""
     normals_k: int = bounded(10, lo=3, hi=1000)
     """Neighbours for normal estimation (pymeshlab; a plane needs at least 3 points)."""
-    init: str = bounded("auto", choices=("auto", "encoder", "proposal", "best", "mean", "zero", "random"))
+    init: str = bounded("auto", choices=INITS)
     """Initial codes: auto (encoder when the run has one, else best) | encoder (half the starts
     are the training codes nearest the code the run's point encoder proposes in one forward
     pass, the rest the best-fitting others) | proposal (the encoder's code itself: worse as a

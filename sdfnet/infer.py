@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from sdfnet.config import InferConfig
+from sdfnet.config import ENCODER_INITS, INITS, InferConfig
 from sdfnet.evidence import EmptyRays
 from sdfnet.errors import SdfnetError
 from sdfnet.model import Decoder, autocast_for
@@ -235,8 +235,6 @@ def score_codes(decoder: Decoder, codes: torch.Tensor, P, T, U, F, cfg: InferCon
     return torch.cat(out)
 
 
-INITS = ("auto", "encoder", "proposal", "best", "mean", "zero", "random")
-
 PRESCREEN_ROWS, PRESCREEN_KEEP = 128, 4
 """With init = encoder, every training code is first scored on this many of the
 ``BEST_INIT_SUBSET`` rows, and only the best ``PRESCREEN_KEEP x starts`` of them on all: a
@@ -274,7 +272,7 @@ def initial_code(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
         return z.to(codes.device) * RANDOM_INIT_STD
     if init not in ("best", "encoder", "proposal"):
         raise SdfnetError(f"unknown init '{init}' (use {', '.join(INITS)})")
-    if init in ("encoder", "proposal") and proposal is None:
+    if init in ENCODER_INITS and proposal is None:
         raise SdfnetError(f"init '{init}' needs the encoder's proposal (TrainedModel.propose)")
     if init == "proposal":
         return proposal.reshape(1, -1).to(codes.device)

@@ -197,14 +197,24 @@ def load_checkpoint(path: str | Path) -> dict:
     return state
 
 
+def recorded_encoder_config(state: dict) -> EncoderConfig | None:
+    """The ``EncoderConfig`` a checkpoint dict records (None when it has no encoder)."""
+    if "encoder_config" not in state:
+        return None
+    where = state.get("path", "checkpoint")
+    try:
+        return config_from_dict(EncoderConfig, json.loads(state["encoder_config"]), f"{where} encoder_config")
+    except (TypeError, ValueError) as e:
+        raise SdfnetError(f"{where}: unreadable encoder config ({type(e).__name__})") from None
+
+
 def _encoder_of(state: dict, model_cfg: ModelConfig, device: torch.device | str) -> PointEncoder | None:
     """The checkpoint's encoder (None when it has none), or a one-line error if it does not fit."""
     if "encoder" not in state:
         return None
     where = state.get("path", "checkpoint")
     try:
-        cfg = config_from_dict(EncoderConfig, json.loads(state["encoder_config"]), f"{where} encoder_config")
-        encoder = PointEncoder(cfg, model_cfg.latent_dim)
+        encoder = PointEncoder(recorded_encoder_config(state), model_cfg.latent_dim)
         encoder.load_state_dict(state["encoder"])
     except (SdfnetError, RuntimeError, ValueError, TypeError, KeyError) as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__

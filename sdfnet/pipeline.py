@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from sdfnet.config import CaptureConfig, DemoConfig, ExtractConfig, InferConfig
+from sdfnet.config import ENCODER_INITS, CaptureConfig, DemoConfig, ExtractConfig, InferConfig
 from sdfnet.adapt import adapt_decoder
 from sdfnet.capture import Camera, read_camera, read_depth, up_rotation
 from sdfnet.errors import SdfnetError
@@ -161,7 +161,7 @@ def resolve_init(cfg: InferConfig, model: TrainedModel) -> InferConfig:
     ``encoder`` for a run without one is a one-line error."""
     if cfg.init == "auto":
         return dataclasses.replace(cfg, init="encoder" if model.encoder is not None else "best")
-    if cfg.init in ("encoder", "proposal"):
+    if cfg.init in ENCODER_INITS:
         model.require_encoder()
     return cfg
 
@@ -175,7 +175,7 @@ def _fit(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, n
     start_codes, families = model.start_codes(cfg.family)
     cons = build_constraints(cloud, viewpoint, cfg, normals, empty)
     t1 = time.perf_counter()
-    proposal = model.propose([cloud], [viewpoint], cfg.seed) if cfg.init in ("encoder", "proposal") else None
+    proposal = model.propose([cloud], [viewpoint], cfg.seed) if cfg.init in ENCODER_INITS else None
     init = initial_code(model.decoder, start_codes, cons, cfg, families, proposal)
     seconds = {"constraints": t1 - t0, "start": time.perf_counter() - t1}
     code, fit = fit_latent(model.decoder, cons, init, cfg, progress)
@@ -338,7 +338,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     yaws, centre = yaw_hypotheses(frame.points), _start_centre(frame)
     starts = pose_starts(decoder, codes, cons, frame.floor, yaws, centre, frame.scales, infer_cfg, families,
                          SEARCH_STARTS * infer_cfg.starts)
-    if infer_cfg.init in ("encoder", "proposal"):
+    if infer_cfg.init in ENCODER_INITS:
         starts = join_starts(starts, proposal_starts(model.propose, decoder, cons, frame.points, frame.viewpoint,
                                                      frame.floor, yaws, centre, frame.scales, infer_cfg))
     t_start = time.perf_counter() - t0

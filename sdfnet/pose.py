@@ -136,6 +136,14 @@ def _same_rows(P, T, U, F, idx: torch.Tensor, k: int) -> tuple:
     return P[idx].expand(k, -1, -1), T[idx].expand(k, -1), U[idx].expand(k, -1), F[idx].expand(k, -1)
 
 
+def _start_rows(constraints: Constraints, cfg: InferConfig, k: int, device: torch.device) -> tuple:
+    """The ``START_ROWS`` seeded rows every hypothesis is scored on, for ``k`` of them
+    (``_same_rows``)."""
+    P, T, U, F = _tensors(constraints, device)
+    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:START_ROWS].to(device)
+    return _same_rows(P, T, U, F, idx, k)
+
+
 def _pose_rows(decoder: Decoder, code, yaw, shift_xz, log_scale, P, T, U, F, floor_y: float,
                cfg: InferConfig) -> torch.Tensor:
     """Per-start mean constraint loss ``(k,)`` on the rows ``P (k, b, 3)`` (targets ``T, U, F
@@ -172,13 +180,11 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     shelf's front fits one view of almost anything).
     Returns ``(code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,))`` tensors, best first."""
     device = codes.device
-    P, T, U, F = _tensors(constraints, device)
-    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:START_ROWS].to(device)
     k = len(codes)
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
     ref = float(np.exp(np.median(base)))
     sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
-    rows = _same_rows(P, T, U, F, idx, k)
+    rows = _start_rows(constraints, cfg, k, device)
     lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
     ccfg = capture_cfg(cfg, ref)
     scores = torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
@@ -243,9 +249,7 @@ def proposal_starts(propose, decoder: Decoder, constraints: Constraints, points:
     eyes = None if viewpoint is None else _to_model(torch.as_tensor(viewpoint, dtype=torch.float32, device=device)
                                                     .expand(k, 1, 3), yaw, sxz, log_scale, floor_y)[0][:, 0]
     codes = propose(list(clouds.cpu().numpy()), [None] * k if eyes is None else list(eyes.cpu().numpy()), cfg.seed)
-    P, T, U, F = _tensors(constraints, device)
-    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:START_ROWS].to(device)
-    scores = _pose_rows(decoder, codes, yaw, sxz, log_scale, *_same_rows(P, T, U, F, idx, k), floor_y,
+    scores = _pose_rows(decoder, codes, yaw, sxz, log_scale, *_start_rows(constraints, cfg, k, device), floor_y,
                         capture_cfg(cfg, float(np.median(qs))))
     best = scores.argsort()[:count]
     return codes[best].clone(), yaw[best], sxz[best], log_scale[best]
