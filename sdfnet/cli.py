@@ -205,10 +205,12 @@ RECIPE_FILE_ONLY = ("families", "name", "sampling")
 
 
 def cmd_generate(args) -> int:
-    from sdfnet.config import GenerateConfig, Recipe
+    from sdfnet.config import GenerateConfig, Recipe, read_toml
     from sdfnet.data import MANIFEST, generate_dataset, load_recipe
     from sdfnet.shapes import family
 
+    if args.recipe and "scenes" in read_toml(args.recipe):
+        return _generate_scenes(args)
     if args.recipe:
         recipe = load_recipe(args.recipe)
         recipe = config_from_args(Recipe, args, recipe, skip=RECIPE_FILE_ONLY)
@@ -223,6 +225,24 @@ def cmd_generate(args) -> int:
     check_writable(Path(args.out) / MANIFEST)
     m = generate_dataset(recipe, args.out, progress=_bar("generate"))
     print(f"wrote {len(m['shapes'])} meshes and {Path(args.out) / 'dataset.json'}")
+    return 0
+
+
+def _generate_scenes(args) -> int:
+    """``sdfnet generate`` of a scene recipe (one with ``scenes = N``): ``scenes.generate_scenes``."""
+    from sdfnet.config import Recipe, SceneRecipe
+    from sdfnet.scenes import SCENES_MANIFEST, generate_scenes, load_scene_recipe
+
+    recipe = load_scene_recipe(args.recipe)
+    flags = given_flags(Recipe, args, skip=RECIPE_FILE_ONLY)
+    unusable = sorted(set(flags) - {f.name for f in dataclasses.fields(SceneRecipe)})
+    if unusable:
+        raise SdfnetError(f"{args.recipe}: a scene recipe takes no --{unusable[0].replace('_', '-')}")
+    recipe = dataclasses.replace(recipe, **flags)
+    check_writable(Path(args.out) / SCENES_MANIFEST)
+    m = generate_scenes(recipe, args.out, progress=_bar("generate scenes"))
+    print(f"wrote {len(m['scenes'])} scenes ({sum(s['objects'] for s in m['scenes'])} objects) and "
+          f"{Path(args.out) / SCENES_MANIFEST}")
     return 0
 
 
@@ -364,12 +384,16 @@ def cmd_reconstruct(args) -> int:
     if args.extract:
         extract_cfg = dataclasses.replace(extract_cfg, method=args.extract)
     capture_cfg = config_from_args(CaptureConfig, args, CaptureConfig(seed=infer_cfg.seed), skip=("seed",))
+    if args.scene:
+        return _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg)
+    if args.max_objects is not None:
+        raise SdfnetError("--max-objects only applies with --scene")
     log = None if args.json else (lambda s: print(s))
     bar = None if args.json else _fit_bar()
     try:
         rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
                           device=args.device, log=log, budget=args.budget, column_normals=args.column_normals,
-                          progress=bar, camera=args.camera, capture_cfg=capture_cfg, pose=args.pose, up=args.up,
+                          progress=bar, camera=args.camera, capture_cfg=capture_cfg, pose=args.pose or "given", up=args.up,
                           floor=args.floor)
     finally:
         if bar is not None:
@@ -382,18 +406,68 @@ def cmd_reconstruct(args) -> int:
     return 0
 
 
+def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
+    """``reconstruct --scene``: ``objectmap.reconstruct_scene_file`` into the folder ``--out``."""
+    from sdfnet.config import SceneConfig
+    from sdfnet.objectmap import OBJECTS_FILE, reconstruct_scene_file
+
+    for flag, value in (("--pose given", args.pose == "given"), ("--viewpoint", args.viewpoint),
+                        ("--floor", args.floor), ("--budget", args.budget), ("--column-normals", args.column_normals)):
+        if value:
+            raise SdfnetError(f"{flag} does not apply with --scene (a depth capture, every object posed)")
+    if args.protocol != "ours":
+        raise SdfnetError("--protocol deepsdf does not apply with --scene")
+    scene_cfg = config_from_args(SceneConfig, args)
+    bar = None if args.json else _bar("objects")
+    doc = reconstruct_scene_file(args.run, args.cloud, args.out, infer_cfg, extract_cfg, capture_cfg, scene_cfg,
+                                 args.camera, args.up, args.device, progress=bar)
+    if args.json:
+        _print_json(doc)
+        return 0
+    for w in doc["warnings"]:
+        print(f"warning: {w}")
+    for o in doc["objects"]:
+        print(f"object {o['id']}: {o['family']:<8} {o['points']:>6} points  scale {o['scale']:.3g}  "
+              f"loss {o['loss']:.2e}  {o['seconds']['total']:.1f} s  -> {Path(args.out) / o['mesh']}")
+    ratio = doc["query_ratio"]
+    print(f"wrote {len(doc['objects'])} objects to {Path(args.out) / OBJECTS_FILE} in {doc['seconds']['total']:.1f} s "
+          f"({doc['queries']} extraction queries" +
+          (f", {100 * ratio:.3g} % of a dense grid over the scene as fine as its finest object's)" if ratio else ")"))
+    return 0
+
+
 def cmd_evaluate(args) -> int:
     from sdfnet.metrics import evaluate_files
 
     from sdfnet.config import EvalConfig
 
     cfg = config_from_args(EvalConfig, args)
+    if args.scene:
+        return _evaluate_scene(args, cfg)
     scores = evaluate_files(args.pred, args.gt, n=cfg.samples, seed=cfg.seed)
     if args.json:
         _print_json(scores)
     else:
         for k, v in scores.items():
             print(f"{k:<20} {v:.6g}")
+    return 0
+
+
+def _evaluate_scene(args, cfg) -> int:
+    """``evaluate --scene PRED_DIR GT_SCENE.json``: ``objectmap.evaluate_scene``."""
+    from sdfnet.objectmap import evaluate_scene
+
+    rep = evaluate_scene(args.pred, args.gt, cfg)
+    if args.json:
+        _print_json(rep)
+        return 0
+    for m in rep["matches"]:
+        print(f"object {m['pred']} -> true {m['true']} ({m['family']}, fitted as {m['pred_family']}): "
+              f"chamfer-L1 {m['chamfer_l1']:.4f}  F@1% {m['fscore@0.01']:.3f}  centre off {m['centre_error']:.3f}")
+    print(f"matched {rep['matched']} of {rep['objects_true']} true objects; missed {rep['missed']}, "
+          f"invented {rep['invented']}")
+    if "scene" in rep:
+        print(f"scene: chamfer-L1 {rep['scene']['chamfer_l1']:.4f}  F@1% {rep['scene']['fscore@0.01']:.3f}")
     return 0
 
 
@@ -442,7 +516,8 @@ FRAME_HELP = ("The dataset frame: right-handed, +y up, the floor at y = -0.75, e
 
 def build_parser() -> argparse.ArgumentParser:
     from sdfnet.config import (BenchConfig, CaptureConfig, DemoConfig, EncoderConfig, EvalConfig, ExtractConfig, GenerateConfig, ImportConfig,
-                               InferConfig, ModelConfig, PRESETS, Recipe, SampleConfig, ScanConfig, TrainConfig)
+                               InferConfig, ModelConfig, PRESETS, Recipe, SampleConfig, ScanConfig, SceneConfig,
+                               TrainConfig)
 
     p = _Parser(prog="sdfnet", description="Reconstruct 3D shapes from partial point clouds with a learned SDF prior.")
     p.add_argument("--version", action="version", version=f"sdfnet {__version__}")
@@ -453,7 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("generate", help="build a synthetic shape set (manifold3d CSG meshes + dataset.json)",
                        description=FRAME_HELP)
-    s.add_argument("recipe", nargs="?", help="a recipe TOML (datasets/*.toml); or use --families/--count")
+    s.add_argument("recipe", nargs="?", help="a recipe TOML (datasets/*.toml; one with scenes = N builds a scene set, scenes.json); or use --families/--count")
     s.add_argument("--out", required=True, help="output dataset directory")
     add_config_args(s, GenerateConfig)
     add_config_args(s, Recipe, skip=RECIPE_FILE_ONLY)
@@ -518,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="columns 4-6 of a .xyz/.txt/.npy cloud are normals (default: extra columns, e.g. "
                         "RGB, are ignored; PLY nx/ny/nz and an .npz 'normals' key are always read)")
     s.add_argument("--extract", choices=("dense", "sparse"), default=None, help="extraction grid (default: sparse)")
-    s.add_argument("--pose", choices=("given", "auto"), default="given",
+    s.add_argument("--pose", choices=("given", "auto"), default=None,
                    help="given (default): the cloud or capture is in the dataset frame; auto: in its own frame and "
                         "units, the object standing on a floor at any yaw, place and size: fit the pose with the code "
                         "and write the mesh in the input's frame (implied by a camera file without an extrinsic)")
@@ -527,6 +602,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "finds its floor near it, default its world +y, or the image's up without an extrinsic)")
     s.add_argument("--floor", type=float, default=None,
                    help="with --pose auto, a cloud: the floor's height along --up (default: its lowest point)")
+    s.add_argument("--scene", action="store_true",
+                   help="the capture holds several objects: find them all (the floor removed, what stands on a top "
+                        "split off it) and fit each with its own pose and code; --out is a folder: scene.ply, "
+                        "objects/<k>.ply, objects.json (transforms model -> capture, scales, families)")
+    add_config_args(s, SceneConfig)
     s.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"), help="(default: auto)")
     s.add_argument("--json", action="store_true", help="print one JSON object with settings and per-stage seconds")
     s.add_argument("--protocol", choices=("ours", "deepsdf"), default="ours",
@@ -539,8 +619,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_reconstruct)
 
     s = sub.add_parser("evaluate", help="Chamfer, F-score and normal consistency of a mesh against ground truth")
-    s.add_argument("pred", help="predicted mesh")
-    s.add_argument("gt", help="ground-truth mesh")
+    s.add_argument("pred", help="predicted mesh (with --scene: a reconstruct --scene folder)")
+    s.add_argument("gt", help="ground-truth mesh (with --scene: a generated scene's scene.json)")
+    s.add_argument("--scene", action="store_true",
+                   help="score a scene map: objects matched to the truth by centre, per-object metrics, objects "
+                        "missed and invented, and the whole scene")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     add_config_args(s, EvalConfig)
     s.set_defaults(func=cmd_evaluate)

@@ -633,6 +633,68 @@ class Recipe(Checked):
             self.sampling = config_from_dict(SampleConfig, self.sampling, "[sampling]")
 
 
+@dataclasses.dataclass
+class SceneConfig(Checked):
+    """``sdfnet reconstruct --scene``: the object-level map of a capture."""
+    max_objects: int = bounded(64, lo=1, hi=10_000)
+    """Objects reconstructed at most, largest first (each costs about one posed fit); the rest
+    are named in a warning."""
+
+
+SCENE_METRES = {"chair": 0.62, "table": 0.7, "mug": 0.14, "lamp": 0.45, "bottle": 0.25, "shelf": 0.8,
+                "stool": 0.5, "cabinet": 0.6}
+"""Metres per frame unit of each family in a scene: every family is built to fill the frame cube,
+so a mug is as tall as a chair there; these put a chair's seat near 0.45 m, a table near 0.3-0.75 m
+(coffee to dining), a mug at 5-12 cm, a bottle at 20-35 cm, a desk lamp at 40-60 cm."""
+
+ON_TOP_FAMILIES = ("mug", "bottle", "lamp")
+"""Families a scene may stand on another object's flat top (a table's, a cabinet's, a stool's)."""
+
+
+@dataclasses.dataclass
+class SceneRecipe(Checked):
+    """Which scenes a scene set holds (``sdfnet generate`` of a recipe with ``scenes = N``): each of
+    ``min_objects``-``max_objects`` objects drawn from ``families`` (name = relative weight), built
+    as a dataset's shape, sized in metres (``SCENE_METRES``, or the recipe's ``[metres]``), turned
+    by a random yaw and placed on one floor (y = 0, +y up) without touching, or on a flat top. Same
+    recipe -> byte-identical scenes."""
+    families: dict = dataclasses.field(default_factory=dict)
+    """Relative frequency of each family among a scene's objects (name = weight > 0)."""
+    scenes: int = bounded(20, lo=1, hi=100_000)
+    min_objects: int = bounded(2, lo=0, hi=200)
+    max_objects: int = bounded(6, lo=1, hi=200)
+    """Objects per scene, drawn uniformly in [min_objects, max_objects] (200 at most: generation
+    checks every pair for overlap)."""
+    seed: int = bounded(0, lo=0, hi=SEED_MAX)
+    segments: int = bounded(48, lo=3, hi=512)
+    stretch: float = bounded(0.0, lo=0.0, hi=0.5)
+    """As a dataset recipe's: per-axis scaling by exp(U(-stretch, stretch)) of each object."""
+    floor_half: float = bounded(1.5, gt=0.0, hi=1000.0)
+    """Objects' centres are drawn on a square floor of this half-side (metres)."""
+    gap: float = bounded(0.05, lo=0.0, hi=10.0)
+    """Least distance between objects on the floor (metres; 0 lets them touch)."""
+    on_top: float = bounded(0.5, lo=0.0, hi=1.0)
+    """Chance that an object of ``ON_TOP_FAMILIES`` goes on a free flat top when the scene has one."""
+    metres: dict = dataclasses.field(default_factory=dict)
+    """Overrides of ``SCENE_METRES`` (family = metres per frame unit)."""
+    name: str = "scenes"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.families, dict) or not self.families:
+            raise SdfnetError("a scene recipe needs a [families] table of name = weight")
+        for table, values in (("families", self.families), ("metres", self.metres)):
+            for name, w in values.items():
+                if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 < w <= 1e6:
+                    raise SdfnetError(f"[{table}] {name} must be a number in (0, 1e6], got {w!r}")
+        if self.min_objects > self.max_objects:
+            raise SdfnetError(f"min_objects ({self.min_objects}) is more than max_objects ({self.max_objects})")
+
+    def family_metres(self, family: str) -> float:
+        """Metres per frame unit of ``family``'s objects."""
+        return float(self.metres.get(family, SCENE_METRES.get(family, 0.5)))
+
+
 # Presets: measured on datasets/standard.toml, 2 CPU cores, 18 held-out shapes from one view
 # (closing note of the training issue): small x 3000 epochs (15.5 min) F@1% 0.868 at 3.8 s per
 # reconstruction; wide x 1000 epochs (15 min) F@1% 0.908 at 9.0 s. small is the default: it

@@ -310,16 +310,26 @@ half lies within about one visible size behind it. The frame cube plays this par
 in the dataset frame."""
 
 
-def object_clusters(points: np.ndarray) -> np.ndarray:
+def cluster_radius(points: np.ndarray) -> float:
+    """The radius graph's link length for ``points (n, 3)``: ``CLUSTER_SPACINGS`` median
+    neighbour spacings."""
+    from scipy.spatial import cKDTree
+
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1])) if len(points) > 1 else 0.0
+    return CLUSTER_SPACINGS * max(spacing, 1e-12)
+
+
+def object_clusters(points: np.ndarray, radius: float | None = None) -> np.ndarray:
     """``(n,)`` int labels of ``points (n, 3)`` by size: 0 for the largest connected component of
-    the radius graph (``CLUSTER_SPACINGS`` median neighbour spacings), 1 for the next, ..."""
+    the radius graph (links up to ``radius``, default ``cluster_radius``), 1 for the next, ..."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
+    if len(points) == 0:
+        return np.zeros(0, np.int64)
     tree = cKDTree(points)
-    spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
-    pairs = tree.query_pairs(CLUSTER_SPACINGS * max(spacing, 1e-12), output_type="ndarray")
+    pairs = tree.query_pairs(cluster_radius(points) if radius is None else radius, output_type="ndarray")
     n = len(points)
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
@@ -405,14 +415,53 @@ def _find_up(world: np.ndarray, camera_has_extrinsic: bool, up: np.ndarray | Non
     return guess, None, on_plane
 
 
-def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(), up: np.ndarray | None = None,
-                  name: str = "capture") -> Observation:
-    """``observe`` for a capture whose world is not the dataset frame (``--pose auto``): an
-    extrinsic's world (+y up unless ``up (3,)`` says otherwise), or, without one, the camera's
-    own frame. Up and the floor height along it come from the support plane (``_find_up``); the
-    object is the largest cluster of the points above it (``object_mask``; a warning names
-    the others), and empty rays are clipped to a box around it (``BOX_MARGIN_SIZES``). The
-    returned ``Observation`` is in that frame, with ``up`` and ``floor`` set."""
+@dataclasses.dataclass
+class PosedPixels:
+    """A capture in a frame of its own, read up to its objects: the usable ``hit (h, w)`` pixels'
+    points ``world (n, 3)`` (the extrinsic's world, or the camera's frame as ``cam``'s) and the
+    same ``turned`` so that up is +y (``turn (3, 3)``); ``up (3,)``, the support ``plane`` (or
+    None) and its layer ``on_plane (n,)``, the ``floor`` height (None: no plane), the
+    ``flying`` mask, and ``notes``."""
+    depth: np.ndarray
+    cam: Camera
+    hit: np.ndarray
+    flying: np.ndarray
+    world: np.ndarray
+    turned: np.ndarray
+    turn: np.ndarray
+    up: np.ndarray
+    plane: dict | None
+    on_plane: np.ndarray
+    floor: float | None
+    notes: list[str]
+
+    def counts(self, is_object: np.ndarray) -> dict:
+        """Pixels per kind for the object pixels ``is_object (n,)`` (of the hit pixels)."""
+        return {"pixels": int(self.depth.size), "no_return": int(np.isnan(self.depth).sum()),
+                "flying": int(self.flying.sum()), "plane": int(self.on_plane.sum()),
+                "other_objects": int((~self.on_plane & ~is_object).sum()), "object": int(is_object.sum())}
+
+    def observation(self, is_object: np.ndarray, cfg: CaptureConfig, base: float | None = None,
+                    notes: list[str] = ()) -> Observation:
+        """The ``Observation`` of the object whose points are ``is_object (n,)``, standing at
+        height ``base`` (default: the floor): every other pixel's ray is empty up to what it hit
+        (the floor, a nearer or farther object), clipped to a box around the object
+        (``BOX_MARGIN_SIZES``)."""
+        base = self.floor if base is None else base
+        box = _object_box(self.turned[is_object], base)
+        margin = BACKGROUND_MARGIN_BANDS * (self.plane["band"] if self.plane is not None else cfg.plane_threshold)
+        empty = _empty_rays(self.depth, self.hit, is_object, self.cam, margin, cfg.misses == "free", box, self.turn)
+        return Observation(self.world[is_object], self.cam.centre(), empty, self.plane, self.counts(is_object),
+                           self.notes + list(notes), self.up, base)
+
+
+def posed_pixels(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(), up: np.ndarray | None = None,
+                 name: str = "capture") -> PosedPixels:
+    """A capture whose world is not the dataset frame (``--pose auto``), read up to its objects:
+    an extrinsic's world (+y up unless ``up (3,)`` says otherwise), or, without one, the camera's
+    own frame; up and the floor height along it come from the support plane (``_find_up``).
+    One-line errors for a capture with nothing in view, in millimetres, or with no floor and no
+    way to guess up."""
     fly, hit = _usable_pixels(depth, camera, cfg, name)
     has_extrinsic = camera.extrinsic is not None
     cam = camera if has_extrinsic else dataclasses.replace(camera, extrinsic=np.eye(4))
@@ -428,26 +477,29 @@ def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
     world = cam.back_project(depth, hit)
     up_dir, plane, on_plane = _find_up(world, has_extrinsic, up, cfg, name)
     turn = up_rotation(up_dir)
-    turned = world @ turn.T
     floor = plane["offset"] if plane is not None else None
-    above = ~on_plane
+    return PosedPixels(depth, cam, hit, fly, world, world @ turn.T, turn, up_dir, plane, on_plane, floor, notes)
+
+
+def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(), up: np.ndarray | None = None,
+                  name: str = "capture") -> Observation:
+    """``observe`` for a capture whose world is not the dataset frame (``--pose auto``,
+    ``posed_pixels``): the object is the largest cluster of the points above the floor
+    (``object_mask``; a warning names the others), and empty rays are clipped to a box around it
+    (``BOX_MARGIN_SIZES``). The returned ``Observation`` is in that frame, with ``up`` and
+    ``floor`` set."""
+    px = posed_pixels(depth, camera, cfg, up, name)
+    above = ~px.on_plane
     if above.sum() < MIN_OBJECT_POINTS:
         raise SdfnetError(f"{name}: only {int(above.sum())} pixels see something above the floor (need "
                           f"{MIN_OBJECT_POINTS}): no object in view")
-    mask, others = object_mask(turned[above])
-    notes += other_objects_warning(int(mask.sum()), others)
-    is_object = np.zeros(len(world), bool)
+    mask, others = object_mask(px.turned[above])
+    is_object = np.zeros(len(px.world), bool)
     is_object[np.flatnonzero(above)[mask]] = True
     if is_object.sum() < MIN_OBJECT_POINTS:
         raise SdfnetError(f"{name}: the largest object in view has only {int(is_object.sum())} pixels (need "
                           f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")
-    box = _object_box(turned[is_object], floor)
-    counts = {"pixels": int(depth.size), "no_return": int(np.isnan(depth).sum()), "flying": int(fly.sum()),
-              "plane": int(on_plane.sum()), "other_objects": int((above & ~is_object).sum()),
-              "object": int(is_object.sum())}
-    margin = BACKGROUND_MARGIN_BANDS * (plane["band"] if plane is not None else cfg.plane_threshold)
-    empty = _empty_rays(depth, hit, is_object, cam, margin, cfg.misses == "free", box, turn)
-    return Observation(world[is_object], cam.centre(), empty, plane, counts, notes, up_dir, floor)
+    return px.observation(is_object, cfg, notes=other_objects_warning(int(mask.sum()), others))
 
 
 def _object_box(points: np.ndarray, floor: float | None) -> np.ndarray:

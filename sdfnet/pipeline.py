@@ -447,7 +447,7 @@ def is_capture(path: str | Path, camera_path: str | Path | None = None) -> bool:
     return isinstance(meta, dict) and ("intrinsic" in meta or "intrinsic_matrix" in meta)
 
 
-def _load_input(input_path: Path, camera_path: Path | None, capture_cfg: CaptureConfig, column_normals: bool,
+def load_input(input_path: Path, camera_path: Path | None, capture_cfg: CaptureConfig, column_normals: bool,
                 notes: list[str]):
     """``("capture", depth, camera)`` or ``("cloud", cloud, normals)`` from the input file."""
     if not is_capture(input_path, camera_path):
@@ -493,7 +493,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     check_suffix(out, MESH_SUFFIXES, "mesh")
     notes: list[str] = []
     _check_pose(pose)
-    kind, obs, extra = _load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
+    kind, obs, extra = load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
     posed = pose == "auto" or (kind == "capture" and extra.extrinsic is None)
     if not posed and (up is not None or floor is not None):
         raise SdfnetError("--up and --floor only apply with --pose auto (or a camera file without an extrinsic)")
