@@ -25,7 +25,7 @@ from sdfnet.files import load_mesh
 from sdfnet.metrics import evaluate_meshes
 from sdfnet.model import TrainedModel
 from sdfnet.pipeline import deepsdf_protocol, plan_budget, recipe_path, reconstruct_cloud
-from sdfnet.report import METRICS, GalleryRow, render_gallery, write_results
+from sdfnet.report import RECALL_POINTS, METRICS, GalleryRow, render_gallery, write_results, write_scene_results
 from sdfnet.scan import scan_mesh
 from sdfnet.shapes import FRAME_BOUNDS
 
@@ -235,6 +235,99 @@ def scans(data: Path, manifest: dict, cfg: BenchConfig) -> Iterator[tuple[int, i
             yield k, len(tests), Scan(shape, vi, vp, gt, cloud)
 
 
+# ---------------------------------------------------------------------------- the scene section
+
+SCENE_CAPTURE = (640, 480)
+"""The scene section's depth captures: VGA, a common depth sensor's size, at which a 10 cm mug
+3-4 m away still shows about 200 pixels."""
+
+VISIBLE_DISTANCE = 0.005
+"""A capture pixel belongs to the object whose mesh is nearest, within 5 mm (the scan is exact)."""
+
+
+def visible_counts(points: np.ndarray, meshes: list) -> np.ndarray:
+    """``(k,)`` of ``points (n, 3)``, how many lie on each of ``meshes`` (nearest, within
+    ``VISIBLE_DISTANCE``)."""
+    from sdfnet.distance import MeshSDF
+
+    if not meshes:
+        return np.zeros(0, int)
+    d = np.stack([np.abs(MeshSDF(m.vertices, m.faces)(points)) for m in meshes], 1)
+    near = d.min(1) < VISIBLE_DISTANCE
+    return np.bincount(d.argmin(1)[near], minlength=len(meshes))
+
+
+def single_object(model: TrainedModel, mesh, viewpoint, scan_cfg: ScanConfig) -> tuple[float, float]:
+    """``(F@1 %, seconds)`` of ``mesh`` captured alone from ``viewpoint`` (floor in view) and
+    reconstructed with ``--pose auto``: the single-object posed result a scene's objects are
+    compared with."""
+    from sdfnet.config import CaptureConfig
+    from sdfnet.pipeline import reconstruct_capture
+    from sdfnet.scan import scan_depth
+
+    depth, cam = scan_depth(mesh, viewpoint, scan_cfg)
+    t0 = time.perf_counter()
+    res, _ = reconstruct_capture(model, depth, cam, CaptureConfig(), InferConfig(), ExtractConfig(), "single",
+                                 pose="auto")
+    seconds = time.perf_counter() - t0
+    return evaluate_meshes(_trimesh(res.vertices, res.faces), mesh, iou=False)["fscore@0.01"], seconds
+
+
+def bench_scene(model: TrainedModel, scene_json: Path, work: Path, singles: int) -> dict:
+    """One scene of the scene section: its capture from its own viewpoint (``SCENE_CAPTURE``,
+    floor in view, extrinsic into the scene's frame), the map (``objectmap.reconstruct_scene``,
+    defaults), its evaluation, and the ``singles`` largest visible objects captured alone.
+    Returns the scene's figures, ``objects`` (one row per true object), and its capture."""
+    from sdfnet.config import CaptureConfig, EvalConfig, SceneConfig  # EvalConfig: ConvONet's 100 000 samples
+    from sdfnet.objectmap import evaluate_scene, reconstruct_scene, write_scene_map
+    from sdfnet.scan import scan_depth
+    from sdfnet.scenes import read_scene
+
+    doc = read_scene(scene_json)
+    meshes = [load_mesh(scene_json.parent / o["mesh"]) for o in doc["objects"]]
+    scan_cfg = ScanConfig(floor=True, width=SCENE_CAPTURE[0], height=SCENE_CAPTURE[1])
+    depth, cam = scan_depth(load_mesh(scene_json.parent / doc["mesh"]), doc["viewpoint"], scan_cfg)
+    visible = visible_counts(cam.back_project(depth, np.isfinite(depth)), meshes)
+    t0 = time.perf_counter()
+    results, info = reconstruct_scene(model, depth, cam, CaptureConfig(), InferConfig(), ExtractConfig(),
+                                      SceneConfig(), name=doc["id"])
+    seconds = time.perf_counter() - t0
+    map_dir = work / doc["id"]
+    write_scene_map(map_dir, results, info)
+    ev = evaluate_scene(map_dir, scene_json, EvalConfig())
+    by_true = {m["true"]: m for m in ev["matches"]}
+    alone = {int(j): single_object(model, meshes[j], doc["viewpoint"], scan_cfg)
+             for j in np.argsort(-visible)[:singles] if visible[j] >= RECALL_POINTS}
+    nan = float("nan")
+    objects = [{"scene": doc["id"], "object": j, "family": o["family"], "on_top": o["on"] is not None,
+                "visible": int(visible[j]), "found": j in by_true,
+                "fscore@0.01": by_true[j]["fscore@0.01"] if j in by_true else nan,
+                "chamfer_l1": by_true[j]["chamfer_l1"] if j in by_true else nan,
+                "fitted_family": by_true[j]["pred_family"] if j in by_true else "",
+                "single_fscore@0.01": alone.get(j, (nan, nan))[0], "single_seconds": alone.get(j, (nan, nan))[1]}
+               for j, o in enumerate(doc["objects"])]
+    return {"id": doc["id"], "k": len(meshes), "seconds": seconds, "found": len(results),
+            "invented": len(ev["invented"]), "queries": info["queries"], "query_ratio": info["query_ratio"],
+            "query_ratio_coarsest": info["query_ratio_coarsest"],
+            "scene_fscore@0.01": ev.get("scene", {}).get("fscore@0.01", nan),
+            "scene_chamfer_l1": ev.get("scene", {}).get("chamfer_l1", nan),
+            "objects": objects, "capture": (depth, cam), "map": map_dir, "truth": scene_json}
+
+
+def scene_section(model: TrainedModel, recipe, singles: int, work: Path, log: Callable[[str], None] = print) -> list[dict]:
+    """Every scene of the scene recipe ``recipe`` (``config.SceneRecipe``), generated into
+    ``work`` and benchmarked (``bench_scene``)."""
+    from sdfnet.scenes import generate_scenes
+
+    manifest = generate_scenes(recipe, work / "scenes")
+    scenes = []
+    for entry in manifest["scenes"]:
+        s = bench_scene(model, work / "scenes" / entry["json"], work / "maps", singles)
+        log(f"{s['id']}: {s['k']} objects, {s['found']} found, {s['invented']} invented, {s['seconds']:.1f} s")
+        scenes.append(s)
+    return scenes
+
+
 def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | None = None,
           log: Callable[[str], None] = print) -> list[dict]:
     """Run the benchmark and write ``out/results.csv``, ``report.md``, ``pareto.png`` and
@@ -266,4 +359,12 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
     write_results(out, rows, cfg, Path(run))
     render_gallery(out / "gallery.png", gallery)
     log(f"wrote {out / 'report.md'}, results.csv, pareto.png, gallery.png")
+    if cfg.scenes:
+        from sdfnet.scenes import load_scene_recipe
+
+        recipe = dataclasses.replace(load_scene_recipe(recipe_path(cfg.scene_recipe)), scenes=cfg.scenes)
+        with tempfile.TemporaryDirectory(dir=out) as tmp:
+            scenes = scene_section(model, recipe, cfg.scene_singles, Path(tmp), log)
+            write_scene_results(out / "scenes", scenes, f"sdfnet bench --scenes {cfg.scenes}", gallery_scene=0)
+        log(f"wrote {out / 'scenes.md'}, scenes.csv, scenes_gallery.png")
     return rows

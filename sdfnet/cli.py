@@ -165,7 +165,7 @@ def _shard(s: str):
     return i, n
 
 
-def _bar(desc: str):
+def _bar(desc: str, unit: str = "shape"):
     from tqdm import tqdm
 
     bar = None
@@ -173,7 +173,7 @@ def _bar(desc: str):
     def update(k, n, name):
         nonlocal bar
         if bar is None:
-            bar = tqdm(total=n, desc=desc, unit="shape", dynamic_ncols=True)
+            bar = tqdm(total=n, desc=desc, unit=unit, dynamic_ncols=True)
         bar.set_postfix_str(name)
         bar.update(1)
         if k == n:
@@ -240,7 +240,7 @@ def _generate_scenes(args) -> int:
         raise SdfnetError(f"{args.recipe}: a scene recipe takes no --{unusable[0].replace('_', '-')}")
     recipe = dataclasses.replace(recipe, **flags)
     check_writable(Path(args.out) / SCENES_MANIFEST)
-    m = generate_scenes(recipe, args.out, progress=_bar("generate scenes"))
+    m = generate_scenes(recipe, args.out, progress=_bar("generate scenes", "scene"))
     print(f"wrote {len(m['scenes'])} scenes ({sum(s['objects'] for s in m['scenes'])} objects) and "
           f"{Path(args.out) / SCENES_MANIFEST}")
     return 0
@@ -341,12 +341,23 @@ def cmd_scan(args) -> int:
     from sdfnet.config import ScanConfig
     from sdfnet.scan import scan_file
 
-    pts = scan_file(args.mesh, args.viewpoint, args.out, config_from_args(ScanConfig, args))
+    mesh, viewpoint = args.mesh, args.viewpoint
+    if Path(mesh).name == "scene.json":  # a generated scene: its mesh, and its viewpoint unless given
+        from sdfnet.scenes import read_scene
+
+        doc = read_scene(mesh)
+        if not doc.get("mesh"):
+            raise SdfnetError(f"{mesh}: the scene has no objects to scan")
+        mesh, viewpoint = Path(mesh).parent / doc["mesh"], viewpoint if viewpoint is not None else doc["viewpoint"]
+    if viewpoint is None:
+        raise SdfnetError("give --viewpoint X,Y,Z (a scene.json brings its own)")
+    pts = scan_file(mesh, viewpoint, args.out, config_from_args(ScanConfig, args))
     if Path(args.out).suffix.lower() == ".png":
         seen = f"pixels seen, as a depth capture (camera in {Path(args.out).with_suffix('.json')})"
     else:
         seen = "points seen"
-    print(f"wrote {len(pts)} {seen} from {args.viewpoint} to {args.out}")
+    where = ",".join(f"{float(x):g}" for x in viewpoint)
+    print(f"wrote {len(pts)} {seen} from {where} to {args.out}")
     return 0
 
 
@@ -418,7 +429,7 @@ def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
     if args.protocol != "ours":
         raise SdfnetError("--protocol deepsdf does not apply with --scene")
     scene_cfg = config_from_args(SceneConfig, args)
-    bar = None if args.json else _bar("objects")
+    bar = None if args.json else _bar("objects", "object")
     doc = reconstruct_scene_file(args.run, args.cloud, args.out, infer_cfg, extract_cfg, capture_cfg, scene_cfg,
                                  args.camera, args.up, args.device, progress=bar)
     if args.json:
@@ -571,8 +582,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("scan", help="virtual depth scan of a mesh from one viewpoint", description=FRAME_HELP)
-    s.add_argument("mesh", help="mesh to scan (PLY/OBJ/STL/OFF), in its own frame")
-    s.add_argument("--viewpoint", type=_vec3, required=True, help="camera position X,Y,Z (negative values fine)")
+    s.add_argument("mesh", help="mesh to scan (PLY/OBJ/STL/OFF), in its own frame, or a generated scene's scene.json")
+    s.add_argument("--viewpoint", type=_vec3, default=None,
+                   help="camera position X,Y,Z (negative values fine; a scene.json's own by default)")
     s.add_argument("--out", required=True,
                    help="output cloud (.ply/.xyz/.txt/.npy; the viewpoint goes to CLOUD.json) or depth capture "
                         "(.png: 16-bit depth x --depth-scale, with its Open3D camera file CAP.json)")
@@ -629,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_evaluate)
 
     s = sub.add_parser("view", help="view meshes and clouds in pyvista, or render them to PNG")
-    s.add_argument("mesh", help="a mesh or cloud file")
+    s.add_argument("mesh", help="a mesh or cloud file, or a scene (a reconstruct --scene folder, a generated "
+                                "scene.json): its objects in one panel, coloured apart")
     s.add_argument("clouds", nargs="*", metavar="MESH_OR_CLOUD",
                    help="more files: meshes go side by side (linked cameras), clouds are overlaid")
     s.add_argument("--compare", metavar="GT_MESH", help="colour each mesh by its distance to this ground truth")

@@ -551,6 +551,14 @@ class BenchConfig(Checked):
     """Training epochs when no --run is given (0 = the TrainConfig default; quick: 600)."""
     encoder_steps: int = bounded(0, lo=0, hi=10_000_000)
     """Encoder training steps when no --run is given (0 = the EncoderConfig default; quick: 1500)."""
+    scenes: int = bounded(0, lo=0, hi=10_000)
+    """The scene section: this many scenes of --scene-recipe, one depth capture each, mapped with
+    ``reconstruct --scene`` (0: none; about a minute a scene of 4 objects on 2 cores)."""
+    scene_recipe: str = "scenes"
+    """Scene recipe name in datasets/ or a TOML path."""
+    scene_singles: int = bounded(2, lo=0, hi=1000)
+    """Objects per scene also captured and reconstructed alone (largest first): the single-object
+    posed result the scene's per-object F@1 % and time are compared with."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
 
     def __post_init__(self) -> None:
@@ -648,7 +656,10 @@ so a mug is as tall as a chair there; these put a chair's seat near 0.45 m, a ta
 (coffee to dining), a mug at 5-12 cm, a bottle at 20-35 cm, a desk lamp at 40-60 cm."""
 
 ON_TOP_FAMILIES = ("mug", "bottle", "lamp")
-"""Families a scene may stand on another object's flat top (a table's, a cabinet's, a stool's)."""
+"""Families a scene may stand on another object's flat top."""
+
+SUPPORT_FAMILIES = ("table", "cabinet", "stool", "shelf")
+"""Families whose flat top (at their highest point) may hold an object of ``ON_TOP_FAMILIES``."""
 
 
 @dataclasses.dataclass

@@ -35,11 +35,8 @@ from sdfnet.model import TrainedModel
 from sdfnet.pipeline import load_input, reconstruct_posed, resolve_init, start_heights
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.scan import sidecar_path
-from sdfnet.scenes import OBJECTS_DIR, SCENE_MESH, read_scene
+from sdfnet.scenes import OBJECTS_DIR, OBJECTS_FILE, SCENE_MESH, read_scene
 from sdfnet.segment import observe_scene
-
-OBJECTS_FILE = "objects.json"
-
 
 def nearest_family(model: TrainedModel, code: torch.Tensor) -> str:
     """The family of the training shape whose code is nearest ``code (d,)``."""
@@ -117,14 +114,21 @@ def reconstruct_scene(model: TrainedModel, depth: np.ndarray, camera: Camera, ca
     return results, info
 
 
+def check_map_folder(out: Path) -> None:
+    """Refuse (one line) a map folder ``out`` that holds something other than a map: a map
+    replaces the folder whole."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or (not (out / OBJECTS_FILE).is_file() and any(out.iterdir()))):
+        raise SdfnetError(f"{out}: exists and is not a scene map (no {OBJECTS_FILE}); pick a new folder")
+
+
 def write_scene_map(out: str | Path, results: list, info: dict, extra: dict | None = None) -> dict:
     """Write the map (module docstring's layout) into the folder ``out``, all or nothing: built
     in a temporary sibling folder, then renamed over ``out`` (an old map there is replaced).
     Returns the ``objects.json`` dict."""
     out = Path(out)
+    check_map_folder(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    if out.exists() and not (out / OBJECTS_FILE).is_file() and any(out.iterdir()):
-        raise SdfnetError(f"{out}: exists and is not a scene map (no {OBJECTS_FILE}); pick a new folder")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
         (tmp / OBJECTS_DIR).mkdir()
@@ -167,6 +171,7 @@ def reconstruct_scene_file(run_dir: str | Path, capture_path: str | Path, out: s
     t0 = time.perf_counter()
     capture_path = Path(capture_path)
     check_outputs([Path(out) / OBJECTS_FILE], [capture_path, run_dir] + ([camera] if camera else []))
+    check_map_folder(Path(out))
     kind, depth, cam = load_input(capture_path, Path(camera) if camera else None, capture_cfg, False, [])
     if kind != "capture":
         raise SdfnetError(f"{capture_path}: --scene takes a depth capture (a .png, or a .npy with its camera file), "

@@ -182,3 +182,115 @@ def render_gallery(path: Path, items: Sequence[GalleryRow]) -> None:
     grid = [[Panel(clouds=[it.cloud], title=f"{it.shape_id}: scan"), _mesh_panel("ours", it.ours, it.gt),
              _mesh_panel("Poisson", it.poisson), _mesh_panel("ground truth", it.gt)] for it in items]
     render_panels(grid, path, panel_size=GALLERY_PANEL)
+
+
+# ---------------------------------------------------------------------------- the scene section
+
+RECALL_POINTS = 200
+"""Issue 15's bar: recall is counted over the objects with at least 200 visible points."""
+
+SCENE_COLUMNS = ("scene", "object", "family", "on_top", "visible", "found", "fscore@0.01", "chamfer_l1",
+                 "fitted_family", "single_fscore@0.01", "single_seconds")
+"""scenes.csv's columns: one row per true object."""
+
+
+def _median(values) -> float:
+    v = [x for x in values if x is not None and np.isfinite(x)]
+    return float(np.median(v)) if v else float("nan")
+
+
+def scene_targets(scenes: list[dict]) -> dict:
+    """Issue 15's figures over ``scenes`` (``bench.bench_scene``'s dicts): recall, invented,
+    per-object F@1 % in the scene and alone (the same objects), time per scene against
+    (1 + 1.2 K) single-object posed reconstructions, queries against the dense scene grid."""
+    objs = [o for s in scenes for o in s["objects"]]
+    big = [o for o in objs if o["visible"] >= RECALL_POINTS]
+    paired = [o for o in objs if o["found"] and np.isfinite(o["single_fscore@0.01"])]
+    k, t_scene = _median([s["k"] for s in scenes]), _median([s["seconds"] for s in scenes])
+    t_single = _median([o["single_seconds"] for o in objs])
+    f_scene, f_single = _median([o["fscore@0.01"] for o in paired]), _median([o["single_fscore@0.01"] for o in paired])
+    return {"recall": float(np.mean([o["found"] for o in big])) if big else float("nan"),
+            "recall_found": sum(o["found"] for o in big), "recall_of": len(big),
+            "invented": sum(s["invented"] for s in scenes), "pairs": len(paired), "f_scene": f_scene,
+            "f_single": f_single, "f_ratio": f_scene / f_single, "k": k, "t_scene": t_scene, "t_single": t_single,
+            "time_ratio": t_scene / ((1 + 1.2 * k) * t_single),
+            "query_ratio": _median([s["query_ratio"] for s in scenes]),
+            "query_ratio_coarsest": _median([s["query_ratio_coarsest"] for s in scenes]),
+            "f_found": _median([o["fscore@0.01"] for o in objs if o["found"]]),
+            "found": sum(o["found"] for o in objs),
+            "scene_f": _median([s["scene_fscore@0.01"] for s in scenes]),
+            "scene_cd": _median([s["scene_chamfer_l1"] for s in scenes])}
+
+
+def scene_markdown(scenes: list[dict], command: str) -> str:
+    """scenes.md: the targets, a row per family and a row per scene."""
+    t = scene_targets(scenes)
+    lines = [
+        "# Scenes: the object-level map against the truth and against each object alone", "",
+        f"`{command}`: one 640x480 depth capture per scene from its own viewpoint (floor in view, extrinsic into the "
+        f"scene's frame), `reconstruct --scene` defaults; F@1 % is ConvONet's (each true object's longest edge).", "",
+        "| target | measured |", "|---|---|",
+        f"| recall, objects with >= {RECALL_POINTS} visible points (>= 95 %) | {100 * t['recall']:.1f} % "
+        f"({t['recall_found']} of {t['recall_of']}) |",
+        f"| invented objects on {len(scenes)} scenes (0) | {t['invented']} |",
+        f"| per-object median F@1 %, in the scene / the same objects alone, posed ({t['pairs']} pairs; >= 0.85) | "
+        f"{t['f_scene']:.3f} / {t['f_single']:.3f} = **{t['f_ratio']:.2f}** |",
+        f"| median time per scene / (1 + 1.2 K) x a single-object posed reconstruction (<= 1) | "
+        f"{t['t_scene']:.1f} s / ((1 + 1.2 x {t['k']:g}) x {t['t_single']:.1f} s) = **{t['time_ratio']:.2f}** |",
+        f"| extraction queries / a dense grid over the scene as fine as its finest object's (<= 2 %) | "
+        f"median **{100 * t['query_ratio']:.3g} %** (as fine as its coarsest object's: {100 * t['query_ratio_coarsest']:.3g} %) |",
+        f"| every found object: median F@1 % | {t['f_found']:.3f} ({t['found']} objects) |",
+        f"| the whole scene: median F@1 % / Chamfer-L1 (the scene's longest edge) | {t['scene_f']:.3f} / "
+        f"{t['scene_cd']:.4f} |", "",
+        "| family | objects | visible pixels (median) | found | F@1 % in the scene | F@1 % alone (n) |",
+        "|---|---|---|---|---|---|"]
+    objs = [o for s in scenes for o in s["objects"]]
+    for fam in sorted({o["family"] for o in objs}):
+        fo = [o for o in objs if o["family"] == fam]
+        alone = [o["single_fscore@0.01"] for o in fo if o["found"] and np.isfinite(o["single_fscore@0.01"])]
+        lines.append(f"| {fam} | {len(fo)} | {int(np.median([o['visible'] for o in fo]))} | "
+                     f"{sum(o['found'] for o in fo)} | {_median([o['fscore@0.01'] for o in fo]):.3f} | "
+                     f"{_median(alone):.3f} ({len(alone)}) |")
+    lines += ["", "| scene | K | found | invented | s | extraction queries | % of the dense grid (finest / coarsest "
+              "cell) | scene F@1 % |", "|---|---|---|---|---|---|---|---|"]
+    for s in scenes:
+        lines.append(f"| {s['id']} | {s['k']} | {s['found']} | {s['invented']} | {s['seconds']:.1f} | {s['queries']} | "
+                     f"{100 * (s['query_ratio'] or 0):.3g} / {100 * (s['query_ratio_coarsest'] or 0):.3g} | "
+                     f"{s['scene_fscore@0.01']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def render_scene_gallery(path: Path, scene: dict) -> None:
+    """One scene (``bench.bench_scene``'s dict): its capture above the floor, the map with its
+    objects coloured apart, and the truth, from behind the capture's camera."""
+    from sdfnet.files import load_mesh
+    from sdfnet.scenes import read_scene
+    from sdfnet.viz import Panel, render_panels, scene_panel
+
+    depth, cam = scene["capture"]
+    pts = cam.back_project(depth, np.isfinite(depth))
+    truth = read_scene(scene["truth"])
+    verts = np.concatenate([load_mesh(scene["truth"].parent / o["mesh"]).vertices for o in truth["objects"]])
+    lo, hi = verts.min(0), verts.max(0)
+    pts = pts[(pts[:, 1] > 0.01) & (pts >= lo - 0.2).all(1) & (pts <= hi + 0.2).all(1)]
+    centre, eye = (lo + hi) / 2, cam.centre()
+    camera = [tuple(centre + 1.1 * (eye - centre)), tuple(centre), (0.0, 1.0, 0.0)]
+    render_panels([[Panel(clouds=[pts], title="capture (above the floor)"), scene_panel(scene["map"] / "objects.json"),
+                    scene_panel(scene["truth"])]], path, camera=camera)
+
+
+def write_scene_results(out: Path, scenes: list[dict], command: str, gallery_scene: int | None = None) -> None:
+    """``OUT.md`` (``scene_markdown``), ``OUT.csv`` (``SCENE_COLUMNS``, a row per true object)
+    and, with ``gallery_scene``, ``OUT_gallery.png`` of that scene."""
+    out = Path(out)
+    with atomic_path(out.with_suffix(".md")) as tmp:
+        tmp.write_text(scene_markdown(scenes, command))
+    with atomic_path(out.with_suffix(".csv")) as tmp:
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, SCENE_COLUMNS, extrasaction="ignore")
+            w.writeheader()
+            for s in scenes:
+                for o in s["objects"]:
+                    w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in o.items()})
+    if gallery_scene is not None and gallery_scene < len(scenes):
+        render_scene_gallery(out.parent / f"{out.name}_gallery.png", scenes[gallery_scene])

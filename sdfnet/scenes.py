@@ -23,13 +23,27 @@ from typing import Callable
 
 import numpy as np
 
-from sdfnet.config import ON_TOP_FAMILIES, SceneRecipe, config_from_dict, read_toml
+from sdfnet.config import ON_TOP_FAMILIES, SUPPORT_FAMILIES, SceneRecipe, config_from_dict, read_toml
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, versions, write_json, write_mesh
 from sdfnet.shapes import FLOOR_Y, family, make_shape, shape_seed
 
 SCENES_MANIFEST = "scenes.json"
 SCENE_FILE, SCENE_MESH, OBJECTS_DIR = "scene.json", "scene.ply", "objects"
+OBJECTS_FILE = "objects.json"
+"""A reconstructed scene map's file (``objectmap.write_scene_map``), read like ``scene.json``."""
+
+
+def scene_file(path: str | Path) -> Path | None:
+    """The scene file ``path`` names: itself (a ``scene.json`` or ``objects.json``), or the one
+    in the folder ``path``; None when it names neither."""
+    path = Path(path)
+    if path.is_dir():
+        for name in (OBJECTS_FILE, SCENE_FILE):
+            if (path / name).is_file():
+                return path / name
+        return None
+    return path if path.name in (OBJECTS_FILE, SCENE_FILE) else None
 
 PLACE_TRIES = 200
 """Random positions tried per object before the scene is refused as too crowded for its floor."""
@@ -130,7 +144,7 @@ class _Placed:
         return True
 
 
-def _pose_shape(shape, scale: float, yaw: float, at_xz: np.ndarray, base_y: float) -> SceneObject:
+def pose_shape(shape, scale: float, yaw: float, at_xz: np.ndarray, base_y: float) -> SceneObject:
     """``shape`` (dataset frame) scaled, turned and moved so that its footprint box's centre lands
     at ``at_xz (2,)`` and its base at height ``base_y``."""
     v = shape.vertices
@@ -165,15 +179,16 @@ def _footprint(obj: SceneObject) -> np.ndarray:
 
 
 def _on_a_top(shape, scale: float, yaw: float, placed: _Placed, rng) -> tuple[SceneObject, object, tuple, int] | None:
-    """``shape`` placed on a free flat top of an object already placed, or None."""
+    """``shape`` placed on a free flat top of an object of ``SUPPORT_FAMILIES`` already placed
+    (tried in a random order, ``PLACE_TRIES // 10`` places each), or None."""
     for j in rng.permutation(len(placed.objects)):
         support = placed.objects[j]
-        if support.on is not None:
+        if support.on is not None or support.family not in SUPPORT_FAMILIES:
             continue
         lo, hi = placed.boxes[j]
         for _ in range(PLACE_TRIES // 10):
             at = rng.uniform(lo[[0, 2]], hi[[0, 2]])
-            obj = _pose_shape(shape, scale, yaw, at, float(hi[1]) + TOP_LIFT)
+            obj = pose_shape(shape, scale, yaw, at, float(hi[1]) + TOP_LIFT)
             if not _flat_top_at(placed.solids[j], support, _footprint(obj)):
                 continue
             solid, circle = _manifold(obj.vertices, obj.faces), _circle(obj, at)
@@ -186,7 +201,7 @@ def _on_a_top(shape, scale: float, yaw: float, placed: _Placed, rng) -> tuple[Sc
 def _on_the_floor(shape, scale: float, yaw: float, placed: _Placed, recipe: SceneRecipe, rng, where: str):
     for _ in range(PLACE_TRIES):
         at = rng.uniform(-recipe.floor_half, recipe.floor_half, 2)
-        obj = _pose_shape(shape, scale, yaw, at, 0.0)
+        obj = pose_shape(shape, scale, yaw, at, 0.0)
         solid, circle = _manifold(obj.vertices, obj.faces), _circle(obj, at)
         if placed.fits(solid, (obj.vertices.min(0), obj.vertices.max(0)), circle, recipe.gap):
             return obj, solid, circle

@@ -22,6 +22,7 @@ object clear space only in front of it, and the floor and the misses clear it fo
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
 import numpy as np
 
@@ -42,11 +43,24 @@ lamp's shade over its pole, legs under a top, cut where they are one pixel wide)
 stand side by side. What stands on a top joins the object under it here and is split off again
 (``split_on_top``)."""
 
-PART_GAP_NEAR, PART_GAP_FAR, PART_OVERLAP = 2.5, 10.0, 0.6
+PART_GAP_NEAR = 2.5
+PART_RULES = ((6.0, 0.25), (15.0, 0.6))
 """A view cuts parts off an object where it is one pixel wide or hidden (a leg below a table's
-apron, a lamp's arm): a component joins a larger one within 2.5 link radii of it (10 point
-spacings), or within 10 where at least 60 % of one's footprint (xz box) lies inside the other's. Objects
-that stand closer than that are taken for one (the scene recipe keeps them 15 cm apart)."""
+apron, a lamp's arm, a chair's foot ring under its seat): a component joins a larger one within
+2.5 link radii of it (10 point spacings) whatever their footprints (xz boxes); within 6 radii
+where a quarter of one's footprint lies inside the other's, within 15 where 60 % does. Objects
+that stand closer than that are taken for one (the scene recipe keeps them 15 cm apart; at
+640 x 480 from 3-4 m a radius is about 2 cm). Tuned on datasets/scenes.toml's 20 scenes."""
+
+HIDDEN_GAP, HIDDEN_SAMPLES, HIDDEN_SHARE = 1.0, 16, 0.8
+"""One object seen on both sides of a nearer one (a chair behind a cabinet: its back above it,
+its legs beside it) comes apart in parts a long way apart: a part joins a larger one up to that
+one's own size away when the straight gap between their nearest points is hidden from the camera
+at 80 % of 16 points along it (``gap_hidden``). A gap the camera sees through is empty space."""
+
+ON_TOP_PART_RULES = ((15.0, 0.6),)
+"""On a top, pieces join only where one's footprint lies mostly inside the other's (a lamp's
+shade over its pole): a mug beside a lamp on one table stays a mug."""
 
 TOP_MIN_RISE = 0.3
 """A top lies at least 30 % of its object's height above the floor: a lamp's base, a round
@@ -62,6 +76,10 @@ the top's points."""
 ON_TOP_MAX_EXTENT = 0.7
 """An object on a top spans at most 70 % of the top's width (the longer side of each's xz box): a
 chair's back and arms span the seat."""
+
+ON_TOP_BASE_GAP = 0.25
+"""An object on a top stands on it: its lowest point seen lies within a quarter of its height
+above the top (a chair's arm rail floats a hand's width over the seat)."""
 
 ON_TOP_EDGE_CLEARANCE = 0.25
 """An object on a top has its centre (xz) at least a quarter of its own half-width inside the
@@ -112,21 +130,27 @@ def split_on_top(points: np.ndarray, floor: float, band: float, radius: float) -
     rest = np.flatnonzero(~layer)
     if len(rest) < SCENE_OBJECT_POINTS:
         return whole
-    # footprints alone join parts here: objects side by side on one top may stand close
-    labels = _merge_parts(points[rest], _components(points[rest], radius), radius, near=0.0)
+    comps = _components(points[rest], radius)
+    low = np.bincount(comps, weights=(points[rest, 1] < h - band).astype(float)) > 0
+    above = rest[~low[comps]]  # the parts wholly above the top: what stands on it, in pieces
+    if len(above) < SCENE_OBJECT_POINTS:
+        return whole
+    # footprints alone join pieces here: objects side by side on one top may stand close
+    labels = _merge_parts(points[above], _components(points[above], radius), radius, near=0.0,
+                          rules=ON_TOP_PART_RULES)
     top_xz = points[layer][:, [0, 2]]
     top_width = float((top_xz.max(0) - top_xz.min(0)).max())
     found, taken = [], np.zeros(len(points), bool)
     for c in np.unique(labels[labels >= 0]):
-        idx = rest[labels == c]
-        if len(idx) < SCENE_OBJECT_POINTS or points[idx, 1].min() < h - band:
-            continue
+        idx = above[labels == c]
         xz = points[idx][:, [0, 2]]
         half = float((xz.max(0) - xz.min(0)).max()) / 2
         inside, _ = _inside_hull(top_xz, xz)
         _, centre_depth = _inside_hull(top_xz, ((xz.max(0) + xz.min(0)) / 2)[None])
+        rise = float(points[idx, 1].max()) - h
         if (inside.mean() >= ON_TOP_INSIDE and 2 * half <= ON_TOP_MAX_EXTENT * top_width
-                and centre_depth[0] >= ON_TOP_EDGE_CLEARANCE * half):
+                and centre_depth[0] >= ON_TOP_EDGE_CLEARANCE * half
+                and float(points[idx, 1].min()) - h <= ON_TOP_BASE_GAP * rise):
             mask = np.zeros(len(points), bool)
             mask[idx] = True
             found.append((mask, h))
@@ -149,49 +173,93 @@ def _box_overlap(a: tuple, b: tuple) -> float:
     return float(np.prod(np.maximum(hi - lo, 0.0))) / area
 
 
-def _merge_parts(points: np.ndarray, labels: np.ndarray, radius: float, near: float = PART_GAP_NEAR) -> np.ndarray:
-    """``(n,)`` object index of each point (-1: stray) from component ``labels (n,)`` (0 the
-    largest), smallest first: a component joins the larger one nearest to it when the gap
-    between them is under ``near`` radii, or under ``PART_GAP_FAR`` radii with either's xz
-    box ``PART_OVERLAP`` inside the other's; a remaining component under ``SCENE_OBJECT_POINTS`` is
-    stray."""
+def _join_rule(gap: float, overlap: float, radius: float, near: float, rules: tuple) -> bool:
+    """Whether two components ``gap`` apart whose footprints overlap by ``overlap`` (the larger
+    share of either's xz box inside the other's) are parts of one object: within ``near`` radii,
+    or within ``g`` radii at an overlap of at least ``o`` for some ``(g, o)`` of ``rules``."""
+    return gap < near * radius or any(gap < g * radius and overlap >= o for g, o in rules)
+
+
+def gap_hidden(depth: np.ndarray, cam: Camera, turn: np.ndarray, a: np.ndarray, b: np.ndarray, margin: float) -> bool:
+    """Whether the straight gap from ``a (3,)`` to ``b (3,)`` (up-turned frame) is hidden from the
+    camera ``cam`` of ``depth (h, w)`` (``turn``: world -> up-turned): at ``HIDDEN_SHARE`` of
+    ``HIDDEN_SAMPLES`` points along it, the pixel sees something no farther than the point
+    (``margin`` of slack), or lies outside the image. A gap seen through (the floor or a miss
+    behind it) is empty space between two objects."""
+    t = np.linspace(0.0, 1.0, HIDDEN_SAMPLES + 2)[1:-1, None]
+    world = (a + t * (b - a)) @ turn
+    c = world @ cam.extrinsic[:3, :3].T + cam.extrinsic[:3, 3]
+    z = np.maximum(c[:, 2], 1e-12)
+    u = np.round(cam.fx * c[:, 0] / z + cam.cx).astype(int)
+    v = np.round(cam.fy * c[:, 1] / z + cam.cy).astype(int)
+    inside = (c[:, 2] > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    d = np.full(len(t), -np.inf)  # outside the image: unknown, as good as hidden
+    d[inside] = depth[v[inside], u[inside]]
+    seen_through = np.isnan(d) | (d > c[:, 2] + margin)
+    return float(np.mean(~seen_through)) >= HIDDEN_SHARE
+
+
+def _merge_parts(points: np.ndarray, labels: np.ndarray, radius: float, near: float = PART_GAP_NEAR,
+                 rules: tuple = None, hidden: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> np.ndarray:
+    """``(n,)`` object index of each point (-1: stray) from component ``labels (n,)``: the
+    smallest part joins the nearest larger one it may (``_join_rule``: within ``near`` radii, or
+    by ``rules``, default ``PART_RULES``; or, given ``hidden(a, b)``, a test that the gap between
+    two points is hidden from the camera, within ``HIDDEN_GAP`` of the larger part's size with
+    its gap hidden: one object seen on both sides of a nearer one), the parts' boxes grow with
+    what joined them, until no part can join; an object left under ``SCENE_OBJECT_POINTS``
+    points is stray."""
     from scipy.spatial import cKDTree
 
-    sizes = np.bincount(labels)
-    parts = [points[labels == c] for c in range(len(sizes))]
-    boxes = [(p.min(0), p.max(0)) for p in parts]
-    trees: dict[int, cKDTree] = {}
-    owner = np.arange(len(sizes))
-    far = PART_GAP_FAR * radius
-    for c in range(len(sizes) - 1, 0, -1):  # smallest first; labels are ranked by size
-        best, best_gap = -1, np.inf
-        for b in range(c):
-            box_gap = np.linalg.norm(np.maximum(0, np.maximum(boxes[b][0] - boxes[c][1], boxes[c][0] - boxes[b][1])))
-            if box_gap >= far:
-                continue
-            tree = trees.get(b) or trees.setdefault(b, cKDTree(parts[b]))
-            gap = float(tree.query(parts[c], k=1, distance_upper_bound=far)[0].min())
-            fc, fb = (boxes[c][0][[0, 2]], boxes[c][1][[0, 2]]), (boxes[b][0][[0, 2]], boxes[b][1][[0, 2]])
-            inside = max(_box_overlap(fc, fb), _box_overlap(fb, fc)) >= PART_OVERLAP
-            if (gap < near * radius or (inside and gap < far)) and gap < best_gap:
-                best, best_gap = b, gap
-        if best >= 0:
-            owner[c] = best
-    for c in range(len(sizes)):  # follow chains of parts to their root
-        while owner[owner[c]] != owner[c]:
-            owner[c] = owner[owner[c]]
-    total = np.bincount(owner, weights=sizes, minlength=len(sizes))
-    owner[total[owner] < SCENE_OBJECT_POINTS] = -1
-    return owner[labels]
+    rules = PART_RULES if rules is None else rules
+    groups = [np.flatnonzero(labels == c) for c in range(int(labels.max()) + 1)] if len(labels) else []
+    far = max([near] + [g for g, _ in rules]) * radius
+    joined = True
+    while joined and len(groups) > 1:
+        joined = False
+        groups.sort(key=len, reverse=True)
+        boxes = [(points[g].min(0), points[g].max(0)) for g in groups]
+        trees: dict[int, cKDTree] = {}
+        for c in range(len(groups) - 1, 0, -1):
+            best, best_gap = -1, np.inf
+            for b in range(c):
+                lo_b, hi_b = boxes[b]
+                lo_c, hi_c = boxes[c]
+                reach = max(far, HIDDEN_GAP * float((hi_b - lo_b).max())) if hidden else far
+                if np.linalg.norm(np.maximum(0, np.maximum(lo_b - hi_c, lo_c - hi_b))) >= reach:
+                    continue
+                tree = trees.get(b) or trees.setdefault(b, cKDTree(points[groups[b]]))
+                dist, nearest = tree.query(points[groups[c]], k=1, distance_upper_bound=reach)
+                i = int(np.argmin(dist))
+                gap = float(dist[i])
+                if not np.isfinite(gap):
+                    continue
+                fc, fb = (lo_c[[0, 2]], hi_c[[0, 2]]), (lo_b[[0, 2]], hi_b[[0, 2]])
+                overlap = max(_box_overlap(fc, fb), _box_overlap(fb, fc))
+                joins = _join_rule(gap, overlap, radius, near, rules) or (
+                    hidden is not None and hidden(points[groups[c][i]], points[groups[b][nearest[i]]]))
+                if joins and gap < best_gap:
+                    best, best_gap = b, gap
+            if best >= 0:
+                groups[best] = np.concatenate([groups[best], groups.pop(c)])
+                joined = True
+                break
+    owner = np.full(len(labels), -1)
+    for k, g in enumerate(groups):
+        if len(g) >= SCENE_OBJECT_POINTS:
+            owner[g] = k
+    return owner
 
 
-def scene_objects(points: np.ndarray, floor: float, band: float) -> tuple[list[tuple[np.ndarray, float]], int]:
+def scene_objects(points: np.ndarray, floor: float, band: float,
+                  hidden: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> tuple[list[tuple[np.ndarray, float]], int]:
     """The objects among ``points (n, 3)`` (up-turned frame, the floor's points removed), largest
-    component first: ``([(mask (n,), base height), ...], stray points dropped)``."""
+    component first: ``([(mask (n,), base height), ...], stray points dropped)``. ``hidden(a,
+    b)``: whether the gap between two points is hidden from the camera (``gap_hidden``; None:
+    parts join by their gaps and footprints alone)."""
     if len(points) == 0:
         return [], 0
     radius = cluster_radius(points)
-    mine = _merge_parts(points, _components(points, radius), radius)
+    mine = _merge_parts(points, _components(points, radius), radius, hidden=hidden)
     roots = [r for r in np.unique(mine[mine >= 0])]
     roots.sort(key=lambda r: -int((mine == r).sum()))
     objects = []
@@ -232,7 +300,9 @@ def observe_scene(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
         warnings.append(f"{name}: no floor plane found: objects stand on the lowest point seen")
     above = np.flatnonzero(~px.on_plane)
     band = px.plane["band"] if px.plane is not None else cfg.plane_threshold
-    found, strays = scene_objects(px.turned[above], floor, band)
+    margin = 2 * band
+    found, strays = scene_objects(px.turned[above], floor, band,
+                                  lambda a, b: gap_hidden(px.depth, px.cam, px.turn, a, b, margin))
     objects = []
     for mask, base in found:
         is_object = np.zeros(len(px.world), bool)

@@ -171,17 +171,54 @@ def _is_cloud_file(path: Path) -> bool:
     return False
 
 
+OBJECT_COLOURS = ("#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f", "#edc948", "#b07aa1", "#ff9da7",
+                  "#9c755f", "#bab0ac")
+"""A scene's objects, one colour each in turn (Tableau 10)."""
+
+
+def scene_panel(path: str | Path, clouds: Sequence[np.ndarray] = ()) -> Panel:
+    """One panel of a scene file's objects (``scenes.read_scene``: a generated ``scene.json`` or
+    a reconstruction's ``objects.json``), each mesh in its own colour, titled with their families."""
+    from sdfnet.files import load_mesh
+    from sdfnet.scenes import read_scene
+
+    path = Path(path)
+    doc = read_scene(path)
+    meshes = [load_mesh(path.parent / o["mesh"]) for o in doc["objects"]]
+    fams = [str(o.get("family", "?")) for o in doc["objects"]]
+    return Panel([(m.vertices, m.faces) for m in meshes], [], list(clouds),
+                 f"{path.parent.name}: {len(meshes)} objects ({', '.join(fams)})" if meshes else f"{path.parent.name}: no objects",
+                 colors=[OBJECT_COLOURS[k % len(OBJECT_COLOURS)] for k in range(len(meshes))])
+
+
 def view_files(paths: Sequence[str | Path], compare: str | Path | None = None,
                screenshot: str | Path | None = None) -> None:
     """View mesh and point-cloud files: every mesh in its own panel (side by side, linked
-    cameras), every cloud overlaid on each. With ``compare`` each mesh is coloured by its
-    distance to that ground-truth mesh (shared colour scale) and the ground truth is shown last.
-    Without ``screenshot`` a window opens, which needs a display (one-line error otherwise)."""
+    cameras), every cloud overlaid on each. A scene (a ``reconstruct --scene`` folder or its
+    ``objects.json``, a generated ``scene.json``) is one panel, its objects coloured apart. With
+    ``compare`` each mesh is coloured by its distance to that ground-truth mesh (shared colour
+    scale) and the ground truth is shown last. Without ``screenshot`` a window opens, which
+    needs a display (one-line error otherwise)."""
     from sdfnet.files import load_cloud, load_mesh
+    from sdfnet.scenes import scene_file
 
     if screenshot is None:
         require_display()  # before loading anything: nothing could be shown
     paths = [Path(p) for p in paths]
+    scenes = [scene_file(p) for p in paths]
+    if any(scenes):
+        if compare is not None:
+            raise SdfnetError("--compare colours one mesh by its error; a scene's objects are coloured apart: "
+                              "use sdfnet evaluate --scene for its errors")
+        clouds = [load_cloud(p)[0] for p, s in zip(paths, scenes) if s is None and _is_cloud_file(p)]
+        panels = []
+        for p, s in zip(paths, scenes):
+            if s is not None:
+                panels.append(scene_panel(s, clouds))
+            elif not _is_cloud_file(p):
+                m = load_mesh(p)
+                panels.append(Panel([(m.vertices, m.faces)], [], clouds, p.name))
+        return render_panels(panels, screenshot)
     clouds = [load_cloud(p)[0] for p in paths if _is_cloud_file(p)]
     meshes = [(p, load_mesh(p)) for p in paths if not _is_cloud_file(p)]
     if not meshes and compare is None:
