@@ -322,6 +322,9 @@ def scene_section(model: TrainedModel, recipe, singles: int, work: Path, log: Ca
     manifest = generate_scenes(recipe, work / "scenes")
     scenes = []
     for entry in manifest["scenes"]:
+        if not entry["objects"]:
+            log(f"{entry['id']}: no objects, skipped")
+            continue
         s = bench_scene(model, work / "scenes" / entry["json"], work / "maps", singles)
         log(f"{s['id']}: {s['k']} objects, {s['found']} found, {s['invented']} invented, {s['seconds']:.1f} s")
         scenes.append(s)
@@ -365,6 +368,7 @@ def bench(out: str | Path, cfg: BenchConfig = BenchConfig(), run: str | Path | N
         recipe = dataclasses.replace(load_scene_recipe(recipe_path(cfg.scene_recipe)), scenes=cfg.scenes)
         with tempfile.TemporaryDirectory(dir=out) as tmp:
             scenes = scene_section(model, recipe, cfg.scene_singles, Path(tmp), log)
-            write_scene_results(out / "scenes", scenes, f"sdfnet bench --scenes {cfg.scenes}", gallery_scene=0)
+            write_scene_results(out / "scenes", scenes, f"sdfnet bench --scenes {cfg.scenes}", gallery_scene=0,
+                                provenance={"recipe": dataclasses.asdict(recipe), "run": str(run)})
         log(f"wrote {out / 'scenes.md'}, scenes.csv, scenes_gallery.png")
     return rows

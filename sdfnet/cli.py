@@ -341,14 +341,15 @@ def cmd_scan(args) -> int:
     from sdfnet.config import ScanConfig
     from sdfnet.scan import scan_file
 
-    mesh, viewpoint = args.mesh, args.viewpoint
-    if Path(mesh).name == "scene.json":  # a generated scene: its mesh, and its viewpoint unless given
-        from sdfnet.scenes import read_scene
+    from sdfnet.scenes import read_scene, scene_file, scene_viewpoint_of
 
-        doc = read_scene(mesh)
+    mesh, viewpoint = args.mesh, args.viewpoint
+    scene = scene_file(mesh)
+    if scene is not None:  # a generated scene: its mesh, and its viewpoint unless given
+        doc = read_scene(scene)
         if not doc.get("mesh"):
-            raise SdfnetError(f"{mesh}: the scene has no objects to scan")
-        mesh, viewpoint = Path(mesh).parent / doc["mesh"], viewpoint if viewpoint is not None else doc["viewpoint"]
+            raise SdfnetError(f"{scene}: the scene has no objects to scan")
+        mesh, viewpoint = scene.parent / doc["mesh"], viewpoint if viewpoint is not None else scene_viewpoint_of(doc, scene)
     if viewpoint is None:
         raise SdfnetError("give --viewpoint X,Y,Z (a scene.json brings its own)")
     pts = scan_file(mesh, viewpoint, args.out, config_from_args(ScanConfig, args))
@@ -422,9 +423,9 @@ def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
     from sdfnet.config import SceneConfig
     from sdfnet.objectmap import OBJECTS_FILE, reconstruct_scene_file
 
-    for flag, value in (("--pose given", args.pose == "given"), ("--viewpoint", args.viewpoint),
+    for flag, value in (("--pose given", args.pose == "given" or None), ("--viewpoint", args.viewpoint),
                         ("--floor", args.floor), ("--budget", args.budget), ("--column-normals", args.column_normals)):
-        if value:
+        if value is not None and value is not False:
             raise SdfnetError(f"{flag} does not apply with --scene (a depth capture, every object posed)")
     if args.protocol != "ours":
         raise SdfnetError("--protocol deepsdf does not apply with --scene")

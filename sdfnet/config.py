@@ -703,7 +703,7 @@ class SceneRecipe(Checked):
 
     def family_metres(self, family: str) -> float:
         """Metres per frame unit of ``family``'s objects."""
-        return float(self.metres.get(family, SCENE_METRES.get(family, 0.5)))
+        return float(self.metres.get(family, SCENE_METRES[family]))
 
 
 # Presets: measured on datasets/standard.toml, 2 CPU cores, 18 held-out shapes from one view

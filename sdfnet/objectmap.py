@@ -16,6 +16,7 @@ only. Output layout (``write_scene_map``), in the capture's frame::
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 import tempfile
@@ -58,22 +59,33 @@ def _dense_scene_queries(results: list, infos: list, resolution: int) -> dict:
             "coarsest_cell": max(cells)}
 
 
+def _object_entry(obs, res, info: dict) -> dict:
+    """``objects.json``'s entry of one fitted object (its ``Observation``, ``ExtractResult`` and
+    ``reconstruct_posed`` info)."""
+    return {"points": len(obs.points), "base": obs.floor, "family": info["family"],
+            "transform": info["pose"]["transform"], "scale": info["pose"]["scale"],
+            "yaw_deg": info["pose"]["yaw_deg"], "loss": info["final_loss"],
+            "surface_residual": info["pose"]["surface_residual"], "queries": res.queries,
+            "fit_rows": info["infer"].pose_iters * info["infer"].pose_batch, "seconds": info["seconds"],
+            "warnings": info["warnings"]}
+
+
 def reconstruct_scene(model: TrainedModel, depth: np.ndarray, camera: Camera, capture_cfg: CaptureConfig = CaptureConfig(),
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       scene_cfg: SceneConfig = SceneConfig(), up: np.ndarray | None = None, name: str = "capture",
                       progress: Callable[[int, int, str], None] | None = None) -> tuple[list, dict]:
     """Every object of the depth capture ``depth (h, w)`` (seen by ``camera``; its world, or the
     camera's frame without an extrinsic) reconstructed with its own pose and code, largest first,
-    at most ``scene_cfg.max_objects`` (the rest named in a warning). Returns ``(results, info)``:
+    at most ``scene_cfg.max_objects`` (the rest named in a warning); an object whose fit fails (no
+    surface on its grid) is left out with a warning that names it. Returns ``(results, info)``:
     one ``ExtractResult`` per object (capture frame) and ``info`` with ``objects`` (per object:
-    transform, scale, family, points, loss, seconds, queries, warnings), the segmentation's
-    counts, the queries against a dense scene grid, and seconds per stage. ``progress(k, n,
-    what)`` after each object."""
+    transform, scale, family, points, loss, seconds, queries, warnings), ``failed``, the
+    segmentation's counts, the queries against a dense scene grid, and seconds per stage.
+    ``progress(k, n, what)`` after each object."""
     t0 = time.perf_counter()
     infer_cfg = resolve_init(infer_cfg, model)
     scene = observe_scene(depth, camera, capture_cfg, up, name)
-    warnings = list(scene.warnings)
-    found = scene.objects
+    warnings, found = list(scene.warnings), scene.objects
     if len(found) > scene_cfg.max_objects:
         warnings.append(f"{len(found)} objects found: reconstructing the {scene_cfg.max_objects} largest "
                         f"(--max-objects); {len(found) - scene_cfg.max_objects} with "
@@ -83,30 +95,30 @@ def reconstruct_scene(model: TrainedModel, depth: np.ndarray, camera: Camera, ca
         warnings.append(f"{name}: nothing stands on the floor: the map has no objects")
     heights = start_heights(model, infer_cfg.family)
     seconds = {"observe": time.perf_counter() - t0, "objects": 0.0}
-    results, infos = [], []
+    results, objects, infos, failed = [], [], [], []
     for k, obs in enumerate(found):
         t1 = time.perf_counter()
-        res, info = reconstruct_posed(model, obs.points, obs.viewpoint, obs.up, infer_cfg, extract_cfg, obs.floor,
-                                      f"{name} object {k}", heights, obs.empty, split_objects=False)
+        try:
+            res, info = reconstruct_posed(model, obs.points, obs.viewpoint, obs.up, infer_cfg, extract_cfg, obs.floor,
+                                          f"{name} object {k}", heights, obs.empty, split_objects=False)
+        except SdfnetError as e:
+            warnings.append(f"object {k} ({len(obs.points)} points at base {obs.floor:.3g}) left out: {e}")
+            failed.append({"points": len(obs.points), "base": obs.floor, "error": str(e)})
+            continue
+        finally:
+            seconds["objects"] += time.perf_counter() - t1
         info["seconds"]["total"] = time.perf_counter() - t1
         info["family"] = nearest_family(model, torch.as_tensor(info["code"], device=model.codes.device))
         results.append(res)
         infos.append(info)
-        seconds["objects"] += info["seconds"]["total"]
+        objects.append(_object_entry(obs, res, info))
         if progress:
             progress(k + 1, len(found), info["family"])
     dense = _dense_scene_queries(results, infos, extract_cfg.resolution)
     queries = sum(r.queries for r in results)
-    objects = [{"points": len(obs.points), "base": obs.floor, "family": info["family"],
-                "transform": info["pose"]["transform"], "scale": info["pose"]["scale"],
-                "yaw_deg": info["pose"]["yaw_deg"], "loss": info["final_loss"],
-                "surface_residual": info["pose"]["surface_residual"], "queries": res.queries,
-                "fit_rows": info["infer"].pose_iters * info["infer"].pose_batch, "seconds": info["seconds"],
-                "warnings": info["warnings"]}
-               for obs, res, info in zip(found, results, infos)]
     seconds["total"] = time.perf_counter() - t0
-    info = {"objects": objects, "pixels": scene.counts, "plane": scene.plane, "up": scene.up.tolist(),
-            "floor": scene.floor, "queries": queries, "dense_scene_queries": dense,
+    info = {"objects": objects, "failed": failed, "pixels": scene.counts, "plane": scene.plane,
+            "up": scene.up.tolist(), "floor": scene.floor, "queries": queries, "dense_scene_queries": dense,
             "query_ratio": queries / dense["finest"] if dense["finest"] else None,
             "query_ratio_coarsest": queries / dense["coarsest"] if dense["coarsest"] else None,
             "fit_rows": sum(o["fit_rows"] for o in objects), "seconds": seconds, "warnings": warnings,
@@ -114,18 +126,51 @@ def reconstruct_scene(model: TrainedModel, depth: np.ndarray, camera: Camera, ca
     return results, info
 
 
-def check_map_folder(out: Path) -> None:
-    """Refuse (one line) a map folder ``out`` that holds something other than a map: a map
-    replaces the folder whole."""
+MAP_FORMAT = "sdfnet-objects/1"
+
+
+def check_map_folder(out: Path, inputs=()) -> None:
+    """Refuse (one line) a map folder ``out`` that holds something other than a map (a map
+    replaces the folder whole), or that holds one of ``inputs`` (it would go with it)."""
     out = Path(out)
-    if out.exists() and (not out.is_dir() or (not (out / OBJECTS_FILE).is_file() and any(out.iterdir()))):
-        raise SdfnetError(f"{out}: exists and is not a scene map (no {OBJECTS_FILE}); pick a new folder")
+    if not out.exists():
+        return
+    mine = out.is_dir() and (out / OBJECTS_FILE).is_file()
+    if mine:
+        try:
+            mine = json.loads((out / OBJECTS_FILE).read_text()).get("format") == MAP_FORMAT
+        except (ValueError, UnicodeDecodeError, AttributeError, OSError):
+            mine = False
+    if not (mine or (out.is_dir() and not any(out.iterdir()))):
+        raise SdfnetError(f"{out}: exists and is not a scene map (no {OBJECTS_FILE} of format {MAP_FORMAT}); "
+                          f"pick a new folder")
+    here = out.resolve()
+    for p in inputs:
+        if p is not None and here in (Path(p).resolve(), *Path(p).resolve().parents):
+            raise SdfnetError(f"{out}: holds the input {p}, which replacing the map would delete; pick another folder")
+
+
+def _swap_in(tmp: Path, out: Path) -> None:
+    """Rename the finished folder ``tmp`` onto ``out``; an old map there is moved aside first and
+    put back if the rename fails."""
+    if not out.exists():
+        tmp.rename(out)
+        return
+    aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+    aside.rmdir()
+    out.rename(aside)
+    try:
+        tmp.rename(out)
+    except BaseException:
+        aside.rename(out)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def write_scene_map(out: str | Path, results: list, info: dict, extra: dict | None = None) -> dict:
     """Write the map (module docstring's layout) into the folder ``out``, all or nothing: built
-    in a temporary sibling folder, then renamed over ``out`` (an old map there is replaced).
-    Returns the ``objects.json`` dict."""
+    in a temporary sibling folder, then renamed over ``out`` (an old map there is replaced; on a
+    failure it stays). Returns the ``objects.json`` dict."""
     out = Path(out)
     check_map_folder(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -136,23 +181,16 @@ def write_scene_map(out: str | Path, results: list, info: dict, extra: dict | No
         for k, (res, obj) in enumerate(zip(results, info["objects"])):
             write_mesh(tmp / OBJECTS_DIR / f"{k}.ply", res.vertices, res.faces)
             objects.append({"id": k, "mesh": f"{OBJECTS_DIR}/{k}.ply", **obj})
-        meshes = [r for r in results if len(r.faces)]
-        if meshes:
-            offsets = np.cumsum([0] + [len(r.vertices) for r in meshes[:-1]])
-            write_mesh(tmp / SCENE_MESH, np.concatenate([r.vertices for r in meshes]),
-                       np.concatenate([r.faces + o for r, o in zip(meshes, offsets)]))
-        doc = {"format": "sdfnet-objects/1", "mesh": SCENE_MESH if meshes else None, "objects": objects,
+        if results:
+            offsets = np.cumsum([0] + [len(r.vertices) for r in results[:-1]])
+            write_mesh(tmp / SCENE_MESH, np.concatenate([r.vertices for r in results]),
+                       np.concatenate([r.faces + o for r, o in zip(results, offsets)]))
+        doc = {"format": MAP_FORMAT, "mesh": SCENE_MESH if results else None, "objects": objects,
                **{k: v for k, v in info.items() if k != "objects"}, **(extra or {}), "versions": versions()}
         doc["infer"] = dataclasses.asdict(doc["infer"]) if dataclasses.is_dataclass(doc["infer"]) else doc["infer"]
         write_json(tmp / OBJECTS_FILE, doc)
         os.chmod(tmp, 0o777 & ~current_umask())
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
+        _swap_in(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -170,8 +208,9 @@ def reconstruct_scene_file(run_dir: str | Path, capture_path: str | Path, out: s
     ``objects.json`` dict (settings, seconds, queries)."""
     t0 = time.perf_counter()
     capture_path = Path(capture_path)
-    check_outputs([Path(out) / OBJECTS_FILE], [capture_path, run_dir] + ([camera] if camera else []))
-    check_map_folder(Path(out))
+    inputs = [capture_path, sidecar_path(capture_path), run_dir] + ([camera] if camera else [])
+    check_outputs([Path(out) / OBJECTS_FILE], inputs)
+    check_map_folder(Path(out), inputs)
     kind, depth, cam = load_input(capture_path, Path(camera) if camera else None, capture_cfg, False, [])
     if kind != "capture":
         raise SdfnetError(f"{capture_path}: --scene takes a depth capture (a .png, or a .npy with its camera file), "
@@ -219,8 +258,12 @@ def evaluate_scene(pred: str | Path, truth: str | Path, cfg: EvalConfig = EvalCo
     t_c = np.array([_centre(m.vertices) for m in t_meshes]).reshape(-1, 3)
     t_size = np.array([float((m.vertices.max(0) - m.vertices.min(0)).max()) for m in t_meshes])
     dist = np.linalg.norm(p_c[:, None] - t_c[None], axis=2) if len(p_c) and len(t_c) else np.zeros((len(p_c), len(t_c)))
-    rows, cols = linear_sum_assignment(dist) if dist.size else (np.zeros(0, int), np.zeros(0, int))
-    ok = dist[rows, cols] <= MATCH_DISTANCE * t_size[cols] if len(rows) else np.zeros(0, bool)
+    reach = MATCH_DISTANCE * np.maximum(t_size, 1e-12)
+    # cost in units of each true object's reach, pairs beyond it barred: the assignment then
+    # maximises the matches that count before it minimises their distances
+    cost = np.where(dist <= reach, dist / reach, len(t_c) + 1.0)
+    rows, cols = linear_sum_assignment(cost) if cost.size else (np.zeros(0, int), np.zeros(0, int))
+    ok = dist[rows, cols] <= reach[cols]
     matches = []
     for i, j in zip(rows[ok], cols[ok]):
         m = evaluate_meshes(p_meshes[i], t_meshes[j], n=cfg.samples, seed=cfg.seed, iou=False)

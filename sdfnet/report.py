@@ -189,6 +189,10 @@ def render_gallery(path: Path, items: Sequence[GalleryRow]) -> None:
 RECALL_POINTS = 200
 """Issue 15's bar: recall is counted over the objects with at least 200 visible points."""
 
+TIME_PER_OBJECT = 1.2
+"""Issue 15's time bar: a scene of K objects within (1 + 1.2 K) single-object posed fits (one
+for finding the objects and the floor, 1.2 per object for its fit and its share of the rest)."""
+
 SCENE_COLUMNS = ("scene", "object", "family", "on_top", "visible", "found", "fscore@0.01", "chamfer_l1",
                  "fitted_family", "single_fscore@0.01", "single_seconds")
 """scenes.csv's columns: one row per true object."""
@@ -212,8 +216,9 @@ def scene_targets(scenes: list[dict]) -> dict:
     return {"recall": float(np.mean([o["found"] for o in big])) if big else float("nan"),
             "recall_found": sum(o["found"] for o in big), "recall_of": len(big),
             "invented": sum(s["invented"] for s in scenes), "pairs": len(paired), "f_scene": f_scene,
-            "f_single": f_single, "f_ratio": f_scene / f_single, "k": k, "t_scene": t_scene, "t_single": t_single,
-            "time_ratio": t_scene / ((1 + 1.2 * k) * t_single),
+            "f_single": f_single, "f_ratio": f_scene / f_single if f_single > 0 else float("nan"), "k": k,
+            "t_scene": t_scene, "t_single": t_single,
+            "time_ratio": t_scene / ((1 + TIME_PER_OBJECT * k) * t_single) if t_single > 0 else float("nan"),
             "query_ratio": _median([s["query_ratio"] for s in scenes]),
             "query_ratio_coarsest": _median([s["query_ratio_coarsest"] for s in scenes]),
             "f_found": _median([o["fscore@0.01"] for o in objs if o["found"]]),
@@ -264,25 +269,32 @@ def render_scene_gallery(path: Path, scene: dict) -> None:
     """One scene (``bench.bench_scene``'s dict): its capture above the floor, the map with its
     objects coloured apart, and the truth, from behind the capture's camera."""
     from sdfnet.files import load_mesh
-    from sdfnet.scenes import read_scene
+    from sdfnet.scenes import OBJECTS_FILE, read_scene
     from sdfnet.viz import Panel, render_panels, scene_panel
 
     depth, cam = scene["capture"]
     pts = cam.back_project(depth, np.isfinite(depth))
     truth = read_scene(scene["truth"])
+    if not truth["objects"]:
+        return
     verts = np.concatenate([load_mesh(scene["truth"].parent / o["mesh"]).vertices for o in truth["objects"]])
     lo, hi = verts.min(0), verts.max(0)
+    # the capture's points above the floor layer (1 cm) and near the objects (20 cm around their box)
     pts = pts[(pts[:, 1] > 0.01) & (pts >= lo - 0.2).all(1) & (pts <= hi + 0.2).all(1)]
     centre, eye = (lo + hi) / 2, cam.centre()
-    camera = [tuple(centre + 1.1 * (eye - centre)), tuple(centre), (0.0, 1.0, 0.0)]
-    render_panels([[Panel(clouds=[pts], title="capture (above the floor)"), scene_panel(scene["map"] / "objects.json"),
-                    scene_panel(scene["truth"])]], path, camera=camera)
+    camera = [tuple(centre + 1.1 * (eye - centre)), tuple(centre), (0.0, 1.0, 0.0)]  # just behind the capture's camera
+    render_panels([[Panel(clouds=[pts], title="capture (above the floor)"),
+                    scene_panel(scene["map"] / OBJECTS_FILE), scene_panel(scene["truth"])]], path, camera=camera)
 
 
-def write_scene_results(out: Path, scenes: list[dict], command: str, gallery_scene: int | None = None) -> None:
-    """``OUT.md`` (``scene_markdown``), ``OUT.csv`` (``SCENE_COLUMNS``, a row per true object)
-    and, with ``gallery_scene``, ``OUT_gallery.png`` of that scene."""
+def write_scene_results(out: Path, scenes: list[dict], command: str, gallery_scene: int | None = None,
+                        provenance: dict | None = None) -> None:
+    """``OUT.md`` (``scene_markdown``), ``OUT.csv`` (``SCENE_COLUMNS``, a row per true object),
+    ``OUT.json`` (the command, ``provenance``: recipe, run, and versions) and, with
+    ``gallery_scene``, ``OUT_gallery.png`` of that scene."""
     out = Path(out)
+    write_json(out.with_suffix(".json"), {"command": command, **(provenance or {}), "versions": versions(),
+                                          "targets": scene_targets(scenes)})
     with atomic_path(out.with_suffix(".md")) as tmp:
         tmp.write_text(scene_markdown(scenes, command))
     with atomic_path(out.with_suffix(".csv")) as tmp:

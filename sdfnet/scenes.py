@@ -243,7 +243,7 @@ def scene_viewpoint(vertices: np.ndarray, rng) -> np.ndarray:
 
 def make_scene(recipe: SceneRecipe, index: int) -> Scene:
     """Scene ``index`` of ``recipe``: the object count, families, shapes, yaws and places all drawn
-    from ``scene_seed``; larger objects first, so the ones that may stand on tops find them."""
+    from ``scene_seed``; the objects that may stand on tops placed last, so that they find them."""
     seed = scene_seed(recipe, index)
     rng = np.random.default_rng(seed)
     sid = f"scene_{index:03d}"
@@ -272,6 +272,9 @@ def write_scene(scene: Scene, out: str | Path, recipe: SceneRecipe | None = None
     written last); returns the scene's JSON dict."""
     d = Path(out) / scene.id
     (d / OBJECTS_DIR).mkdir(parents=True, exist_ok=True)
+    for stale in (d / OBJECTS_DIR).glob("*.ply"):  # a scene regenerated with fewer objects
+        if not (stale.stem.isdigit() and int(stale.stem) < len(scene.objects)):
+            stale.unlink()
     for k, obj in enumerate(scene.objects):
         write_mesh(d / OBJECTS_DIR / f"{k}.ply", obj.vertices, obj.faces)
     v, f = scene.mesh()
@@ -302,6 +305,16 @@ def generate_scenes(recipe: SceneRecipe, out: str | Path, progress: Callable | N
                 "scenes": entries}
     write_json(out / SCENES_MANIFEST, manifest)
     return manifest
+
+
+def scene_viewpoint_of(doc: dict, path: str | Path) -> np.ndarray:
+    """The ``viewpoint (3,)`` a scene file ``doc`` (read from ``path``) suggests, checked."""
+    vp = doc.get("viewpoint")
+    ok = isinstance(vp, list) and len(vp) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        for x in vp)
+    if not ok or not np.isfinite(np.asarray(vp, dtype=np.float64)).all():
+        raise SdfnetError(f"{path}: 'viewpoint' must be a list of 3 finite numbers, got {vp!r}; pass --viewpoint")
+    return np.asarray(vp, dtype=np.float64)
 
 
 def read_scene(path: str | Path) -> dict:

@@ -5,8 +5,9 @@ each with the evidence its posed fit takes.
 support plane) and then, instead of keeping the largest object, keeps every one:
 
 1. the points above the floor fall into the connected components of a radius graph
-   (``evidence.object_clusters``); components too small to be objects join a neighbour whose box
-   holds them, or are dropped as strays;
+   (``evidence.object_clusters``) in which vertical gaps count less; a part joins a larger one
+   near it, or with their footprints overlapping, or across a gap hidden from the camera
+   (``_merge_parts``); what is left too small to be an object is dropped as strays;
 2. an object standing on another's top is split off it (``split_on_top``). The floor and a table
    top are told apart by what lies below them: the floor is the lowest plane with almost nothing
    under it (``evidence.support_plane``), a top has its own legs or body below, so it stays part
@@ -28,13 +29,11 @@ import numpy as np
 
 from sdfnet.capture import Camera
 from sdfnet.config import CaptureConfig
-from sdfnet.evidence import (MIN_OBJECT_POINTS, NEAR_FRAGMENT_GROW, Observation, cluster_radius, object_clusters,
-                             posed_pixels)
+from sdfnet.evidence import MIN_OBJECT_POINTS, Observation, cluster_radius, object_clusters, posed_pixels
 
 SCENE_OBJECT_POINTS = 100
-"""A component with fewer points is not an object of its own: it joins the object whose box
-(grown by ``NEAR_FRAGMENT_GROW``) holds it (a leg cut off by occlusion), or is dropped as stray
-pixels. An object that shows fewer than 100 pixels gives its fit little to go on. Not measured."""
+"""An object of fewer points, once its parts have joined (``_merge_parts``), is dropped as stray
+pixels: fewer than 100 pixels give a fit little to go on. Not measured."""
 
 VERTICAL_SQUEEZE = 3.0
 """Objects are found as the components of a radius graph in which vertical gaps count a third:
@@ -52,11 +51,14 @@ where a quarter of one's footprint lies inside the other's, within 15 where 60 %
 that stand closer than that are taken for one (the scene recipe keeps them 15 cm apart; at
 640 x 480 from 3-4 m a radius is about 2 cm). Tuned on datasets/scenes.toml's 20 scenes."""
 
-HIDDEN_GAP, HIDDEN_SAMPLES, HIDDEN_SHARE = 1.0, 16, 0.8
+HIDDEN_GAP, HIDDEN_SAMPLES, HIDDEN_SHARE, HIDDEN_GROWTH = 1.0, 16, 0.8, 1.5
 """One object seen on both sides of a nearer one (a chair behind a cabinet: its back above it,
 its legs beside it) comes apart in parts a long way apart: a part joins a larger one up to that
 one's own size away when the straight gap between their nearest points is hidden from the camera
-at 80 % of 16 points along it (``gap_hidden``). A gap the camera sees through is empty space."""
+at 80 % of 16 points along it (``gap_hidden``), and joining it makes the larger one's footprint
+at most 50 % longer (a chair seen behind a cabinet: its seat joined its back's 0.46 m-wide strip
+at 1.3x). A gap the camera sees through is empty space. What this gets wrong: a small object
+close behind a larger one, the gap between them hidden by a third, joins it."""
 
 ON_TOP_PART_RULES = ((15.0, 0.6),)
 """On a top, pieces join only where one's footprint lies mostly inside the other's (a lamp's
@@ -199,8 +201,16 @@ def gap_hidden(depth: np.ndarray, cam: Camera, turn: np.ndarray, a: np.ndarray, 
     return float(np.mean(~seen_through)) >= HIDDEN_SHARE
 
 
+def _footprint_growth(big: tuple, part: tuple) -> float:
+    """How much longer the longer side of box ``big``'s xz footprint (lo (3,), hi (3,)) gets
+    with box ``part`` joined to it."""
+    lo, hi = np.minimum(big[0], part[0]), np.maximum(big[1], part[1])
+    return float((hi - lo)[[0, 2]].max()) / max(float((big[1] - big[0])[[0, 2]].max()), 1e-12)
+
+
 def _merge_parts(points: np.ndarray, labels: np.ndarray, radius: float, near: float = PART_GAP_NEAR,
-                 rules: tuple = None, hidden: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> np.ndarray:
+                 rules: tuple | None = None, hidden: Callable[[np.ndarray, np.ndarray], bool] | None = None
+                 ) -> np.ndarray:
     """``(n,)`` object index of each point (-1: stray) from component ``labels (n,)``: the
     smallest part joins the nearest larger one it may (``_join_rule``: within ``near`` radii, or
     by ``rules``, default ``PART_RULES``; or, given ``hidden(a, b)``, a test that the gap between
@@ -227,7 +237,9 @@ def _merge_parts(points: np.ndarray, labels: np.ndarray, radius: float, near: fl
                 reach = max(far, HIDDEN_GAP * float((hi_b - lo_b).max())) if hidden else far
                 if np.linalg.norm(np.maximum(0, np.maximum(lo_b - hi_c, lo_c - hi_b))) >= reach:
                     continue
-                tree = trees.get(b) or trees.setdefault(b, cKDTree(points[groups[b]]))
+                if b not in trees:
+                    trees[b] = cKDTree(points[groups[b]])
+                tree = trees[b]
                 dist, nearest = tree.query(points[groups[c]], k=1, distance_upper_bound=reach)
                 i = int(np.argmin(dist))
                 gap = float(dist[i])
@@ -236,7 +248,8 @@ def _merge_parts(points: np.ndarray, labels: np.ndarray, radius: float, near: fl
                 fc, fb = (lo_c[[0, 2]], hi_c[[0, 2]]), (lo_b[[0, 2]], hi_b[[0, 2]])
                 overlap = max(_box_overlap(fc, fb), _box_overlap(fb, fc))
                 joins = _join_rule(gap, overlap, radius, near, rules) or (
-                    hidden is not None and hidden(points[groups[c][i]], points[groups[b][nearest[i]]]))
+                    hidden is not None and _footprint_growth(boxes[b], boxes[c]) <= HIDDEN_GROWTH
+                    and hidden(points[groups[c][i]], points[groups[b][nearest[i]]]))
                 if joins and gap < best_gap:
                     best, best_gap = b, gap
             if best >= 0:
@@ -252,8 +265,9 @@ def _merge_parts(points: np.ndarray, labels: np.ndarray, radius: float, near: fl
 
 def scene_objects(points: np.ndarray, floor: float, band: float,
                   hidden: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> tuple[list[tuple[np.ndarray, float]], int]:
-    """The objects among ``points (n, 3)`` (up-turned frame, the floor's points removed), largest
-    component first: ``([(mask (n,), base height), ...], stray points dropped)``. ``hidden(a,
+    """The objects among ``points (n, 3)`` (up-turned frame, the floor's points removed), each
+    object followed by those on its top: ``([(mask (n,), base height), ...], stray points
+    dropped)``. ``hidden(a,
     b)``: whether the gap between two points is hidden from the camera (``gap_hidden``; None:
     parts join by their gaps and footprints alone)."""
     if len(points) == 0:
@@ -304,7 +318,7 @@ def observe_scene(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
     found, strays = scene_objects(px.turned[above], floor, band,
                                   lambda a, b: gap_hidden(px.depth, px.cam, px.turn, a, b, margin))
     objects = []
-    for mask, base in found:
+    for mask, base in sorted(found, key=lambda f: -int(f[0].sum())):  # largest first, on a top or not
         is_object = np.zeros(len(px.world), bool)
         is_object[above[mask]] = True
         objects.append(px.observation(is_object, cfg, base))

@@ -3,6 +3,7 @@ object-level map (``reconstruct --scene``), its evaluation and its view; the iss
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -158,6 +159,23 @@ def test_occluded_object_is_found_and_its_empty_space_stops_at_the_object_in_fro
             assert (MeshSDF(o.vertices, o.faces)(samples) > -1e-6).all()
 
 
+def test_a_gap_seen_through_is_empty_space_and_a_gap_behind_an_occluder_is_hidden():
+    """``gap_hidden``: the straight gap between two objects standing apart, with the floor seen
+    between them, is not hidden; the same gap with a box in front of it is."""
+    from sdfnet.segment import gap_hidden
+
+    left, right = _place("cabinet", 41, [-0.6, 0.0]), _place("cabinet", 42, [0.6, 0.0])
+    a = np.array([left.vertices[:, 0].max(), 0.3, 0.0])
+    b = np.array([right.vertices[:, 0].min(), 0.3, 0.0])
+    depth, cam = _capture(_scene([left, right], [0.0, 1.0, 2.5]))
+    assert not gap_hidden(depth, cam, np.eye(3), a, b, 0.02)
+    wall = trimesh.creation.box([0.5, 0.8, 0.05])
+    wall.apply_translation([0.0, 0.4, 0.8])
+    blocker = dataclasses.replace(left, vertices=np.asarray(wall.vertices), faces=np.asarray(wall.faces))
+    depth, cam = _capture(_scene([left, right, blocker], [0.0, 1.0, 2.5]))
+    assert gap_hidden(depth, cam, np.eye(3), a, b, 0.02)
+
+
 def test_touching_objects_come_back_as_one_object_covering_both():
     """What the segmentation gets wrong, pinned down: two cabinets side by side with no gap are one
     connected surface, so they come back as one object holding both (the fit then finds one
@@ -183,7 +201,8 @@ def test_object_cut_by_the_image_border_one_object_and_an_empty_floor():
     edge = np.zeros(depth.shape, bool)
     edge[:, [0, -1]] = edge[[0, -1], :] = True
     assert (cam.back_project(depth, edge & np.isfinite(depth))[:, 1] > 0.05).any()  # an object meets the border
-    assert len(cut.objects) == 2
+    owners = sorted(int(np.bincount(_owner(o.points, [cabinet, chair]), minlength=2).argmax()) for o in cut.objects)
+    assert owners == [0, 1]
     one = observe_scene(*_capture(_scene([chair], [1.8, 1.2, 1.9])), CaptureConfig())
     assert len(one.objects) == 1
     slab = trimesh.creation.box([1.0, 0.002, 1.0])  # flat on the floor: all of it is floor
@@ -265,7 +284,10 @@ def test_reconstruct_scene_cli_writes_the_map_and_evaluate_scene_scores_it(tiny_
     assert chair_match["centre_error"] < 0.5 * chair_match["longest_edge"]
     assert 0.0 < ev["scene"]["fscore@0.01"] <= 1.0
     # again into the same folder: replaced whole; into a folder of other files: refused
+    (out / "stale.txt").write_text("from the first map")
     assert run_cli("reconstruct", tiny_run, cap, "--scene", "--out", out, *fast).returncode == 0
+    assert not (out / "stale.txt").exists() and (out / "objects.json").is_file()
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".map.")]
     other = tmp_path / "other"
     other.mkdir()
     (other / "notes.txt").write_text("mine")
@@ -313,6 +335,9 @@ def test_evaluate_scene_counts_matches_misses_and_inventions(tmp_path):
     pred.write_text(json.dumps(doc))
     ev = evaluate_scene(pred, truth, cfg)
     assert ev["matched"] == 2 and ev["missed"] == [0] and ev["invented"] == [2]
+    pred.write_text(json.dumps({**doc, "objects": [], "mesh": None}))  # an empty map: everything missed
+    ev = evaluate_scene(pred, truth, cfg)
+    assert ev["matched"] == 0 and ev["missed"] == [0, 1, 2] and ev["invented"] == [] and "scene" not in ev
 
 
 def test_yaw_matrix_matches_pose():

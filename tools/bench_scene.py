@@ -53,7 +53,8 @@ def main() -> None:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         scenes = scene_section(model, recipe, args.single, Path(tmp))
-        write_scene_results(Path(args.out), scenes, command, args.gallery if args.gallery >= 0 else None)
+        write_scene_results(Path(args.out), scenes, command, args.gallery if args.gallery >= 0 else None,
+                            provenance={"recipe": dataclasses.asdict(recipe), "run": args.run})
     print(scene_markdown(scenes, command))
 
 
