@@ -83,9 +83,11 @@ ON_TOP_BASE_GAP = 0.25
 """An object on a top stands on it: its lowest point seen lies within a quarter of its height
 above the top (a chair's arm rail floats a hand's width over the seat)."""
 
-ON_TOP_EDGE_CLEARANCE = 0.25
-"""An object on a top has its centre (xz) at least a quarter of its own half-width inside the
-top's outline: a chair's back stands on the seat's rear edge."""
+ON_TOP_EDGE_CLEARANCE = 0.5
+"""An object on a top has its centre (xz) at least half its own half-width inside the top's
+outline (a mug wholly on the top has its centre a full radius in; its visible side's box shifts
+that by at most half a radius toward the camera): a chair's back and arms stand on the seat's
+edges (a held-out chair's arm rail: 0.38)."""
 
 
 def _top_height(heights: np.ndarray, floor: float, band: float) -> tuple[float, np.ndarray] | None:

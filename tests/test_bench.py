@@ -101,3 +101,27 @@ def test_failed_sampling_leaves_no_half_built_data(tmp_path, monkeypatch):
         bench(tmp_path / "out", BenchConfig(recipe=str(tmp_path / "tiny.toml")), log=lambda s: None)
     assert generated == [["mug_000.ply", "mug_001.ply"]]  # it got as far as the meshes
     assert list((tmp_path / "out").iterdir()) == []  # no data/, no temporary sibling
+
+
+def test_bench_scene_section_writes_scenes_md_csv_json_and_gallery(tiny_dataset, tiny_run, tmp_path):
+    """``sdfnet bench --scenes 1``: the scene section maps one 2-object scene, scores it against
+    its truth and against its largest object alone, and writes scenes.md / .csv / .json and the
+    gallery; every true object has a row whose visible-pixel count is positive."""
+    import json
+
+    shutil.copytree(tiny_dataset, tmp_path / "data")
+    recipe = tmp_path / "two.toml"
+    recipe.write_text("scenes = 1\nmin_objects = 2\nmax_objects = 2\nsegments = 12\nseed = 3\non_top = 0.0\n"
+                      "[families]\nchair = 1\ncabinet = 1\n")
+    cfg = BenchConfig(shapes=1, viewpoints=1, scan_points=400, iters=(5,), resolutions=(24,), budget=3.0,
+                      deepsdf_shapes=0, oracle_shapes=0, scenes=1, scene_recipe=str(recipe), scene_singles=1)
+    bench(tmp_path, cfg, run=tiny_run, log=lambda s: None)
+    with (tmp_path / "scenes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and all(int(r["visible"]) > 0 for r in rows)
+    assert sum(r["single_fscore@0.01"] not in ("", "nan") for r in rows) == 1
+    md = (tmp_path / "scenes.md").read_text()
+    assert "recall, objects with >= 200 visible points" in md and "| scene_000 | 2 |" in md
+    meta = json.loads((tmp_path / "scenes.json").read_text())
+    assert meta["recipe"]["min_objects"] == 2 and meta["run"] == str(tiny_run) and "torch" in meta["versions"]
+    assert png_is_not_blank(tmp_path / "scenes_gallery.png")

@@ -344,3 +344,22 @@ def test_yaw_matrix_matches_pose():
     from sdfnet.pose import yaw_matrix as pose_yaw
 
     assert np.allclose(yaw_matrix(0.7), pose_yaw(0.7))
+
+
+def test_an_empty_floor_maps_to_no_objects_through_the_cli(tiny_run, tmp_path):
+    """A capture of a bare floor: exit 0, a map with no objects and a warning saying so, no
+    scene.ply."""
+    from conftest import run_cli
+    from sdfnet.capture import camera_json, write_depth
+
+    slab = trimesh.creation.box([1.0, 0.002, 1.0])  # flat on the floor: all of it is floor
+    slab.apply_translation([0.0, 0.001, 0.0])
+    depth, cam = scan_depth(slab, [1.5, 1.5, 1.5], ScanConfig(floor=True, width=160, height=120, fov=60.0))
+    cap = tmp_path / "floor.png"
+    write_depth(cap, depth)
+    cap.with_suffix(".json").write_text(json.dumps(camera_json(cam)))
+    proc = run_cli("reconstruct", tiny_run, cap, "--scene", "--out", tmp_path / "map")
+    assert proc.returncode == 0, proc.stderr
+    assert "nothing stands on the floor" in proc.stdout
+    doc = json.loads((tmp_path / "map" / "objects.json").read_text())
+    assert doc["objects"] == [] and doc["mesh"] is None and not (tmp_path / "map" / "scene.ply").exists()
