@@ -284,7 +284,8 @@ def render_scene_gallery(path: Path, scene: dict) -> None:
     centre, eye = (lo + hi) / 2, cam.centre()
     camera = [tuple(centre + 1.1 * (eye - centre)), tuple(centre), (0.0, 1.0, 0.0)]  # just behind the capture's camera
     render_panels([[Panel(clouds=[pts], title="capture (above the floor)"),
-                    scene_panel(scene["map"] / OBJECTS_FILE), scene_panel(scene["truth"])]], path, camera=camera)
+                    scene_panel(scene["map"] / OBJECTS_FILE, title="map"), scene_panel(scene["truth"], title="truth")]],
+                  path, camera=camera)
 
 
 def write_scene_results(out: Path, scenes: list[dict], command: str, gallery_scene: int | None = None,

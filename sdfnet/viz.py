@@ -176,9 +176,10 @@ OBJECT_COLOURS = ("#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f", "#edc94
 """A scene's objects, one colour each in turn (Tableau 10)."""
 
 
-def scene_panel(path: str | Path, clouds: Sequence[np.ndarray] = ()) -> Panel:
+def scene_panel(path: str | Path, clouds: Sequence[np.ndarray] = (), title: str | None = None) -> Panel:
     """One panel of a scene file's objects (``scenes.read_scene``: a generated ``scene.json`` or
-    a reconstruction's ``objects.json``), each mesh in its own colour, titled with their families."""
+    a reconstruction's ``objects.json``), each mesh in its own colour, titled ``title`` (default:
+    the folder's name) with their families."""
     from sdfnet.files import load_mesh
     from sdfnet.scenes import read_scene
 
@@ -186,8 +187,9 @@ def scene_panel(path: str | Path, clouds: Sequence[np.ndarray] = ()) -> Panel:
     doc = read_scene(path)
     meshes = [load_mesh(path.parent / o["mesh"]) for o in doc["objects"]]
     fams = [str(o.get("family", "?")) for o in doc["objects"]]
+    name = path.parent.name if title is None else title
     return Panel([(m.vertices, m.faces) for m in meshes], [], list(clouds),
-                 f"{path.parent.name}: {len(meshes)} objects ({', '.join(fams)})" if meshes else f"{path.parent.name}: no objects",
+                 f"{name}: {len(meshes)} objects ({', '.join(fams)})" if meshes else f"{name}: no objects",
                  colors=[OBJECT_COLOURS[k % len(OBJECT_COLOURS)] for k in range(len(meshes))])
 
 
