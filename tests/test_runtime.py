@@ -13,7 +13,10 @@ SPIN = "import time\nt = time.time()\nwhile time.time() - t < 20: pass\n"
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_threads_fall_to_the_free_cores_beside_busy_processes_and_come_back():
+def test_threads_fall_to_the_free_cores_beside_busy_processes_and_come_back(monkeypatch):
+    # the vote count is process-wide: a fit in an earlier test that saw a crowded check once
+    # would make this test's first crowded check the second in a row
+    monkeypatch.setattr(runtime, "_lower_votes", 0)
     before = torch.get_num_threads()
     cores = runtime.cpu_cores()
     spinners = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(2)]
