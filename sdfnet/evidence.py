@@ -70,7 +70,7 @@ class Observation:
     """A capture read for reconstruction: object ``points (n, 3)`` (world), the camera position
     ``viewpoint (3,)``, the ``empty`` rays (None with ``misses = "ignore"`` and no background),
     the support ``plane`` (a dict, or None) and per-kind pixel ``counts``; ``warnings``; for a
-    capture in its own frame (``observe_posed``) its ``up (3,)`` and the ``floor`` height along
+    capture in its own frame (``segment.observe_posed``) its ``up (3,)`` and the ``floor`` height along
     it (None: no plane found)."""
     points: np.ndarray
     viewpoint: np.ndarray
@@ -219,7 +219,7 @@ def observe(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfi
     fly, hit = _usable_pixels(depth, camera, cfg, name)
     if camera.extrinsic is None:
         raise SdfnetError(f"{name}: the camera file has no extrinsic, so the object's pose in the model's frame "
-                          f"is unknown: reconstruct it with --pose auto (evidence.observe_posed)")
+                          f"is unknown: reconstruct it with --pose auto (segment.observe_posed)")
     notes: list[str] = []
     world = camera.back_project(depth, hit)
     up = np.array([0.0, 1.0, 0.0])
@@ -479,27 +479,6 @@ def posed_pixels(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Capture
     turn = up_rotation(up_dir)
     floor = plane["offset"] if plane is not None else None
     return PosedPixels(depth, cam, hit, fly, world, world @ turn.T, turn, up_dir, plane, on_plane, floor, notes)
-
-
-def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(), up: np.ndarray | None = None,
-                  name: str = "capture") -> Observation:
-    """``observe`` for a capture whose world is not the dataset frame (``--pose auto``,
-    ``posed_pixels``): the object is the largest cluster of the points above the floor
-    (``object_mask``; a warning names the others), and empty rays are clipped to a box around it
-    (``BOX_MARGIN_SIZES``). The returned ``Observation`` is in that frame, with ``up`` and
-    ``floor`` set."""
-    px = posed_pixels(depth, camera, cfg, up, name)
-    above = ~px.on_plane
-    if above.sum() < MIN_OBJECT_POINTS:
-        raise SdfnetError(f"{name}: only {int(above.sum())} pixels see something above the floor (need "
-                          f"{MIN_OBJECT_POINTS}): no object in view")
-    mask, others = object_mask(px.turned[above])
-    is_object = np.zeros(len(px.world), bool)
-    is_object[np.flatnonzero(above)[mask]] = True
-    if is_object.sum() < MIN_OBJECT_POINTS:
-        raise SdfnetError(f"{name}: the largest object in view has only {int(is_object.sum())} pixels (need "
-                          f"{MIN_OBJECT_POINTS}): too small or too far in this image to reconstruct")
-    return px.observation(is_object, cfg, notes=other_objects_warning(int(mask.sum()), others))
 
 
 def _object_box(points: np.ndarray, floor: float | None) -> np.ndarray:

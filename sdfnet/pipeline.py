@@ -21,7 +21,8 @@ from sdfnet.capture import Camera, read_camera, read_depth, up_rotation
 from sdfnet.errors import SdfnetError
 from sdfnet.extract import extract_mesh
 from sdfnet.files import MESH_SUFFIXES, check_outputs, check_suffix, load_cloud, load_mesh, versions, write_json, write_mesh
-from sdfnet.evidence import EmptyRays, object_mask, observe, observe_posed, other_objects_warning
+from sdfnet.evidence import EmptyRays, object_mask, observe, other_objects_warning
+from sdfnet.segment import observe_posed
 from sdfnet.infer import Constraints, build_constraints, check_viewpoint, fit_latent, initial_code, prepare_cloud
 from sdfnet.model import Decoder, LatentField, TrainedModel, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
@@ -404,7 +405,7 @@ def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
     ``camera`` (extrinsic into the dataset frame): the object's pixels as the cloud, the camera
     centre as the viewpoint, and every empty ray as evidence (``evidence.observe``). With ``pose
     = "auto"`` (implied by a camera without an extrinsic) the capture is in a frame of its own:
-    ``evidence.observe_posed`` finds up and the floor (``up`` overrides the guess) and the
+    ``segment.observe_posed`` finds up and the floor (``up`` overrides the guess) and the
     object, and ``reconstruct_posed`` fits its pose (``heights`` as there); the mesh comes back in
     the extrinsic's world, or the camera's frame. ``progress``: the unposed fit's per-iteration
     callback (the posed fit calls none yet). Returns ``(ExtractResult, info)``; info adds

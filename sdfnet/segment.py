@@ -1,8 +1,9 @@
 """The objects in a depth capture of a scene: the floor removed, the rest split into objects,
 each with the evidence its posed fit takes.
 
-``observe_scene`` reads a capture as ``evidence.observe_posed`` does (up and the floor from the
-support plane) and then, instead of keeping the largest object, keeps every one:
+``observe_scene`` reads a capture in its own frame (``evidence.posed_pixels``: up and the floor
+from the support plane) and keeps every object; ``observe_posed`` (``--pose auto`` of one
+object) keeps the largest. Both find them so:
 
 1. the points above the floor fall into the connected components of a radius graph
    (``evidence.object_clusters``) in which vertical gaps count less; a part joins a larger one
@@ -29,7 +30,9 @@ import numpy as np
 
 from sdfnet.capture import Camera
 from sdfnet.config import CaptureConfig
-from sdfnet.evidence import MIN_OBJECT_POINTS, Observation, cluster_radius, object_clusters, posed_pixels
+from sdfnet.errors import SdfnetError
+from sdfnet.evidence import (MIN_OBJECT_POINTS, OTHER_OBJECT_FRACTION, Observation, cluster_radius, object_clusters,
+                             other_objects_warning, posed_pixels)
 
 SCENE_OBJECT_POINTS = 100
 """An object of fewer points, once its parts have joined (``_merge_parts``), is dropped as stray
@@ -302,13 +305,10 @@ class SceneObservation:
     warnings: list[str]
 
 
-def observe_scene(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(),
-                  up: np.ndarray | None = None, name: str = "capture") -> SceneObservation:
-    """Every object of a scene capture in a frame of its own (``evidence.posed_pixels``): the
-    points above the floor split into objects (``scene_objects``), each with its own evidence
-    (``PosedPixels.observation``), largest first. A capture whose floor cannot be found takes its
-    lowest point as the floor (with a warning); one with nothing above the floor has no objects."""
-    px = posed_pixels(depth, camera, cfg, up, name)
+def _objects_above_floor(px, cfg: CaptureConfig, name: str) -> tuple[list, np.ndarray, float, float, int, list[str]]:
+    """``(objects, above, floor, band, strays, warnings)``: ``scene_objects`` over the points of
+    ``px`` (``PosedPixels``) above its floor (``above``: their indices), largest first; a capture
+    without a floor plane stands its objects on its lowest point (with a warning)."""
     warnings = list(px.notes)
     floor = px.floor
     if floor is None:
@@ -319,8 +319,46 @@ def observe_scene(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
     margin = 2 * band
     found, strays = scene_objects(px.turned[above], floor, band,
                                   lambda a, b: gap_hidden(px.depth, px.cam, px.turn, a, b, margin))
+    return sorted(found, key=lambda f: -int(f[0].sum())), above, floor, band, strays, warnings
+
+
+def observe_posed(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(), up: np.ndarray | None = None,
+                  name: str = "capture") -> Observation:
+    """``evidence.observe`` for one object in a capture whose world is not the dataset frame
+    (``--pose auto``, ``evidence.posed_pixels``): the largest object above the floor, found as a
+    scene's are (its parts joined, what stands on it split off), a warning naming the others of
+    at least ``OTHER_OBJECT_FRACTION`` of its size; empty rays clipped to a box around it. The
+    returned ``Observation`` is in that frame, with ``up`` and ``floor`` set (None: no plane)."""
+    px = posed_pixels(depth, camera, cfg, up, name)
+    above = ~px.on_plane
+    if above.sum() < MIN_OBJECT_POINTS:
+        raise SdfnetError(f"{name}: only {int(above.sum())} pixels see something above the floor (need "
+                          f"{MIN_OBJECT_POINTS}): no object in view")
+    found, idx, floor, _, _, _ = _objects_above_floor(px, cfg, name)
+    if not found or found[0][0].sum() < MIN_OBJECT_POINTS:
+        n = int(found[0][0].sum()) if found else 0
+        raise SdfnetError(f"{name}: the largest object in view has only {n} pixels (need "
+                          f"{max(MIN_OBJECT_POINTS, SCENE_OBJECT_POINTS)}): too small or too far in this image to "
+                          f"reconstruct")
+    main, base = found[0]
+    others = [int(m.sum()) for m, _ in found[1:] if m.sum() >= OTHER_OBJECT_FRACTION * main.sum()]
+    is_object = np.zeros(len(px.world), bool)
+    is_object[idx[main]] = True
+    # on the floor: the plane's height, or None without one (the fit takes the lowest point)
+    return px.observation(is_object, cfg, None if base == floor else base,
+                          notes=other_objects_warning(int(main.sum()), others))
+
+
+def observe_scene(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = CaptureConfig(),
+                  up: np.ndarray | None = None, name: str = "capture") -> SceneObservation:
+    """Every object of a scene capture in a frame of its own (``evidence.posed_pixels``): the
+    points above the floor split into objects (``scene_objects``), each with its own evidence
+    (``PosedPixels.observation``), largest first. A capture whose floor cannot be found takes its
+    lowest point as the floor (with a warning); one with nothing above the floor has no objects."""
+    px = posed_pixels(depth, camera, cfg, up, name)
+    found, above, floor, band, strays, warnings = _objects_above_floor(px, cfg, name)
     objects = []
-    for mask, base in sorted(found, key=lambda f: -int(f[0].sum())):  # largest first, on a top or not
+    for mask, base in found:
         is_object = np.zeros(len(px.world), bool)
         is_object[above[mask]] = True
         objects.append(px.observation(is_object, cfg, base))

@@ -1,4 +1,4 @@
-"""Depth captures in their own frame (``--pose auto``, ``evidence.observe_posed``): up and the
+"""Depth captures in their own frame (``--pose auto``, ``segment.observe_posed``): up and the
 floor from the support plane, in an extrinsic's room frame or the camera's own; the object as the
 largest cluster above the floor; empty rays that stay outside the object; hard cases in one line."""
 
@@ -15,7 +15,7 @@ from sdfnet.capture import camera_json, write_depth
 from sdfnet.config import CaptureConfig, ScanConfig
 from sdfnet.distance import MeshSDF
 from sdfnet.errors import SdfnetError
-from sdfnet.evidence import observe_posed
+from sdfnet.segment import observe_posed
 from sdfnet.scan import scan_depth
 
 ROOM_SCALE, ROOM_SHIFT = 1.8, np.array([2.5, 0.7, -1.5])
