@@ -38,6 +38,7 @@ from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.scan import sidecar_path
 from sdfnet.scenes import OBJECTS_DIR, OBJECTS_FILE, SCENE_MESH, read_scene
 from sdfnet.segment import observe_scene
+from sdfnet.shapes import concatenate_meshes
 
 def nearest_family(model: TrainedModel, code: torch.Tensor) -> str:
     """The family of the training shape whose code is nearest ``code (d,)``."""
@@ -182,9 +183,7 @@ def write_scene_map(out: str | Path, results: list, info: dict, extra: dict | No
             write_mesh(tmp / OBJECTS_DIR / f"{k}.ply", res.vertices, res.faces)
             objects.append({"id": k, "mesh": f"{OBJECTS_DIR}/{k}.ply", **obj})
         if results:
-            offsets = np.cumsum([0] + [len(r.vertices) for r in results[:-1]])
-            write_mesh(tmp / SCENE_MESH, np.concatenate([r.vertices for r in results]),
-                       np.concatenate([r.faces + o for r, o in zip(results, offsets)]))
+            write_mesh(tmp / SCENE_MESH, *concatenate_meshes(results))
         doc = {"format": MAP_FORMAT, "mesh": SCENE_MESH if results else None, "objects": objects,
                **{k: v for k, v in info.items() if k != "objects"}, **(extra or {}), "versions": versions()}
         doc["infer"] = dataclasses.asdict(doc["infer"]) if dataclasses.is_dataclass(doc["infer"]) else doc["infer"]

@@ -28,7 +28,7 @@ import torch
 from sdfnet.config import InferConfig
 from sdfnet.infer import Constraints, LR_DROP_FACTOR, SELECT_ROWS, _tensors, adam_step, constraint_loss
 from sdfnet.model import Decoder, autocast_for
-from sdfnet.shapes import FLOOR_Y
+from sdfnet.shapes import FLOOR_Y, yaw_matrix
 
 YAW_HYPOTHESES = 12
 """Yaw starts every 30 degrees from the footprint's principal axis. The loss's basin in yaw is
@@ -77,12 +77,6 @@ START_ROWS = 256
 height-matched scale (the training shape's stored height; the fit refines it): one decoder
 pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, the rows of 150 steps of a
 posed fit)."""
-
-
-def yaw_matrix(yaw: float) -> np.ndarray:
-    """``(3, 3)`` rotation by ``yaw`` radians about +y (x toward -z)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 @dataclasses.dataclass

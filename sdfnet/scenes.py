@@ -26,7 +26,7 @@ import numpy as np
 from sdfnet.config import ON_TOP_FAMILIES, SUPPORT_FAMILIES, SceneRecipe, config_from_dict, read_toml
 from sdfnet.errors import SdfnetError
 from sdfnet.files import read_json, versions, write_json, write_mesh
-from sdfnet.shapes import FLOOR_Y, family, make_shape, shape_seed
+from sdfnet.shapes import FLOOR_Y, concatenate_meshes, family, make_shape, shape_seed, yaw_matrix
 
 SCENES_MANIFEST = "scenes.json"
 SCENE_FILE, SCENE_MESH, OBJECTS_DIR = "scene.json", "scene.ply", "objects"
@@ -70,12 +70,6 @@ def load_scene_recipe(path: str | Path, raw: dict | None = None) -> SceneRecipe:
         family(name)
     raw.setdefault("name", path.stem)
     return config_from_dict(SceneRecipe, raw, str(path))
-
-
-def yaw_matrix(yaw: float) -> np.ndarray:
-    """``(3, 3)`` rotation by ``yaw`` radians about +y (the same as ``pose.yaw_matrix``)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 @dataclasses.dataclass
@@ -224,11 +218,7 @@ class Scene:
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """``(vertices, faces)`` of every object in one mesh (objects stay separate solids)."""
-        if not self.objects:
-            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-        offsets = np.cumsum([0] + [len(o.vertices) for o in self.objects[:-1]])
-        return (np.concatenate([o.vertices for o in self.objects]),
-                np.concatenate([o.faces + off for o, off in zip(self.objects, offsets)]))
+        return concatenate_meshes(self.objects)
 
 
 def scene_viewpoint(vertices: np.ndarray, rng) -> np.ndarray:

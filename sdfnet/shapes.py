@@ -47,6 +47,23 @@ class Field(Protocol):
 # Analytic fields (exact SDFs), used as ground truth in tests
 # ---------------------------------------------------------------------------------------------
 
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """``(3, 3)`` rotation by ``yaw`` radians about +y (x toward -z): how objects turn on a floor."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def concatenate_meshes(parts) -> tuple[np.ndarray, np.ndarray]:
+    """One ``(vertices (v, 3), faces (f, 3))`` of the meshes ``parts`` (anything with
+    ``vertices`` and ``faces``), each face indexing its own part's vertices; empty for none."""
+    parts = list(parts)
+    if not parts:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+    return (np.concatenate([p.vertices for p in parts]),
+            np.concatenate([p.faces + off for p, off in zip(parts, offsets)]))
+
+
 def sphere_sdf(radius: float = 0.5, center: Sequence[float] = (0, 0, 0)) -> Field:
     """Exact SDF of a sphere."""
     c = np.asarray(center, dtype=np.float64)
