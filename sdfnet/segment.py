@@ -74,6 +74,12 @@ platform a pole rises from, is a flat disc near the floor, not a top with object
 TOP_MIN_SHARE = 0.1
 """A top holds at least 10 % of its object's points within one noise band of one height."""
 
+TOP_FLATNESS, TOP_FLATNESS_BANDS = 0.75, 3
+"""A top is flat: of its object's points within 3 noise bands of its height, at least 75 % lie
+within one. On the 40 scenes of datasets/scenes.toml's seeds 15 and 16 (640x480) every top that
+held an object scored 0.84-0.97; a bottle's sloping shoulder, whose neck was split off as an object
+standing on it, 0.66 (bottles 0.39-0.67, mug rims 0.49-0.63)."""
+
 ON_TOP_INSIDE = 0.8
 """An object on a top has at least 80 % of its points inside the outline (convex hull, xz) of
 the top's points."""
@@ -96,7 +102,8 @@ edges (a held-out chair's arm rail: 0.38)."""
 def _top_height(heights: np.ndarray, floor: float, band: float) -> tuple[float, np.ndarray] | None:
     """``(height, inlier mask)`` of the densest horizontal layer of ``heights (n,)`` (points of
     one object, up-turned frame) at least ``TOP_MIN_RISE`` of its height above ``floor``, within
-    ``band``; None when it holds under ``TOP_MIN_SHARE`` of the points."""
+    ``band``; None when it holds under ``TOP_MIN_SHARE`` of the points or is not flat
+    (``TOP_FLATNESS``)."""
     rise = floor + TOP_MIN_RISE * (heights.max() - floor)
     cand = np.sort(heights[heights > rise])
     if len(cand) < MIN_OBJECT_POINTS:
@@ -107,7 +114,10 @@ def _top_height(heights: np.ndarray, floor: float, band: float) -> tuple[float, 
     centre = float(cand[int(np.argmax(counts))])
     layer = np.abs(heights - centre) <= band
     h = float(np.median(heights[layer]))
-    return h, np.abs(heights - h) <= band
+    layer = np.abs(heights - h) <= band
+    if layer.sum() < TOP_FLATNESS * (np.abs(heights - h) <= TOP_FLATNESS_BANDS * band).sum():
+        return None  # a sloping layer (a bottle's shoulder), not a flat top
+    return h, layer
 
 
 def _inside_hull(hull_pts: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -128,6 +128,19 @@ def test_a_mug_on_a_table_is_its_own_object_standing_on_the_top():
     assert big.floor == pytest.approx(0.0, abs=band) and small.floor == pytest.approx(top, abs=2 * band)
 
 
+def test_a_bottle_stays_one_object_though_its_neck_rises_from_its_shoulder(monkeypatch):
+    """A bottle's shoulder is a dense layer well up its height with a piece (the neck) standing
+    inside it: only its slope tells it from a table top (``TOP_FLATNESS``). This bottle's neck was
+    split off as an object of its own on the scene bench (datasets/scenes.toml, seed 16)."""
+    import sdfnet.segment as segment
+
+    bottle = pose_shape(make_shape("bottle", 1708266129, SEGMENTS), 0.25, np.deg2rad(30), np.zeros(2), 0.0)
+    depth, cam = _capture(_scene([bottle], [0.5, 0.6, 0.7]))
+    assert len(observe_scene(depth, cam, CaptureConfig()).objects) == 1
+    monkeypatch.setattr(segment, "TOP_FLATNESS", 0.0)  # without the flatness rule, the neck is split off
+    assert len(observe_scene(depth, cam, CaptureConfig()).objects) == 2
+
+
 def test_a_chair_stays_one_object_though_its_back_stands_on_its_seat():
     chair = _place("chair", 3, [0.0, 0.0], yaw=0.4)
     scene = _scene([chair], [1.3, 1.4, 1.6])
