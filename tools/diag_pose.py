@@ -1,0 +1,141 @@
+"""Where `--pose auto` loses accuracy: its own fit against fits that are handed the true pose.
+
+    python tools/diag_pose.py RUN_DIR DATASET [--shapes 18] [--seed 0]
+
+The same held-out shapes and moves as ``tools/bench_pose.py``'s auto-depth row (room extrinsic,
+the floor in view), each reconstructed three ways from the same constraints (up-turned capture
+frame, ``pipeline._posed_frame``):
+
+  auto          the posed search and joint fit (``pose.pose_starts``, ``pose.fit_pose``), as
+                ``reconstruct --pose auto`` runs them
+  oracle-refit  the true pose, then the unposed default fit in the model's frame
+                (``infer.initial_code`` and ``infer.fit_latent``: what the pose-given row runs)
+  oracle-joint  the true pose, with oracle-refit's code, as the single start of ``fit_pose``
+
+Each row is then adapted and extracted as ``reconstruct_posed`` does. Printed per shape: F@1 %
+(ConvONet's), the pose's scale and yaw errors, its shift error (share of the object's diagonal)
+and its constraint loss in capture units on 16384 shared rows (``pose._shared_losses``). A lower
+loss at a wrong pose than at the true one is a fault of the objective; a higher one, of the
+search. A developer's probe: it reaches into ``sdfnet.pipeline``'s private helpers on purpose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+VARIANTS = ("auto", "oracle-refit", "oracle-joint")
+
+
+def _params(code, pose) -> tuple:
+    """One start of ``pose.fit_pose``: ``code (d,)`` at ``pose`` (up = identity)."""
+    import torch
+
+    as_t = lambda x: torch.as_tensor(np.asarray(x, dtype=np.float32), device=code.device)  # noqa: E731
+    return code[None].detach(), as_t([pose.yaw]), as_t([pose.shift[[0, 2]]]), as_t([np.log(pose.scale)])
+
+
+def _fit(model, obs, heights, true, variant: str):
+    """``(vertices (capture frame), faces, placed Pose (capture frame), loss)`` of one variant."""
+    from sdfnet import pipeline, pose as po
+    from sdfnet.adapt import adapt_decoder
+    from sdfnet.config import ExtractConfig, InferConfig
+    from sdfnet.extract import extract_mesh
+    from sdfnet.infer import _tensors, build_constraints, fit_latent, initial_code, prepare_cloud
+    from sdfnet.model import LatentField
+
+    cfg = pipeline.resolve_init(dataclasses.replace(InferConfig(), clamp=model.clamp), model)
+    decoder, (codes, families) = model.decoder, model.start_codes(cfg.family)
+    cloud, _ = prepare_cloud(obs.points, cfg, "capture")
+    frame = pipeline._posed_frame(cloud, obs.viewpoint, obs.up, obs.floor, heights, obs.empty, "capture")
+    cons = build_constraints(frame.points, frame.viewpoint, cfg, empty=frame.empty)
+    if variant == "auto":
+        yaws, centre = po.yaw_hypotheses(frame.points), pipeline._start_centre(frame)
+        starts = po.pose_starts(decoder, codes, cons, frame.floor, yaws, centre, frame.scales, cfg, families,
+                                po.SEARCH_STARTS * cfg.starts)
+        if cfg.init == "encoder":
+            starts = po.join_starts(starts, po.proposal_starts(model.propose, decoder, cons, frame.points,
+                                                               frame.viewpoint, frame.floor, yaws, centre,
+                                                               frame.scales, cfg))
+        code, pose, _ = po.fit_pose(decoder, cons, frame.floor, starts, 1.0, po.posed_fit_config(cfg))
+    else:
+        m = true.matrix()  # model -> room; the up-turned frame is turn @ room / unit
+        pose = po.Pose(true.yaw, frame.turn @ m[:3, 3] / frame.unit, true.scale / frame.unit)
+        inv = np.linalg.inv(pose.matrix())
+        model_cons = po.to_model_constraints(cons, pose)
+        eye = inv[:3, :3] @ frame.viewpoint + inv[:3, 3]
+        proposal = model.propose([frame.points @ inv[:3, :3].T + inv[:3, 3]], [eye], cfg.seed) \
+            if cfg.init == "encoder" else None
+        code, _ = fit_latent(decoder, model_cons, initial_code(decoder, codes, model_cons, cfg, families, proposal), cfg)
+        if variant == "oracle-joint":
+            code, pose, _ = po.fit_pose(decoder, cons, frame.floor, _params(code, pose), 1.0,
+                                        dataclasses.replace(po.posed_fit_config(cfg), starts=1))
+    loss = float(po._shared_losses(decoder, list(_params(code, pose)), *_tensors(cons, code.device), 16384, frame.floor,
+                                   po.capture_cfg(cfg, 1.0), cfg.seed + 5)[0])
+    model_cons = po.to_model_constraints(cons, pose)
+    if cfg.adapt_iters > 0:
+        decoder, _ = adapt_decoder(decoder, code, model_cons, cfg)
+    res = extract_mesh(LatentField(decoder, code), pipeline.FRAME_BOUNDS, ExtractConfig())
+    placed = po.Pose(pose.yaw, pose.shift * frame.unit, pose.scale * frame.unit, frame.turn)
+    return placed.to_capture(res.vertices), res.faces, placed, loss
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("dataset")
+    ap.add_argument("--shapes", type=int, default=18)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random moves (tools/bench_pose.py's)")
+    a = ap.parse_args(argv)
+    import trimesh
+
+    from bench_pose import _moved
+    from sdfnet.bench import pick_shapes, viewpoints
+    from sdfnet.config import BenchConfig, CaptureConfig, ScanConfig
+    from sdfnet.data import read_manifest
+    from sdfnet.files import load_mesh
+    from sdfnet.metrics import evaluate_meshes
+    from sdfnet.model import TrainedModel
+    from sdfnet.pipeline import start_heights
+    from sdfnet.scan import scan_depth
+    from sdfnet.segment import observe_posed
+
+    model = TrainedModel.load(a.run, "auto")
+    root = Path(a.dataset)
+    shapes = pick_shapes([s for s in read_manifest(root)["shapes"] if s["split"] == "test"], a.shapes)
+    heights, rng = start_heights(model), np.random.default_rng(a.seed)
+    rows = {v: [] for v in VARIANTS}
+    for shape in shapes:
+        true, _ = _moved(rng)  # drawn in bench_pose.py's order, so the moves are its moves
+        gt = load_mesh(root / shape["mesh"])
+        moved = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
+        depth, cam = scan_depth(moved, true.to_capture(viewpoints(1)[0][None])[0],
+                                ScanConfig(floor=True, seed=BenchConfig.seed))
+        obs = observe_posed(depth, cam, CaptureConfig(), None, shape["id"])
+        diagonal = float(np.linalg.norm(moved.extents))
+        line = [f"{shape['id']:<12}"]
+        for variant in VARIANTS:
+            v, f, placed, loss = _fit(model, obs, heights, true, variant)
+            score = evaluate_meshes(trimesh.Trimesh(v, f, process=False), moved)["fscore@0.01"]
+            yaw = np.degrees((placed.yaw - true.yaw + np.pi) % (2 * np.pi) - np.pi)
+            shift = np.linalg.norm(placed.to_capture(np.zeros((1, 3)))[0] - true.to_capture(np.zeros((1, 3)))[0])
+            rows[variant].append((score, abs(placed.scale / true.scale - 1), loss))
+            line.append(f"{variant} F {score:.3f} scale {100 * (placed.scale / true.scale - 1):+.0f}% yaw {yaw:+.0f} "
+                        f"shift {100 * shift / diagonal:.0f}% loss {1e3 * loss:.3f}e-3")
+        print("  ".join(line), flush=True)
+    for variant, r in rows.items():
+        arr = np.array(r)
+        print(f"{variant:<13} median F@1 % {np.median(arr[:, 0]):.3f}  scale error {100 * np.median(arr[:, 1]):.1f} %")
+    auto, joint = np.array(rows["auto"]), np.array(rows["oracle-joint"])
+    print(f"auto's loss below the true pose's (oracle-joint): {int((auto[:, 2] < joint[:, 2]).sum())} of {len(auto)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
