@@ -50,9 +50,6 @@ its size)."""
 POSE_ONLY = 0.3
 """Share of the iterations in which only the pose moves (the code stays at its start)."""
 
-POSE_LR_JOINT = 1.0
-"""The pose's step sizes are multiplied by this once the code moves too."""
-
 SEARCH_STARTS = 4
 """A posed fit aligns ``SEARCH_STARTS x cfg.starts`` hypotheses in its pose-only phase and
 continues with the best ``cfg.starts``: scored before alignment (the centre guessed, the scale
@@ -317,9 +314,6 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
             # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
             # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
             run.opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
-            if it == pose_only:
-                for grp in run.opt.param_groups[1:]:
-                    grp["lr"] *= POSE_LR_JOINT
             if it == drop:
                 for grp in run.opt.param_groups[1:]:
                     grp["lr"] /= LR_DROP_FACTOR
