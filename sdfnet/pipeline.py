@@ -305,7 +305,8 @@ def _start_centre(frame: _PosedFrame) -> np.ndarray:
 def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None,
-                      empty: EmptyRays | None = None, split_objects: bool = True):
+                      empty: EmptyRays | None = None, split_objects: bool = True,
+                      progress: Callable[[int, int, float], None] | None = None):
     """``reconstruct_cloud`` for a cloud in its own frame and units (``--pose auto``): the
     object stands on a floor whose normal is ``up (3,)``, at any yaw, place and size. Turns the
     cloud so up is +y, takes the floor height ``floor`` (along ``up``; None: the lowest point),
@@ -314,7 +315,8 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     decoder in the model's frame, and extracts the mesh, written back in the cloud's frame.
     ``empty``: a depth capture's empty rays, in the cloud's frame. ``split_objects``: keep only
     the largest object in view (``evidence.object_mask``, with a warning naming the others);
-    False when the caller has (``observe_posed``).
+    False when the caller has (``observe_posed``). ``progress(iteration, iters, loss)`` follows the
+    posed fit.
 
     Returns ``(ExtractResult (capture frame), info)``; ``info["pose"]`` holds the 4x4 model ->
     capture ``transform``, ``scale``, ``yaw_deg`` (None where the fitted shape is turned into
@@ -343,8 +345,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         starts = join_starts(starts, proposal_starts(model.propose, decoder, cons, frame.points, frame.viewpoint,
                                                      frame.floor, yaws, centre, frame.scales, infer_cfg))
     t_start = time.perf_counter() - t0
-    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0,
-                               posed_fit_config(infer_cfg))
+    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, posed_fit_config(infer_cfg), progress)
     model_cons = to_model_constraints(cons, pose)
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
     if infer_cfg.pose_refit_iters > 0:
@@ -407,8 +408,8 @@ def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
     = "auto"`` (implied by a camera without an extrinsic) the capture is in a frame of its own:
     ``segment.observe_posed`` finds up and the floor (``up`` overrides the guess) and the
     object, and ``reconstruct_posed`` fits its pose (``heights`` as there); the mesh comes back in
-    the extrinsic's world, or the camera's frame. ``progress``: the unposed fit's per-iteration
-    callback (the posed fit calls none yet). Returns ``(ExtractResult, info)``; info adds
+    the extrinsic's world, or the camera's frame. ``progress(iteration, iters, loss)`` follows
+    the fit, posed or not. Returns ``(ExtractResult, info)``; info adds
     ``plane`` (the support plane or None) and ``pixels`` (counts per kind)."""
     t0 = time.perf_counter()
     _check_pose(pose)
@@ -416,7 +417,7 @@ def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,
         obs = observe_posed(depth, camera, capture_cfg, up, name)
         t_obs = time.perf_counter() - t0
         res, info = reconstruct_posed(model, obs.points, obs.viewpoint, obs.up, infer_cfg, extract_cfg, obs.floor,
-                                      name, heights, obs.empty, split_objects=False)
+                                      name, heights, obs.empty, split_objects=False, progress=progress)
     else:
         obs = observe(depth, camera, capture_cfg, name)
         t_obs = time.perf_counter() - t0
@@ -522,7 +523,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
         viewpoint = extra.centre() if extra.extrinsic is not None else np.zeros(3)
     elif posed:
         res, info = reconstruct_posed(model, obs, viewpoint, np.asarray(up, dtype=np.float64), infer_cfg, extract_cfg,
-                                      floor, str(cloud_path))
+                                      floor, str(cloud_path), progress=progress)
     else:
         res, info = reconstruct_cloud(model, obs, viewpoint, infer_cfg, extract_cfg, extra, str(cloud_path), progress)
     t0 = time.perf_counter()

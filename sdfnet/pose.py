@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Callable
 
 import numpy as np
 import torch
@@ -286,15 +287,17 @@ class _Starts:
 
 
 def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts: tuple,
-             scale0: float, cfg: InferConfig = InferConfig()) -> tuple[torch.Tensor, Pose, dict]:
+             scale0: float, cfg: InferConfig = InferConfig(),
+             progress: Callable[[int, int, float], None] | None = None) -> tuple[torch.Tensor, Pose, dict]:
     """Optimise code, yaw, shift on the floor and log scale of each start in ``starts``
     (``pose_starts``'s tuple) on ``constraints`` (up-turned capture frame and units), all starts
     sharing each step's ``cfg.batch`` rows: the pose alone for the first ``POSE_ONLY`` of the
     iterations, after which the best ``cfg.starts`` of them (on ``SEARCH_SELECT_ROWS`` shared
     rows) go on with their codes free; keep the one with the lowest loss on ``SELECT_ROWS``
     shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
-    capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. Returns ``(code
-    (d,), Pose (up = identity: the caller composes its up rotation), stats)``."""
+    capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. ``progress(iteration,
+    iters, loss)`` is called after every step with the best start's loss, as ``infer.fit_latent``
+    does. Returns ``(code (d,), Pose (up = identity: the caller composes its up rotation), stats)``."""
     device = starts[0].device
     decoder.eval()
     for p in decoder.parameters():
@@ -323,6 +326,8 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
             per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
                                    ccfg) + cfg.code_reg * code.pow(2).mean(1)
             run.step(per_start.sum(), it)
+            if progress is not None:
+                progress(it + 1, cfg.iters, float(per_start.detach().min()))
     finally:
         for p in decoder.parameters():
             p.requires_grad_(True)

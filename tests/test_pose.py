@@ -75,7 +75,7 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
     yaw 35 degrees, a shift of (1.2, *, -0.6) and scale 1.6 (floor at 0.25), targets in capture
     units. From a scale guess 20 % off, the footprint's yaw starts and three candidate codes, the
     fit finds the pose: yaw within 2 degrees, scale within 2 %, shift within 2 % of the size, and
-    the field it fits agrees with the moved truth."""
+    the field it fits agrees with the moved truth; ``progress`` hears every step."""
     decoder = TwoBoxes()
     truth_code = torch.tensor([0.1, -0.2])
     rng = np.random.default_rng(0)
@@ -92,7 +92,10 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
     on = np.abs(target) < 0.01
     starts = pose_starts(decoder, codes, cons, floor, yaw_hypotheses(c_pts[on]), c_pts[on][:, [0, 2]].mean(0),
                          1.2 * s, cfg)
-    code, pose, stats = fit_pose(decoder, cons, floor, starts, 1.2 * s, cfg)
+    calls = []
+    code, pose, stats = fit_pose(decoder, cons, floor, starts, 1.2 * s, cfg, lambda *c: calls.append(c))
+    assert [c[:2] for c in calls] == [(it, cfg.iters) for it in range(1, cfg.iters + 1)]  # a progress bar's feed
+    assert np.isfinite([c[2] for c in calls]).all() and calls[-1][2] < calls[0][2]
     yaw_err = abs((pose.yaw - true.yaw + np.pi) % (2 * np.pi) - np.pi)
     assert yaw_err < np.deg2rad(2), np.rad2deg(yaw_err)
     assert abs(pose.scale / s - 1) < 0.02, pose
