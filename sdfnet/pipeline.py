@@ -250,6 +250,12 @@ class _PosedFrame:
     turn: np.ndarray
     unit: float
 
+    def place(self, pose):
+        """``pose`` (model -> this frame, up = identity) as the model -> input-frame ``Pose``."""
+        from sdfnet.pose import Pose
+
+        return Pose(pose.yaw, pose.shift * self.unit, pose.scale * self.unit, self.turn)
+
 
 def _posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray, floor: float | None,
                  heights: np.ndarray, empty: EmptyRays | None, name: str) -> _PosedFrame:
@@ -302,6 +308,22 @@ def _start_centre(frame: _PosedFrame) -> np.ndarray:
     return centre
 
 
+def _pose_search_starts(model: TrainedModel, cons: Constraints, frame: _PosedFrame, cfg: InferConfig) -> tuple:
+    """The posed fit's starts on ``cons`` (``frame``'s units): every start code scored at the
+    footprint's yaws (``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an
+    encoder init, the encoder's proposals (``pose.proposal_starts``)."""
+    from sdfnet.pose import SEARCH_STARTS, join_starts, pose_starts, proposal_starts, yaw_hypotheses
+
+    codes, families = model.start_codes(cfg.family)
+    yaws, centre = yaw_hypotheses(frame.points), _start_centre(frame)
+    starts = pose_starts(model.decoder, codes, cons, frame.floor, yaws, centre, frame.scales, cfg, families,
+                         SEARCH_STARTS * cfg.starts)
+    if cfg.init in ENCODER_INITS:
+        starts = join_starts(starts, proposal_starts(model.propose, model.decoder, cons, frame.points, frame.viewpoint,
+                                                     frame.floor, yaws, centre, frame.scales, cfg))
+    return starts
+
+
 def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None,
@@ -323,8 +345,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
     start codes' heights (default: the run's, stored at training; for older runs
     ``pose.code_heights`` probes them, a second or more per call)."""
-    from sdfnet.pose import (SEARCH_STARTS, Pose, fit_pose, join_starts, pose_starts, posed_fit_config,
-                             proposal_starts, second_round, to_model_constraints, yaw_hypotheses)
+    from sdfnet.pose import fit_pose, posed_fit_config, second_round, to_model_constraints
 
     t0 = time.perf_counter()
     decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
@@ -338,12 +359,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     heights = start_heights(model, infer_cfg.family) if heights is None else heights
     frame = _posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
-    yaws, centre = yaw_hypotheses(frame.points), _start_centre(frame)
-    starts = pose_starts(decoder, codes, cons, frame.floor, yaws, centre, frame.scales, infer_cfg, families,
-                         SEARCH_STARTS * infer_cfg.starts)
-    if infer_cfg.init in ENCODER_INITS:
-        starts = join_starts(starts, proposal_starts(model.propose, decoder, cons, frame.points, frame.viewpoint,
-                                                     frame.floor, yaws, centre, frame.scales, infer_cfg))
+    starts = _pose_search_starts(model, cons, frame, infer_cfg)
     t_start = time.perf_counter() - t0
     code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, posed_fit_config(infer_cfg), progress)
     model_cons = to_model_constraints(cons, pose)
@@ -362,7 +378,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         seconds["adapt"] = adapted["seconds"]
     res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
-    placed = Pose(pose.yaw, pose.shift * frame.unit, pose.scale * frame.unit, frame.turn)
+    placed = frame.place(pose)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"], "final_loss": fit["final_loss"],
             "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,

@@ -114,10 +114,10 @@ def _top_height(heights: np.ndarray, floor: float, band: float) -> tuple[float, 
     centre = float(cand[int(np.argmax(counts))])
     layer = np.abs(heights - centre) <= band
     h = float(np.median(heights[layer]))
-    layer = np.abs(heights - h) <= band
-    if layer.sum() < TOP_FLATNESS * (np.abs(heights - h) <= TOP_FLATNESS_BANDS * band).sum():
+    off = np.abs(heights - h)
+    if (off <= band).sum() < TOP_FLATNESS * (off <= TOP_FLATNESS_BANDS * band).sum():
         return None  # a sloping layer (a bottle's shoulder), not a flat top
-    return h, layer
+    return h, off <= band
 
 
 def _inside_hull(hull_pts: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -56,13 +56,7 @@ def _fit(model, obs, heights, true, variant: str):
     frame = pipeline._posed_frame(cloud, obs.viewpoint, obs.up, obs.floor, heights, obs.empty, "capture")
     cons = build_constraints(frame.points, frame.viewpoint, cfg, empty=frame.empty)
     if variant == "auto":
-        yaws, centre = po.yaw_hypotheses(frame.points), pipeline._start_centre(frame)
-        starts = po.pose_starts(decoder, codes, cons, frame.floor, yaws, centre, frame.scales, cfg, families,
-                                po.SEARCH_STARTS * cfg.starts)
-        if cfg.init == "encoder":
-            starts = po.join_starts(starts, po.proposal_starts(model.propose, decoder, cons, frame.points,
-                                                               frame.viewpoint, frame.floor, yaws, centre,
-                                                               frame.scales, cfg))
+        starts = pipeline._pose_search_starts(model, cons, frame, cfg)
         code, pose, _ = po.fit_pose(decoder, cons, frame.floor, starts, 1.0, po.posed_fit_config(cfg))
     else:
         m = true.matrix()  # model -> room; the up-turned frame is turn @ room / unit
@@ -82,7 +76,7 @@ def _fit(model, obs, heights, true, variant: str):
     if cfg.adapt_iters > 0:
         decoder, _ = adapt_decoder(decoder, code, model_cons, cfg)
     res = extract_mesh(LatentField(decoder, code), pipeline.FRAME_BOUNDS, ExtractConfig())
-    placed = po.Pose(pose.yaw, pose.shift * frame.unit, pose.scale * frame.unit, frame.turn)
+    placed = frame.place(pose)
     return placed.to_capture(res.vertices), res.faces, placed, loss
 
 
