@@ -59,7 +59,8 @@ def anchor_points(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     if len(cand) == 0:
         return torch.zeros(0, 3, device=device), torch.zeros(0, device=device)
     P = torch.as_tensor(cand, dtype=torch.float32, device=device)
-    values = decoder(code.reshape(1, -1).expand(len(P), -1), P).float()
+    with autocast_for(device, cfg.precision):  # the values the fit's own precision draws
+        values = decoder(code.reshape(1, -1).expand(len(P), -1), P).float()
     near = torch.nonzero(values.abs() < ANCHOR_NEAR_CLAMPS * cfg.clamp).flatten().cpu().numpy()
     want = int(ANCHOR_ROWS_FRACTION * cfg.batch * 4)  # a pool 4x the rows drawn per iteration
     n_near = min(len(near), int(ANCHOR_NEAR_SHARE * want))

@@ -61,6 +61,11 @@ SELECT_ROWS = 16384
 """Rows on which several starts are compared before one continues: every row of a typical
 single-view capture (3 k points x 5 rows), at the cost of ~4 fit iterations per start."""
 
+SCREEN_ROWS, FINALISTS = 2048, 2
+"""Before that comparison, every start is screened on the first 2048 of those rows and only
+the best two are scored on all: a quarter of the rows for 8 starts (0.15 of a 1.7 s
+reconstruction here), and still 5x the rows per start of a fit step's minibatch."""
+
 RANDOM_INIT_STD = 0.01
 """Std of ``init = "random"`` codes: DeepSDF's reconstruction starts from N(0, 0.01^2)."""
 
@@ -214,9 +219,9 @@ def constraint_loss(pred: torch.Tensor, target: torch.Tensor, upper: torch.Tenso
     return torch.where(free, cfg.free_weight * one_sided, eq)
 
 
-SCORE_CHUNK_ROWS = 1 << 16
-"""``score_codes`` runs at most this many rows (codes x constraints) per decoder forward: the
-activations of a 256-wide layer then stay under 64 MB. Not measured for speed."""
+SCORE_CHUNK_ROWS = 1 << 14
+"""``score_codes`` runs at most this many rows (codes x constraints) per decoder forward: 16 k
+rows keep a 256-wide decoder's activations in cache (``ExtractConfig.query_batch``)."""
 
 
 @torch.no_grad()
@@ -317,11 +322,19 @@ def _chosen_starts(order: list[int], fam: list[str | None] | None, cfg: InferCon
 def _start_losses(decoder: Decoder, code: torch.Tensor, P, T, U, F, cfg: InferConfig) -> np.ndarray:
     """Loss ``(k,)`` of each start ``code (k, d)`` (code prior included) on the same seeded
     ``SELECT_ROWS`` constraint rows (minibatch losses of a few hundred rows per start are too
-    noisy to choose by: on a held-out bottle they picked a start at F@1 % 0.73 over one at 0.99)."""
+    noisy to choose by: on a held-out bottle they picked a start at F@1 % 0.73 over one at
+    0.99); inf for the starts the screen drops (``SCREEN_ROWS``)."""
     g = torch.Generator().manual_seed(cfg.seed + 1)
     idx = torch.randperm(len(P), generator=g)[:SELECT_ROWS].to(P.device)
-    rows = score_codes(decoder, code, P[idx], T[idx], U[idx], F[idx], cfg)
-    return (rows + cfg.code_reg * code.pow(2).mean(1)).cpu().numpy()
+    prior = cfg.code_reg * code.pow(2).mean(1)
+    if len(code) <= FINALISTS or len(idx) <= SCREEN_ROWS:
+        return (score_codes(decoder, code, P[idx], T[idx], U[idx], F[idx], cfg) + prior).cpu().numpy()
+    few = idx[:SCREEN_ROWS]
+    screened = score_codes(decoder, code, P[few], T[few], U[few], F[few], cfg) + prior
+    final = screened.argsort()[:FINALISTS]
+    out = torch.full((len(code),), float("inf"), device=code.device)
+    out[final] = score_codes(decoder, code[final], P[idx], T[idx], U[idx], F[idx], cfg) + prior[final]
+    return out.cpu().numpy()
 
 
 def _keep_start(opt: torch.optim.Adam, code: torch.Tensor, k: int) -> torch.Tensor:

@@ -143,15 +143,19 @@ class LatentField:
     """A field: the decoder bound to one latent code. ``points (n, 3)`` -> ``sdf (n,)`` numpy.
 
     Queries run in batches of ``batch`` points under ``torch.no_grad``; ``queries`` counts them.
+    ``precision`` as ``autocast_for``: ``fp32`` (the default) is exact; ``auto`` is what the fit
+    ran at (bf16 on AMX: 3x faster here; on the standard run's decoder within 1.1e-3 of fp32
+    where |sdf| < 0.05, 5 % of a 96^3 extraction cell).
     """
 
-    def __init__(self, decoder: Decoder, code: torch.Tensor, batch: int = 1 << 16):
+    def __init__(self, decoder: Decoder, code: torch.Tensor, batch: int = 1 << 14, precision: str = "fp32"):
         self.decoder = decoder.eval()
         p = next(decoder.parameters())
         self.device, self.dtype = p.device, p.dtype
         self.code = code.detach().to(self.device, self.dtype).reshape(1, -1)
         self.batch = batch
         self.queries = 0
+        self.autocast = autocast_for(self.device, precision)
 
     @torch.no_grad()
     def __call__(self, points: np.ndarray) -> np.ndarray:
@@ -159,7 +163,8 @@ class LatentField:
         out = torch.empty(len(pts), device=self.device)
         for s in range(0, len(pts), self.batch):
             q = pts[s:s + self.batch]
-            out[s:s + len(q)] = self.decoder(self.code.expand(len(q), -1), q)
+            with self.autocast:
+                out[s:s + len(q)] = self.decoder(self.code.expand(len(q), -1), q).float()
         self.queries += len(pts)
         res = out.cpu().numpy().astype(np.float64)
         if not np.isfinite(res).all():

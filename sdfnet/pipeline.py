@@ -222,7 +222,7 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         decoder, adapted = adapt_decoder(decoder, code, cons, infer_cfg)
         seconds["adapt"] = adapted["seconds"]
     adapt_cpu_threads(infer_cfg.threads)
-    res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
+    res = extract_mesh(LatentField(decoder, code, precision=infer_cfg.precision), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"],
             "final_loss": fit["final_loss"], "constraints": fit["constraints"], "seconds": seconds,
@@ -376,7 +376,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     if infer_cfg.adapt_iters > 0:
         decoder, adapted = adapt_decoder(decoder, code, model_cons, infer_cfg)
         seconds["adapt"] = adapted["seconds"]
-    res = extract_mesh(LatentField(decoder, code), FRAME_BOUNDS, extract_cfg)
+    res = extract_mesh(LatentField(decoder, code, precision=infer_cfg.precision), FRAME_BOUNDS, extract_cfg)
     seconds["extract"] = res.seconds
     placed = frame.place(pose)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))

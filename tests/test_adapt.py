@@ -10,7 +10,7 @@ import trimesh
 from sdfnet.adapt import anchor_points, adapt_decoder
 from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
 from sdfnet.infer import build_constraints, fit_latent, initial_code
-from sdfnet.model import TrainedModel
+from sdfnet.model import TrainedModel, autocast_for
 from sdfnet.pipeline import reconstruct_cloud
 from sdfnet.scan import scan_mesh
 
@@ -42,8 +42,8 @@ def test_anchors_lie_beyond_the_radius_from_every_constraint_row(tiny_run):
     assert len(pts) > 0
     assert cKDTree(cons.points).query(pts.numpy())[0].min() > cfg.adapt_radius
     assert target.abs().max() <= cfg.clamp  # clamped, like the loss they enter
-    with torch.no_grad():
-        direct = model.decoder(code.expand(len(pts), -1), pts).clamp(-cfg.clamp, cfg.clamp)
+    with torch.no_grad(), autocast_for(pts.device, cfg.precision):  # the fit's own precision
+        direct = model.decoder(code.expand(len(pts), -1), pts).float().clamp(-cfg.clamp, cfg.clamp)
     assert torch.allclose(direct, target, atol=1e-6)
 
 

@@ -172,3 +172,22 @@ def test_sparse_gives_the_dense_mesh_on_a_trained_decoder(tiny_run):
     assert len(d.faces) > 0 and np.array_equal(d.faces, s.faces)
     assert np.abs(d.vertices - s.vertices).max() <= 1e-6 * np.sqrt(12)
     assert s.queries < d.queries
+
+
+def test_a_bf16_field_meshes_within_a_fraction_of_a_cell_of_fp32(tiny_run):
+    """``LatentField(precision=...)``: the fit's bf16 autocast, used for extraction, moves the
+    surface by far less than a grid cell. bf16 keeps 8 mantissa bits (~0.4 % of each layer's
+    activations): about 1e-3 of sdf near a trained decoder's surface, 2.5 % of this 48^3 cell.
+    The fp32 field at the mesh's own vertices is not zero (marching cubes interpolates
+    linearly), so the bf16 mesh's vertices are held to the fp32 mesh's residual plus that."""
+    from sdfnet.model import LatentField, TrainedModel
+
+    decoder, codes = _dc(TrainedModel.load(tiny_run, 'cpu'))
+    cfg = ExtractConfig(resolution=48, min_component=0)
+    exact_field, fast_field = LatentField(decoder, codes[0]), LatentField(decoder, codes[0], precision="bf16")
+    exact, fast = extract_mesh(exact_field, FRAME_BOUNDS, cfg), extract_mesh(fast_field, FRAME_BOUNDS, cfg)
+    assert not np.array_equal(fast_field(exact.vertices), exact_field(exact.vertices))  # bf16 did run
+    cell = (FRAME_BOUNDS[1, 0] - FRAME_BOUNDS[0, 0]) / (cfg.resolution - 1)
+    own, moved = (np.quantile(np.abs(exact_field(m.vertices)), 0.99) for m in (exact, fast))
+    assert abs(len(fast.faces) - len(exact.faces)) < 0.05 * len(exact.faces)
+    assert moved <= own + 0.05 * cell

@@ -6,7 +6,7 @@ from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
 from sdfnet.data import read_manifest
 from sdfnet.errors import SdfnetError
 from sdfnet.files import load_mesh, write_cloud
-from sdfnet.infer import build_constraints
+from sdfnet.infer import FINALISTS, SCREEN_ROWS, build_constraints
 from sdfnet.pipeline import reconstruct
 from sdfnet.scan import scan_file, scan_mesh
 
@@ -253,8 +253,11 @@ def test_several_starts_share_the_batch_and_the_best_one_continues(tiny_run):
     hook.remove()
     assert stats["starts"] == 4 and stats["kept_start"] == 2
     # four starts x 256 rows a step, then one x 1024: the same rows per step; at the prune the
-    # starts are scored on the same rows (all 3000 here, SELECT_ROWS at most), in one forward
-    assert calls.count(1024) == cfg.iters and calls.count(4 * 3000) == 1 and len(calls) == cfg.iters + 1
+    # starts are screened on the same SCREEN_ROWS rows in one forward, and the FINALISTS best
+    # scored on all (3000 here, SELECT_ROWS at most)
+    assert (SCREEN_ROWS, FINALISTS) == (2048, 2)
+    assert calls.count(1024) == cfg.iters and calls.count(4 * 2048) == 1 and calls.count(2 * 3000) == 1
+    assert len(calls) == cfg.iters + 2
     assert float((code - true).abs().max()) < 20 * cfg.lr  # Adam moves each entry <= ~lr per step
 
 
