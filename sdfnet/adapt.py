@@ -37,8 +37,9 @@ where the clamped loss and the mesh live; the rest anywhere (floaters). Not meas
 ANCHOR_ROWS_FRACTION = 0.5
 """Anchor rows per iteration, as a fraction of the constraint rows (``InferConfig.batch``)."""
 
-SURFACE_PROBE_ROWS = 4096
-"""Observed-surface rows on which the report measures how far the surface moved."""
+DRIFT_PROBE_ROWS = 1024
+"""Observed-surface points, and anchors, on which the report measures how far the field moved
+(a mean: 1024 points put its standard error near 3 % of it)."""
 
 
 @torch.no_grad()
@@ -106,34 +107,44 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     A, A_target = anchor_points(decoder, z, constraints, cfg)
     g = torch.Generator().manual_seed(cfg.seed + 3)
     probe = torch.randperm(len(P), generator=g)[:cfg.batch].to(device)
-    surface = P[torch.nonzero(~F & (T == 0)).flatten()[:SURFACE_PROBE_ROWS]]
+    surface = P[torch.nonzero(~F & (T == 0)).flatten()[:DRIFT_PROBE_ROWS]]
     before = _probe_loss(adapted, z, P[probe], T[probe], U[probe], F[probe], cfg)
-    opt = torch.optim.Adam(adapted.parameters(), lr=cfg.adapt_lr)
-    autocast = autocast_for(device, cfg.precision)
-    n_anchor = min(len(A), int(ANCHOR_ROWS_FRACTION * cfg.batch))
-    for it in range(cfg.adapt_iters):
-        if it % ADAPT_THREADS_EVERY == 0:
-            adapt_cpu_threads(cfg.threads)
-        idx = torch.randint(len(P), (min(cfg.batch, len(P)),), generator=g).to(device)
-        with autocast:
-            pred = adapted(z.expand(len(idx), -1), P[idx]).float()
-        loss = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).mean()
-        if n_anchor:
-            a = torch.randint(len(A), (n_anchor,), generator=g).to(device)
-            with autocast:
-                pa = adapted(z.expand(n_anchor, -1), A[a]).float()
-            loss = loss + cfg.adapt_anchor * (pa.clamp(-cfg.clamp, cfg.clamp) - A_target[a]).abs().mean()
-        adam_step(opt, loss, "decoder adaptation", it)
+    _adapt_steps(adapted, z, (P, T, U, F), (A, A_target), g, cfg)
     for p in adapted.parameters():
         p.requires_grad_(False)
     adapted.eval()
     stats = {"iters": cfg.adapt_iters, "loss_before": before,
              "loss_after": _probe_loss(adapted, z, P[probe], T[probe], U[probe], F[probe], cfg),
              "surface_drift": _drift(decoder, adapted, z, surface, cfg.clamp),
-             "unobserved_drift": _drift(decoder, adapted, z, A, cfg.clamp),
+             "unobserved_drift": _drift(decoder, adapted, z, A[::max(1, len(A) // DRIFT_PROBE_ROWS)], cfg.clamp),
              "weight_change": _parameter_distance(adapted, reference), "anchors": len(A),
              "seconds": time.perf_counter() - t0}
     return adapted, stats
+
+
+def _adapt_steps(adapted: Decoder, z: torch.Tensor, rows: tuple, anchors: tuple, g: torch.Generator,
+                 cfg: InferConfig) -> None:
+    """``cfg.adapt_iters`` Adam steps on the weights of ``adapted``: each step's
+    constraint ``rows`` and ``anchors`` through the decoder as one batch, and Adam's fused step:
+    9.0 ms a step here against 12.5 ms with two forwards and the per-tensor step (each about
+    half of it, measured over 30 steps on a held-out chair's constraints)."""
+    P, T, U, F = rows
+    A, A_target = anchors
+    device = P.device
+    opt = torch.optim.Adam(adapted.parameters(), lr=cfg.adapt_lr, fused=device.type in ("cpu", "cuda"))
+    autocast = autocast_for(device, cfg.precision)
+    m, n_anchor = min(cfg.batch, len(P)), min(len(A), int(ANCHOR_ROWS_FRACTION * cfg.batch))
+    for it in range(cfg.adapt_iters):
+        if it % ADAPT_THREADS_EVERY == 0:
+            adapt_cpu_threads(cfg.threads)
+        idx = torch.randint(len(P), (m,), generator=g).to(device)
+        a = torch.randint(len(A), (n_anchor,), generator=g).to(device) if n_anchor else idx[:0]
+        with autocast:
+            pred = adapted(z.expand(m + n_anchor, -1), torch.cat([P[idx], A[a]])).float()
+        loss = constraint_loss(pred[:m], T[idx], U[idx], F[idx], cfg).mean()
+        if n_anchor:
+            loss = loss + cfg.adapt_anchor * (pred[m:].clamp(-cfg.clamp, cfg.clamp) - A_target[a]).abs().mean()
+        adam_step(opt, loss, "decoder adaptation", it)
 
 
 @torch.no_grad()
