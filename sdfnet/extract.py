@@ -15,8 +15,8 @@ from sdfnet.shapes import Field
 
 REFINE_CHUNK = 1 << 15
 """Kept 2-blocks handled per pass at the finest sparse level: bounds the ``(chunk, 27, 8)``
-temporaries (the largest, ``slack``, is float64: 2^15 x 216 x 8 B = 57 MB). The size was not
-measured for speed."""
+temporaries (the largest, the corner values, is float32: 2^15 x 216 x 4 B = 28 MB). The size
+was not measured for speed."""
 
 
 @dataclasses.dataclass
@@ -106,15 +106,25 @@ class _SparseGrid:
             self.known[need] = True
             self.queries += len(need)
 
-    def paint(self, blocks: np.ndarray, s: int, signs: np.ndarray) -> None:
-        """Give every unevaluated point of the stride-``s`` blocks ``(k, 3)`` its block's sign."""
-        nbs = -(-(self.R - 1) // s)
-        up = np.zeros((nbs,) * 3, dtype=np.int8)
-        b = blocks // s
-        up[b[:, 0], b[:, 1], b[:, 2]] = signs
-        bi = np.minimum(np.arange(self.R) // s, nbs - 1)
-        up = up[np.ix_(bi, bi, bi)].ravel()
-        self.sign = np.where((up != 0) & ~self.known, up, self.sign)
+    def paint(self, pruned: list[tuple[np.ndarray, int, np.ndarray]]) -> None:
+        """Give every unevaluated point of each pruned ``(blocks (k, 3), stride s, signs (k,))``
+        its block's sign (coarse to fine: a finer block's sign wins where blocks overlap at the
+        border)."""
+        painted = np.zeros((self.R,) * 3, dtype=np.int8)
+        for blocks, s, signs in pruned:
+            if not len(blocks):
+                continue
+            nbs = -(-(self.R - 1) // s)
+            up = np.zeros((nbs,) * 3, dtype=np.int8)
+            b = blocks // s
+            up[b[:, 0], b[:, 1], b[:, 2]] = signs
+            reps = np.full(nbs, s)
+            reps[-1] = self.R - s * (nbs - 1)  # the grid's last point belongs to the last block
+            for axis in range(3):
+                up = np.repeat(up, reps, axis=axis)
+            painted = np.where(up != 0, up, painted)
+        painted = painted.ravel()
+        self.sign = np.where((painted != 0) & ~self.known, painted, self.sign)
 
 
 def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stride: int = ExtractConfig.coarse_stride,
@@ -157,9 +167,7 @@ def sparse_volume(field: Field, bounds: np.ndarray, resolution: int, coarse_stri
         s //= 2
         blocks = (blocks[:, None, :] + _CORNERS * s).reshape(-1, 3)
         blocks = blocks[(blocks < R - 1).all(1)]
-    for b, stride, signs in pruned:  # coarse to fine
-        if len(b):
-            g.paint(b, stride, signs)
+    g.paint(pruned)
     if len(blocks):
         _refine_points(g, blocks, cv, safety)
     # never-evaluated points: their proven sign at the coarsest pruning bound (any non-zero
@@ -174,29 +182,33 @@ def _refine_points(g: _SparseGrid, blocks: np.ndarray, cv: np.ndarray, safety: f
     R = g.R
     # a block corner q proves the sign of grid point p when |sdf(q)| > L * |p - q|; only points
     # whose sign no corner proves are evaluated here
-    dist = np.linalg.norm((_OFFSETS_2[:, None, :] - 2 * _CORNERS[_NEAREST_2]) * g.h, axis=-1)  # (27, 8)
-    open_pts, proven = [], []
+    bound = (safety * np.linalg.norm((_OFFSETS_2[:, None, :] - 2 * _CORNERS[_NEAREST_2]) * g.h, axis=-1)
+             ).astype(np.float32)  # (27, 8)
+    base = g.flat(blocks)  # a point's flat index is its block's plus its offset's (both inside)
+    offset = (_OFFSETS_2[:, 0] * R + _OFFSETS_2[:, 1]) * R + _OFFSETS_2[:, 2]
+    fits = [(blocks[:, a, None] + np.arange(3)) <= R - 1 for a in range(3)]  # (k, 3) each: inside per axis
+    proven = np.zeros(R ** 3, dtype=bool)
+    open_pts = []
     for c in range(0, len(blocks), chunk):  # bounds the (chunk, 27, 8) temporaries
-        pts = blocks[c:c + chunk, None, :] + _OFFSETS_2  # each block's 3x3x3 grid points
-        inside = (pts <= R - 1).all(-1)
-        flat = g.flat(pts)
-        qv = cv[c:c + chunk, _NEAREST_2]
-        slack = np.abs(qv) - safety * dist
-        best = slack.argmax(-1)[..., None]
-        ruled = (np.take_along_axis(slack, best, -1)[..., 0] > 0) & inside
-        signs = np.where(np.take_along_axis(qv, best, -1)[..., 0] > 0, 1, -1).astype(np.int8)
-        done = g.known[flat[ruled]]
-        g.sign[flat[ruled][~done]] = signs[ruled][~done]
+        sl = slice(c, c + chunk)
+        inside = fits[0][sl][:, _OFFSETS_2[:, 0]] & fits[1][sl][:, _OFFSETS_2[:, 1]] & fits[2][sl][:, _OFFSETS_2[:, 2]]
+        flat = base[sl, None] + offset
+        qv = cv[sl][:, _NEAREST_2]  # (k, 27, 8): each point's nearest block corners
+        positive = (qv > bound).any(-1)
+        ruled = (positive | (qv < -bound).any(-1)) & inside  # a Lipschitz field cannot prove both signs
+        hit = flat[ruled]
+        fresh = ~g.known[hit]
+        g.sign[hit[fresh]] = np.where(positive[ruled][fresh], 1, -1).astype(np.int8)
+        proven[hit] = True
         open_pts.append(flat[inside & ~ruled])
-        proven.append(flat[ruled])
     need = np.unique(np.concatenate(open_pts))
-    g.evaluate(need[~np.isin(need, np.concatenate(proven))])  # proven by any block's corner suffices
+    g.evaluate(need[~proven[need]])  # proven by any block's corner suffices
     # every point's sign is now known or proven, so every cell with a sign change is found; it
     # gets all 8 corners evaluated: marching cubes (ambiguity tests included) then reads exactly
     # the dense grid's values in every cell it triangulates
     cells = (blocks[:, None, :] + _CORNERS).reshape(-1, 3)
     cells = cells[(cells < R - 1).all(1)]
-    corner = g.flat(cells[:, None, :] + _CORNERS)  # (c, 8)
+    corner = g.flat(cells)[:, None] + (_CORNERS[:, 0] * R + _CORNERS[:, 1]) * R + _CORNERS[:, 2]  # (c, 8)
     sgn = np.where(g.known[corner], np.sign(g.vals[corner]), g.sign[corner])
     crossed = (sgn.min(1) <= 0) & (sgn.max(1) >= 0)
     g.evaluate(corner[crossed].ravel())
