@@ -4,11 +4,13 @@ adaptation, extraction, write; ``--json``'s total) with a list of settings, side
 process. ConvONet's metrics (sdfnet/metrics.py).
 
     python tools/bench_encoder.py RUN_DIR DATASET_DIR [--shapes 18] [--rows NAME:k=v,k=v ...]
-        [--out tools/results/bench_encoder]
+        [--split test|train] [--out tools/results/bench_encoder]
 
 A row is a name and InferConfig / ExtractConfig overrides, e.g. ``enc+50:init=encoder,iters=50`` or
 ``r128:extract.resolution=128``;
-the first row is the baseline the ratios are taken against. Writes OUT.md (medians, 10th
+the first row is the baseline the ratios are taken against. ``--split train`` takes the
+shapes the run was trained on (how far the encoder generalises: its proposal on seen shapes
+against held-out ones). Writes OUT.md (medians, 10th
 percentiles, times and ratios per row, per-family medians) and OUT.csv (one line per shape and
 row).
 """
@@ -99,11 +101,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rows", nargs="+", default=list(DEFAULT_ROWS), help="NAME:k=v,k=v (first = baseline)")
     ap.add_argument("--out", default="tools/results/bench_encoder")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--split", choices=("test", "train"), default="test", help="held-out (default) or training shapes")
     args = ap.parse_args(argv)
     root = Path(args.dataset)
     specs = [parse_row(r) for r in args.rows]
-    test = [s for s in read_manifest(root)["shapes"] if s["split"] == "test"]
-    shapes = pick_shapes(test, args.shapes)
+    split = [s for s in read_manifest(root)["shapes"] if s["split"] == args.split]
+    shapes = pick_shapes(split, args.shapes)
     view = viewpoints(1)[0]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -135,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     table = summarise(rows, [n for n, _, _ in specs])
     out.with_suffix(".md").write_text(
         f"# Amortised inference against today's fit\n\n`python tools/bench_encoder.py {' '.join(sys.argv[1:])}`: "
-        f"{len(shapes)} held-out shapes, one {ScanConfig.points}-point view from {np.round(view, 3).tolist()}, "
+        f"{len(shapes)} {'held-out' if args.split == 'test' else 'training'} shapes, one {ScanConfig.points}-point view from {np.round(view, 3).tolist()}, "
         f"every stage of `reconstruct --json`'s total, ConvONet's F@1 % (of the longest edge).\n\n{table}\n")
     print(table)
     return 0
