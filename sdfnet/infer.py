@@ -63,8 +63,9 @@ single-view capture (3 k points x 5 rows), at the cost of ~4 fit iterations per 
 
 SCREEN_ROWS, FINALISTS = 2048, 2
 """Before that comparison, every start is screened on the first 2048 of those rows and only
-the best two are scored on all: a quarter of the rows for 8 starts (0.15 of a 1.7 s
-reconstruction here), and still 5x the rows per start of a fit step's minibatch."""
+the best two are scored on all: for 8 starts on a 12 k-row capture 40 k rows instead of 96 k
+(which took 0.15-0.19 s of a ~2 s reconstruction here), still 16x the rows a start sees in a fit
+step. On 18 held-out shapes the median F@1 % stayed 0.804."""
 
 RANDOM_INIT_STD = 0.01
 """Std of ``init = "random"`` codes: DeepSDF's reconstruction starts from N(0, 0.01^2)."""

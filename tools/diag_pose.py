@@ -16,7 +16,8 @@ Each row is then adapted and extracted as ``reconstruct_posed`` does. Printed pe
 (ConvONet's), the pose's scale and yaw errors, its shift error (share of the object's diagonal)
 and its constraint loss in capture units on 16384 shared rows (``pose._shared_losses``). A lower
 loss at a wrong pose than at the true one is a fault of the objective; a higher one, of the
-search. A developer's probe: it reaches into ``sdfnet.pipeline``'s private helpers on purpose.
+search. The last line bounds what a better search alone could reach: auto's F@1 % where its
+loss is lower, the better of auto's and oracle-refit's elsewhere. A developer's probe: it reaches into ``sdfnet.pipeline``'s private helpers on purpose.
 """
 
 from __future__ import annotations
@@ -127,7 +128,14 @@ def main(argv: list[str] | None = None) -> int:
         arr = np.array(r)
         print(f"{variant:<13} median F@1 % {np.median(arr[:, 0]):.3f}  scale error {100 * np.median(arr[:, 1]):.1f} %")
     auto, joint = np.array(rows["auto"]), np.array(rows["oracle-joint"])
-    print(f"auto's loss below the true pose's (oracle-joint): {int((auto[:, 2] < joint[:, 2]).sum())} of {len(auto)}")
+    objective = auto[:, 2] < joint[:, 2]
+    print(f"auto's loss below the true pose's (oracle-joint): {int(objective.sum())} of {len(auto)}")
+    # a perfect search reaches the true pose wherever that pose has the lower loss; where the
+    # objective prefers auto's pose, auto's fit stands
+    refit = np.array(rows["oracle-refit"])
+    ceiling = np.where(objective, auto[:, 0], np.maximum(auto[:, 0], refit[:, 0]))
+    print(f"search ceiling (auto where its loss is lower, else the better of auto and oracle-refit): "
+          f"median F@1 % {np.median(ceiling):.3f}")
     return 0
 
 
