@@ -39,7 +39,8 @@ ANCHOR_ROWS_FRACTION = 0.5
 
 DRIFT_PROBE_ROWS = 1024
 """Observed-surface points, and anchors, on which the report measures how far the field moved
-(a mean: 1024 points put its standard error near 3 % of it)."""
+(a mean over 1024 points: its standard error is 1/32 of the spread, ~3 % of the mean when the
+spread is about the mean; not measured)."""
 
 
 @torch.no_grad()
