@@ -183,6 +183,22 @@ def _fit(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, n
     return code, fit, seconds, cons
 
 
+def adapted_mesh(decoder: Decoder, code: torch.Tensor, cons: Constraints, infer_cfg: InferConfig,
+                 extract_cfg: ExtractConfig, seconds: dict) -> tuple:
+    """The last two stages of every fit: the decoder adapted to ``cons`` (model frame and units;
+    ``infer_cfg.adapt_iters`` steps, none at 0) and the mesh of ``code`` extracted from it at the
+    fit's precision over the frame. Adds ``adapt`` and ``extract`` to ``seconds``. Returns
+    ``(ExtractResult (model frame), adaptation stats or None)``."""
+    adapted = None
+    if infer_cfg.adapt_iters > 0:
+        decoder, adapted = adapt_decoder(decoder, code, cons, infer_cfg)
+        seconds["adapt"] = adapted["seconds"]
+    adapt_cpu_threads(infer_cfg.threads)
+    res = extract_mesh(LatentField(decoder, code, precision=infer_cfg.precision), FRAME_BOUNDS, extract_cfg)
+    seconds["extract"] = res.seconds
+    return res, adapted
+
+
 def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       normals: np.ndarray | None = None, name: str = "cloud",
@@ -217,13 +233,7 @@ def reconstruct_cloud(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         code, fit, again, cons = _fit(model, cloud, None, None, infer_cfg, progress)
         for stage, t in [*again.items(), ("optimise", fit["seconds"])]:
             seconds[stage] += t
-    adapted = None
-    if infer_cfg.adapt_iters > 0:
-        decoder, adapted = adapt_decoder(decoder, code, cons, infer_cfg)
-        seconds["adapt"] = adapted["seconds"]
-    adapt_cpu_threads(infer_cfg.threads)
-    res = extract_mesh(LatentField(decoder, code, precision=infer_cfg.precision), FRAME_BOUNDS, extract_cfg)
-    seconds["extract"] = res.seconds
+    res, adapted = adapted_mesh(decoder, code, cons, infer_cfg, extract_cfg, seconds)
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"],
             "final_loss": fit["final_loss"], "constraints": fit["constraints"], "seconds": seconds,
             "warnings": warnings, "code": code.cpu().numpy(), "infer": infer_cfg, "adapt": adapted}
@@ -372,12 +382,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         fit["final_loss"] = refit["final_loss"]
         model_cons = to_model_constraints(cons, pose)
         seconds["refit"] = time.perf_counter() - t1
-    adapted = None
-    if infer_cfg.adapt_iters > 0:
-        decoder, adapted = adapt_decoder(decoder, code, model_cons, infer_cfg)
-        seconds["adapt"] = adapted["seconds"]
-    res = extract_mesh(LatentField(decoder, code, precision=infer_cfg.precision), FRAME_BOUNDS, extract_cfg)
-    seconds["extract"] = res.seconds
+    res, adapted = adapted_mesh(decoder, code, model_cons, infer_cfg, extract_cfg, seconds)
     placed = frame.place(pose)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"], "final_loss": fit["final_loss"],

@@ -12,9 +12,9 @@ frame, ``pipeline._posed_frame``):
                 (``infer.initial_code`` and ``infer.fit_latent``: what the pose-given row runs)
   oracle-joint  the true pose, with oracle-refit's code, as the single start of ``fit_pose``
 
-Each row is then adapted and extracted as ``reconstruct_posed`` does. Printed per shape: F@1 %
-(ConvONet's), the pose's scale and yaw errors, its shift error (share of the object's diagonal)
-and its constraint loss in capture units on 16384 shared rows (``pose._shared_losses``). A lower
+Each row is then adapted and extracted as ``reconstruct_posed`` does (``pipeline.adapted_mesh``).
+Printed per shape: F@1 % (ConvONet's), the pose's scale and yaw errors, its shift error (share
+of the object's diagonal) and its constraint loss in capture units on 16384 shared rows (``pose._shared_losses``). A lower
 loss at a wrong pose than at the true one is a fault of the objective; a higher one, of the
 search. The last line bounds what a better search alone could reach: auto's F@1 % where its
 loss is lower, the better of auto's and oracle-refit's elsewhere. A developer's probe: it reaches into ``sdfnet.pipeline``'s private helpers on purpose.
@@ -45,11 +45,8 @@ def _params(code, pose) -> tuple:
 def _fit(model, obs, heights, true, variant: str):
     """``(vertices (capture frame), faces, placed Pose (capture frame), loss)`` of one variant."""
     from sdfnet import pipeline, pose as po
-    from sdfnet.adapt import adapt_decoder
-    from sdfnet.config import ExtractConfig, InferConfig
-    from sdfnet.extract import extract_mesh
+    from sdfnet.config import ENCODER_INITS, ExtractConfig, InferConfig
     from sdfnet.infer import _tensors, build_constraints, fit_latent, initial_code, prepare_cloud
-    from sdfnet.model import LatentField
 
     cfg = pipeline.resolve_init(dataclasses.replace(InferConfig(), clamp=model.clamp), model)
     decoder, (codes, families) = model.decoder, model.start_codes(cfg.family)
@@ -66,17 +63,14 @@ def _fit(model, obs, heights, true, variant: str):
         model_cons = po.to_model_constraints(cons, pose)
         eye = inv[:3, :3] @ frame.viewpoint + inv[:3, 3]
         proposal = model.propose([frame.points @ inv[:3, :3].T + inv[:3, 3]], [eye], cfg.seed) \
-            if cfg.init == "encoder" else None
+            if cfg.init in ENCODER_INITS else None
         code, _ = fit_latent(decoder, model_cons, initial_code(decoder, codes, model_cons, cfg, families, proposal), cfg)
         if variant == "oracle-joint":
             code, pose, _ = po.fit_pose(decoder, cons, frame.floor, _params(code, pose), 1.0,
                                         dataclasses.replace(po.posed_fit_config(cfg), starts=1))
     loss = float(po._shared_losses(decoder, list(_params(code, pose)), *_tensors(cons, code.device), 16384, frame.floor,
                                    po.capture_cfg(cfg, 1.0), cfg.seed + 5)[0])
-    model_cons = po.to_model_constraints(cons, pose)
-    if cfg.adapt_iters > 0:
-        decoder, _ = adapt_decoder(decoder, code, model_cons, cfg)
-    res = extract_mesh(LatentField(decoder, code), pipeline.FRAME_BOUNDS, ExtractConfig())
+    res, _ = pipeline.adapted_mesh(decoder, code, po.to_model_constraints(cons, pose), cfg, ExtractConfig(), {})
     placed = frame.place(pose)
     return placed.to_capture(res.vertices), res.faces, placed, loss
 
