@@ -10,6 +10,11 @@ prior's values. So the observed side follows the evidence and the unobserved sid
 prior's completion (as in test-time training of a network's weights on its own input; the
 anchor plays the part of a weight-space regulariser such as an L2 to the trained weights, but
 it acts on what the field draws, which is what must not move).
+
+With ``InferConfig.adapt_layers`` only the decoder's last few linear layers move: the frozen
+layers below them run once on every constraint row and anchor (``Decoder.trunk``), and each step
+runs, and back-propagates through, the head alone (``Decoder.head``). Cheaper, but on held-out
+shapes it kept half of what adapting every layer (the default) gains.
 """
 
 from __future__ import annotations
@@ -26,9 +31,11 @@ from sdfnet.model import Decoder, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.shapes import FRAME_BOUNDS
 
-ANCHOR_CANDIDATES = 1 << 15
-"""Uniform candidates in the frame cube from which anchors are picked: one no-grad forward
-(~30 ms here), enough that the near-surface share is met on thin shapes. Not measured."""
+ANCHOR_CANDIDATES = 1 << 14
+"""Uniform candidates in the frame cube from which anchors are picked, in one 16 k-row no-grad
+forward (~30 ms here). Of 32 k, the thinnest of six held-out standard shapes' fits (a lamp) had
+3118 unobserved candidates within 2 clamps of its surface, so 16 k still meet the 1536 near
+anchors wanted (``ANCHOR_NEAR_SHARE`` of 4 x 512); 32 k cost 80 ms."""
 
 ANCHOR_NEAR_SHARE, ANCHOR_NEAR_CLAMPS = 0.75, 2
 """Three quarters of the anchors lie within 2 clamps of the fitted surface (|sdf| < 2 clamp),
@@ -36,6 +43,10 @@ where the clamped loss and the mesh live; the rest anywhere (floaters). Not meas
 
 ANCHOR_ROWS_FRACTION = 0.5
 """Anchor rows per iteration, as a fraction of the constraint rows (``InferConfig.batch``)."""
+
+TRUNK_CHUNK_ROWS = 1 << 14
+"""Rows per no-grad pass of the frozen layers (16 k keep a 256-wide decoder's activations in
+cache: ``ExtractConfig.query_batch``)."""
 
 DRIFT_PROBE_ROWS = 1024
 """Observed-surface points, and anchors, on which the report measures how far the field moved
@@ -96,12 +107,15 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     touched. Returns ``(decoder, stats)``: ``iters``, ``seconds``, ``loss_before`` /
     ``loss_after`` (constraint loss on a fixed subset), ``surface_drift`` and
     ``unobserved_drift`` (mean |change| of the clamped field at observed surface points and at
-    the anchors, frame units), ``weight_change`` (relative L2), ``anchors``."""
+    the anchors, frame units), ``weight_change`` (relative L2), ``anchors``, ``layers`` (how many adapted)."""
     t0 = time.perf_counter()
     device = next(decoder.parameters()).device
     adapted = copy.deepcopy(decoder).eval()
     reference = [p.detach().clone() for p in adapted.parameters()]
+    first = head_start(adapted, cfg.adapt_layers)
     for p in adapted.parameters():
+        p.requires_grad_(False)
+    for p in adapted.head_parameters(first):
         p.requires_grad_(True)
     z = code.detach().to(device).reshape(1, -1)
     P, T, U, F = _tensors(constraints, device)
@@ -110,7 +124,7 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     probe = torch.randperm(len(P), generator=g)[:cfg.batch].to(device)
     surface = P[torch.nonzero(~F & (T == 0)).flatten()[:DRIFT_PROBE_ROWS]]
     before = _probe_loss(adapted, z, P[probe], T[probe], U[probe], F[probe], cfg)
-    _adapt_steps(adapted, z, (P, T, U, F), (A, A_target), g, cfg)
+    _adapt_steps(adapted, first, z, (P, T, U, F), (A, A_target), g, cfg)
     for p in adapted.parameters():
         p.requires_grad_(False)
     adapted.eval()
@@ -119,29 +133,41 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
              "surface_drift": _drift(decoder, adapted, z, surface, cfg.clamp),
              "unobserved_drift": _drift(decoder, adapted, z, A[::max(1, len(A) // DRIFT_PROBE_ROWS)], cfg.clamp),
              "weight_change": _parameter_distance(adapted, reference), "anchors": len(A),
+             "layers": len(adapted.linears) + 1 - first,
              "seconds": time.perf_counter() - t0}
     return adapted, stats
 
 
-def _adapt_steps(adapted: Decoder, z: torch.Tensor, rows: tuple, anchors: tuple, g: torch.Generator,
-                 cfg: InferConfig) -> None:
-    """``cfg.adapt_iters`` Adam steps on the weights of ``adapted``: each step's
-    constraint ``rows`` and ``anchors`` through the decoder as one batch, and Adam's fused step:
-    9.0 ms a step here against 12.5 ms with two forwards and the per-tensor step (each about
-    half of it, measured over 30 steps on a held-out chair's constraints)."""
+def head_start(decoder: Decoder, layers: int) -> int:
+    """The first hidden layer of the last ``layers`` linear layers (the output layer counted; 0 or
+    more than there are: all of them)."""
+    return 0 if layers == 0 else max(0, len(decoder.linears) + 1 - layers)
+
+
+def _adapt_steps(adapted: Decoder, first: int, z: torch.Tensor, rows: tuple, anchors: tuple,
+                 g: torch.Generator, cfg: InferConfig) -> None:
+    """``cfg.adapt_iters`` Adam steps (fused) on the weights of ``adapted``'s layers ``first..``:
+    the frozen layers below run once on every constraint row and anchor, and each step's
+    constraint ``rows`` and ``anchors`` go through the head as one batch."""
     P, T, U, F = rows
     A, A_target = anchors
     device = P.device
-    opt = torch.optim.Adam(adapted.parameters(), lr=cfg.adapt_lr, fused=device.type in ("cpu", "cuda"))
+    params = adapted.head_parameters(first)
+    opt = torch.optim.Adam(params, lr=cfg.adapt_lr, fused=device.type in ("cpu", "cuda"))
     autocast = autocast_for(device, cfg.precision)
+    X = torch.cat([P, A])
+    with torch.no_grad(), autocast:  # the trunk's features, at the precision the head will see
+        parts = [adapted.trunk(z.expand(len(x), -1), x, first) for x in X.split(TRUNK_CHUNK_ROWS)]
+    H, inp = torch.cat([h for h, _ in parts]), torch.cat([i for _, i in parts])
     m, n_anchor = min(cfg.batch, len(P)), min(len(A), int(ANCHOR_ROWS_FRACTION * cfg.batch))
     for it in range(cfg.adapt_iters):
         if it % ADAPT_THREADS_EVERY == 0:
             adapt_cpu_threads(cfg.threads)
         idx = torch.randint(len(P), (m,), generator=g).to(device)
         a = torch.randint(len(A), (n_anchor,), generator=g).to(device) if n_anchor else idx[:0]
+        pick = torch.cat([idx, a + len(P)])
         with autocast:
-            pred = adapted(z.expand(m + n_anchor, -1), torch.cat([P[idx], A[a]])).float()
+            pred = adapted.head(H[pick], inp[pick], first).float()
         loss = constraint_loss(pred[:m], T[idx], U[idx], F[idx], cfg).mean()
         if n_anchor:
             loss = loss + cfg.adapt_anchor * (pred[m:].clamp(-cfg.clamp, cfg.clamp) - A_target[a]).abs().mean()

@@ -439,6 +439,12 @@ class InferConfig(Checked):
     (median F@1 % 0.794 against 0.791; 20 steps 0.784, none 0.733; tools/results/bench_encoder_46.md)."""
     adapt_lr: float = bounded(1e-3, gt=0.0, hi=1.0)
     """Adam learning rate of the adaptation."""
+    adapt_layers: int = bounded(0, lo=0, hi=65)
+    """How many of the decoder's last linear layers adapt, its output layer counted (0 = all).
+    The frozen ones below run once on every constraint row and anchor, and each step runs the
+    head alone: 3 (two hidden layers and the output) took half the stage's time (0.38 s against
+    0.73) but kept only half its gain on 46 held-out standard shapes (median F@1 % 0.774 against
+    0.793 for all and 0.756 for none; tools/results/bench_encoder_adapt_layers.md)."""
     adapt_anchor: float = bounded(1.0, lo=0.0)
     """Weight of the anchor term: |change| of the clamped field at unobserved points."""
     adapt_radius: float = bounded(0.1, gt=0.0, hi=2.0)

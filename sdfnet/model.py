@@ -8,6 +8,7 @@ nor the dataset builder.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import json
@@ -58,14 +59,34 @@ class Decoder(nn.Module):
         return torch.cat([xyz, torch.sin(a).flatten(-2), torch.cos(a).flatten(-2)], dim=-1)
 
     def forward(self, latent: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
-        inp = torch.cat([latent, self.encode_xyz(xyz)], dim=-1)
+        return self.head(*self.trunk(latent, xyz, 0), 0)
+
+    def trunk(self, latent: torch.Tensor, xyz: torch.Tensor, first: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The network below hidden layer ``first``: ``(h (b, w), inp (b, in_dim))``, the output of
+        layer ``first - 1`` (``inp`` itself at 0) and the input features the skips concatenate.
+        ``forward(latent, xyz) == head(*trunk(latent, xyz, first), first)`` for every ``first``."""
+        # the features at the weights' dtype: a bf16 copy (``frozen_for``) runs without autocast
+        inp = torch.cat([latent, self.encode_xyz(xyz)], dim=-1).to(self.linears[0].bias.dtype)
         h = inp
-        for i, lin in enumerate(self.linears):
-            if i in self.cfg.skip and i > 0:
-                h = torch.cat([h, inp], dim=-1)
-            h = self.drop(self.act(lin(h)))
+        for i in range(first):
+            h = self._layer(i, h, inp)
+        return h, inp
+
+    def head(self, h: torch.Tensor, inp: torch.Tensor, first: int) -> torch.Tensor:
+        """Hidden layers ``first..`` and the output on ``trunk``'s ``(h, inp)``: ``sdf (b,)``."""
+        for i in range(first, len(self.linears)):
+            h = self._layer(i, h, inp)
         y = self.out(h).squeeze(-1)
         return torch.tanh(y) if self.cfg.output == "tanh" else y
+
+    def head_parameters(self, first: int) -> list[nn.Parameter]:
+        """The weights ``head(.., first)`` uses: hidden layers ``first..`` and the output layer."""
+        return [p for lin in self.linears[first:] for p in lin.parameters()] + list(self.out.parameters())
+
+    def _layer(self, i: int, h: torch.Tensor, inp: torch.Tensor) -> torch.Tensor:
+        if i in self.cfg.skip and i > 0:
+            h = torch.cat([h, inp], dim=-1)
+        return self.drop(self.act(self.linears[i](h)))
 
 
 class PointEncoder(nn.Module):
@@ -132,11 +153,35 @@ def cpu_has_fast_bf16() -> bool:
 def autocast_for(device: torch.device, precision: str) -> torch.autocast:
     """auto: bf16 autocast on CUDA and on CPUs with AMX, fp32 elsewhere | bf16: bf16 autocast on
     any device (slow on CPUs without AMX or AVX512-BF16) | fp32: never."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=runs_bf16(device, precision))
+
+
+def runs_bf16(device: torch.device, precision: str) -> bool:
+    """Whether ``precision`` (auto | bf16 | fp32, as ``autocast_for``) means bf16 on ``device``."""
     if precision not in ("auto", "bf16", "fp32"):
         raise SdfnetError(f"unknown precision '{precision}' (use auto, bf16 or fp32)")
     fast = device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16())
-    on = precision == "bf16" or (precision == "auto" and fast)
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on)
+    return precision == "bf16" or (precision == "auto" and fast)
+
+
+def frozen_for(decoder: Decoder, precision: str) -> tuple[Decoder, torch.autocast]:
+    """The decoder, and the autocast to run it under, for a pass that trains none of its weights
+    (a code or pose fit) at ``precision`` (as ``autocast_for``). Where that is bf16: a frozen copy
+    whose linear layers hold bf16 weights, run without autocast, which re-casts every weight in
+    every forward and backward: a held-out chair's 100-iteration code fit took 0.58 s against 0.66
+    (medians of 12, interleaved, on the dev machine). The forward gives the same values (the
+    Fourier features are still computed in fp32); gradients accumulate in bf16 where the skip
+    re-enters the input, so a fit ends on a code within ~0.1 of autocast's. Else the decoder
+    itself."""
+    device = next(decoder.parameters()).device
+    if not runs_bf16(device, precision):
+        return decoder, autocast_for(device, precision)
+    fast = copy.deepcopy(decoder).eval()
+    fast.linears.to(torch.bfloat16)
+    fast.out.to(torch.bfloat16)
+    for p in fast.parameters():
+        p.requires_grad_(False)
+    return fast, torch.autocast(device.type, enabled=False)
 
 
 class LatentField:

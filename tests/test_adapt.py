@@ -76,3 +76,27 @@ def test_reconstruct_reports_the_adaptation_only_when_it_ran(tiny_run):
     assert off["adapt"] is None and "adapt" not in off["seconds"]
     res, on = reconstruct_cloud(model, cloud, VIEW, InferConfig(iters=10, starts=1, adapt_iters=5), ext)
     assert on["adapt"]["iters"] == 5 and on["seconds"]["adapt"] > 0 and len(res.faces) > 0
+
+
+def test_the_head_on_the_trunk_is_the_decoder_at_every_split(tiny_run):
+    dec = TrainedModel.load(tiny_run, "cpu").decoder
+    z = torch.randn(50, dec.cfg.latent_dim) * 0.1
+    xyz = torch.rand(50, 3) * 2 - 1
+    with torch.no_grad():
+        whole = dec(z, xyz)
+        for first in range(len(dec.linears) + 1):  # the skip layer (2) on either side of the split
+            assert torch.equal(dec.head(*dec.trunk(z, xyz, first), first), whole), first
+
+
+def test_head_adaptation_moves_only_the_last_layers_and_still_fits(tiny_run):
+    cfg = InferConfig(iters=30, starts=2, clamp=0.1, adapt_iters=40, adapt_lr=1e-3, adapt_layers=2)
+    model, cons, code = _fitted(tiny_run, cfg)
+    adapted, stats = adapt_decoder(model.decoder, code, cons, cfg)
+    first = len(model.decoder.linears) + 1 - 2
+    assert stats["layers"] == 2 and stats["loss_after"] < stats["loss_before"]
+    for i, (lin, orig) in enumerate(zip(adapted.linears, model.decoder.linears)):
+        same = torch.equal(lin.weight, orig.weight)
+        assert same == (i < first), i  # the trunk is frozen, the head moved
+    assert not torch.equal(adapted.out.weight, model.decoder.out.weight)
+    every = adapt_decoder(model.decoder, code, cons, dataclasses.replace(cfg, adapt_layers=0))[1]
+    assert every["layers"] == len(model.decoder.linears) + 1 and every["loss_after"] < every["loss_before"]
