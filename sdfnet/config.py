@@ -436,7 +436,9 @@ class InferConfig(Checked):
     50 at lr 1e-3 took a hand-built shelf with bins from F@1 % 0.43 to 0.56 for ~20 % of the
     reconstruction's time; 100 at 1e-4 moved it less (0.52) in twice the steps. On 46 held-out
     standard shapes it is what makes the 100-iteration fit as good as the old 300-iteration one
-    (median F@1 % 0.794 against 0.791; 20 steps 0.784, none 0.733; tools/results/bench_encoder_46_autocast.md; re-measured on the bf16 fit copy: 0.793 against 0.788, none 0.756, tools/results/bench_encoder_46.md)."""
+    (median F@1 % 0.794 against 0.791; 20 steps 0.784, none 0.733;
+    tools/results/bench_encoder_46_autocast.md; on the bf16 fit copy 0.793 against 0.788, none
+    0.756: tools/results/bench_encoder_46.md)."""
     adapt_lr: float = bounded(1e-3, gt=0.0, hi=1.0)
     """Adam learning rate of the adaptation."""
     adapt_layers: int = bounded(0, lo=0, hi=65)
