@@ -374,7 +374,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     decoder.eval()
     for p in decoder.parameters():
         p.requires_grad_(False)
-    fast, autocast = frozen_for(decoder, cfg.precision)
+    fast, autocast = frozen_for(decoder, device, cfg.precision)
     g = torch.Generator().manual_seed(cfg.seed)
     P, T, U, F = _tensors(constraints, device)
     code = init_code.detach().clone().to(device).reshape(-1, init_code.shape[-1]).requires_grad_(True)

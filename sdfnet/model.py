@@ -164,17 +164,16 @@ def runs_bf16(device: torch.device, precision: str) -> bool:
     return precision == "bf16" or (precision == "auto" and fast)
 
 
-def frozen_for(decoder: Decoder, precision: str) -> tuple[Decoder, torch.autocast]:
+def frozen_for(decoder: Decoder, device: torch.device, precision: str) -> tuple[Decoder, torch.autocast]:
     """The decoder, and the autocast to run it under, for a pass that trains none of its weights
-    (a code or pose fit) at ``precision`` (as ``autocast_for``). Where that is bf16: a frozen copy
-    whose linear layers hold bf16 weights, run without autocast, which re-casts every weight in
-    every forward and backward: a held-out chair's 100-iteration code fit took 0.58 s against 0.66
-    (medians of 12, interleaved, on the dev machine). The forward gives the same values (the
+    (a code or pose fit) on ``device`` at ``precision`` (as ``autocast_for``). Where that is
+    bf16: a frozen copy whose linear layers hold bf16 weights, run without autocast, which
+    re-casts every weight in every forward and backward: a held-out chair's 100-iteration code
+    fit took 0.58 s against 0.66 (medians of 12, interleaved, on the dev machine). The forward gives the same values (the
     Fourier features are still computed in fp32); gradients accumulate in bf16 where the skip
-    re-enters the input, so a fit ends on a code within ~0.1 of autocast's. Else the decoder
-    itself."""
-    device = next(decoder.parameters()).device
-    if not runs_bf16(device, precision):
+    re-enters the input, so a fit ends on a code within ~0.1 of autocast's. Else (fp32, or a
+    module other than ``Decoder``, as the tests' analytic fields) the decoder itself."""
+    if not runs_bf16(device, precision) or not isinstance(decoder, Decoder):  # another module: autocast
         return decoder, autocast_for(device, precision)
     fast = copy.deepcopy(decoder).eval()
     fast.linears.to(torch.bfloat16)

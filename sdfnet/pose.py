@@ -302,7 +302,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     decoder.eval()
     for p in decoder.parameters():
         p.requires_grad_(False)
-    fast, _ = frozen_for(decoder, cfg.precision)  # bf16 weights: _pose_rows' autocast then casts nothing
+    fast, _ = frozen_for(decoder, device, cfg.precision)  # bf16 weights: _pose_rows' autocast then casts nothing
     P, T, U, F = _tensors(constraints, device)
     run = _Starts(starts, cfg, scale0)
     g = torch.Generator().manual_seed(cfg.seed)

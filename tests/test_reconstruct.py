@@ -334,7 +334,7 @@ def test_a_bf16_copy_draws_what_autocast_draws_and_leaves_the_decoder(tiny_run):
     from sdfnet.model import TrainedModel, autocast_for, frozen_for
 
     dec = TrainedModel.load(tiny_run, "cpu").decoder
-    fast, autocast = frozen_for(dec, "bf16")
+    fast, autocast = frozen_for(dec, torch.device("cpu"), "bf16")
     assert fast is not dec and fast.linears[0].weight.dtype == torch.bfloat16
     assert dec.linears[0].weight.dtype == torch.float32 and not any(p.requires_grad for p in fast.parameters())
     z = torch.randn(64, dec.cfg.latent_dim) * 0.1
@@ -345,5 +345,5 @@ def test_a_bf16_copy_draws_what_autocast_draws_and_leaves_the_decoder(tiny_run):
         with autocast_for(torch.device("cpu"), "bf16"):
             theirs = dec(z, xyz).float()
     assert torch.equal(mine, theirs)  # the same bf16 matmuls on the same fp32 Fourier features
-    same, _ = frozen_for(dec, "fp32")
+    same, _ = frozen_for(dec, torch.device("cpu"), "fp32")
     assert same is dec
