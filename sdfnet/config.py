@@ -455,9 +455,8 @@ class InferConfig(Checked):
     clamp: float = bounded(0.1, gt=0.0, hi=2.0)
     """Clamp of the L1 loss; reconstruct takes the training value from the run."""
     precision: str = bounded("auto", choices=PRECISIONS)
-    """auto | bf16 | fp32 for the fit, the adaptation and the extraction (auto = bf16 on CUDA and
-    on CPUs with AMX: 3.3x faster per iteration here; the code fit then runs on a bf16 copy of
-    the decoder, ``model.frozen_for``)."""
+    """auto | bf16 | fp32 autocast for the fit, the adaptation and the extraction (auto = bf16 on
+    CUDA and on CPUs with AMX: 3.3x faster per iteration here)."""
     patience: int = bounded(60, lo=0)
     """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never; only
     once a single start is left)."""

@@ -20,7 +20,7 @@ import torch
 from sdfnet.config import ENCODER_INITS, INITS, InferConfig
 from sdfnet.evidence import EmptyRays
 from sdfnet.errors import SdfnetError
-from sdfnet.model import Decoder, autocast_for, frozen_for
+from sdfnet.model import Decoder, autocast_for
 from sdfnet.runtime import adapt_cpu_threads
 
 NORMAL_LENGTH_FLOOR = 1e-12
@@ -374,12 +374,12 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     decoder.eval()
     for p in decoder.parameters():
         p.requires_grad_(False)
-    fast, autocast = frozen_for(decoder, device, cfg.precision)
     g = torch.Generator().manual_seed(cfg.seed)
     P, T, U, F = _tensors(constraints, device)
     code = init_code.detach().clone().to(device).reshape(-1, init_code.shape[-1]).requires_grad_(True)
     starts, kept_start = len(code), None
     opt = torch.optim.Adam([code], lr=cfg.lr)
+    autocast = autocast_for(device, cfg.precision)
     best, since, losses = np.inf, 0, []
     t0 = time.perf_counter()
     it = 0
@@ -397,7 +397,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
             per = max(1, min(cfg.batch, len(P)) // k)
             idx = torch.randint(len(P), (k * per,), generator=g).to(device)
             with autocast:
-                pred = fast(code.repeat_interleave(per, 0), P[idx]).float()
+                pred = decoder(code.repeat_interleave(per, 0), P[idx]).float()
             rows = constraint_loss(pred, T[idx], U[idx], F[idx], cfg).view(k, per).mean(1)
             per_start = rows + cfg.code_reg * code.pow(2).mean(1)
             adam_step(opt, per_start.sum(), "latent optimisation", it)

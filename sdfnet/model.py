@@ -8,7 +8,6 @@ nor the dataset builder.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import functools
 import json
@@ -65,8 +64,7 @@ class Decoder(nn.Module):
         """The network below hidden layer ``first``: ``(h (b, w), inp (b, in_dim))``, the output of
         layer ``first - 1`` (``inp`` itself at 0) and the input features the skips concatenate.
         ``forward(latent, xyz) == head(*trunk(latent, xyz, first), first)`` for every ``first``."""
-        # the features at the weights' dtype: a bf16 copy (``frozen_for``) runs without autocast
-        inp = torch.cat([latent, self.encode_xyz(xyz)], dim=-1).to(self.linears[0].bias.dtype)
+        inp = torch.cat([latent, self.encode_xyz(xyz)], dim=-1)
         h = inp
         for i in range(first):
             h = self._layer(i, h, inp)
@@ -153,34 +151,11 @@ def cpu_has_fast_bf16() -> bool:
 def autocast_for(device: torch.device, precision: str) -> torch.autocast:
     """auto: bf16 autocast on CUDA and on CPUs with AMX, fp32 elsewhere | bf16: bf16 autocast on
     any device (slow on CPUs without AMX or AVX512-BF16) | fp32: never."""
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=runs_bf16(device, precision))
-
-
-def runs_bf16(device: torch.device, precision: str) -> bool:
-    """Whether ``precision`` (auto | bf16 | fp32, as ``autocast_for``) means bf16 on ``device``."""
     if precision not in ("auto", "bf16", "fp32"):
         raise SdfnetError(f"unknown precision '{precision}' (use auto, bf16 or fp32)")
     fast = device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16())
-    return precision == "bf16" or (precision == "auto" and fast)
-
-
-def frozen_for(decoder: Decoder, device: torch.device, precision: str) -> tuple[Decoder, torch.autocast]:
-    """The decoder, and the autocast to run it under, for a pass that trains none of its weights
-    (a code or pose fit) on ``device`` at ``precision`` (as ``autocast_for``). Where that is
-    bf16: a frozen copy whose linear layers hold bf16 weights, run without autocast, which
-    re-casts every weight in every forward and backward: a held-out chair's 100-iteration code
-    fit took 0.58 s against 0.66 (medians of 12, interleaved, on the dev machine). The forward gives the same values (the
-    Fourier features are still computed in fp32); gradients accumulate in bf16 where the skip
-    re-enters the input, so a fit ends on a code within ~0.1 of autocast's. Else (fp32, or a
-    module other than ``Decoder``, as the tests' analytic fields) the decoder itself."""
-    if not runs_bf16(device, precision) or not isinstance(decoder, Decoder):  # another module: autocast
-        return decoder, autocast_for(device, precision)
-    fast = copy.deepcopy(decoder).eval()
-    fast.linears.to(torch.bfloat16)
-    fast.out.to(torch.bfloat16)
-    for p in fast.parameters():
-        p.requires_grad_(False)
-    return fast, torch.autocast(device.type, enabled=False)
+    on = precision == "bf16" or (precision == "auto" and fast)
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on)
 
 
 class LatentField:

@@ -28,7 +28,7 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.infer import Constraints, LR_DROP_FACTOR, SELECT_ROWS, _tensors, adam_step, constraint_loss
-from sdfnet.model import Decoder, autocast_for, frozen_for
+from sdfnet.model import Decoder, autocast_for
 from sdfnet.shapes import FLOOR_Y, yaw_matrix
 
 YAW_HYPOTHESES = 12
@@ -302,7 +302,6 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     decoder.eval()
     for p in decoder.parameters():
         p.requires_grad_(False)
-    fast, _ = frozen_for(decoder, device, cfg.precision)  # bf16 weights: _pose_rows' autocast then casts nothing
     P, T, U, F = _tensors(constraints, device)
     run = _Starts(starts, cfg, scale0)
     g = torch.Generator().manual_seed(cfg.seed)
@@ -324,7 +323,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
             code, yaw, sxz, log_scale = run.params
             k = len(code)
             idx = torch.randint(len(P), (k, max(1, min(cfg.batch, len(P)) // k)), generator=g).to(device)
-            per_start = _pose_rows(fast, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
+            per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
                                    ccfg) + cfg.code_reg * code.pow(2).mean(1)
             run.step(per_start.sum(), it)
             if progress is not None:

@@ -327,23 +327,3 @@ def test_family_starts_give_every_family_a_start_where_one_family_fits_best(tiny
     many = initial_code(model.decoder, codes, cons, InferConfig(starts=4, family_starts=3), fams)
     assert len(many) == 4 and len({tuple(z.tolist()) for z in many}) == 4 and sum(is_mug(z) for z in many) >= 1
 
-
-def test_a_bf16_copy_draws_what_autocast_draws_and_leaves_the_decoder(tiny_run):
-    import torch
-
-    from sdfnet.model import TrainedModel, autocast_for, frozen_for
-
-    dec = TrainedModel.load(tiny_run, "cpu").decoder
-    fast, autocast = frozen_for(dec, torch.device("cpu"), "bf16")
-    assert fast is not dec and fast.linears[0].weight.dtype == torch.bfloat16
-    assert dec.linears[0].weight.dtype == torch.float32 and not any(p.requires_grad for p in fast.parameters())
-    z = torch.randn(64, dec.cfg.latent_dim) * 0.1
-    xyz = torch.rand(64, 3) * 2 - 1
-    with torch.no_grad():
-        with autocast:
-            mine = fast(z, xyz).float()
-        with autocast_for(torch.device("cpu"), "bf16"):
-            theirs = dec(z, xyz).float()
-    assert torch.equal(mine, theirs)  # the same bf16 matmuls on the same fp32 Fourier features
-    same, _ = frozen_for(dec, torch.device("cpu"), "fp32")
-    assert same is dec
