@@ -437,8 +437,8 @@ class InferConfig(Checked):
     reconstruction's time; 100 at 1e-4 moved it less (0.52) in twice the steps. On 46 held-out
     standard shapes it is what makes the 100-iteration fit as good as the old 300-iteration one
     (median F@1 % 0.794 against 0.791; 20 steps 0.784, none 0.733;
-    tools/results/bench_encoder_46_autocast.md; on the bf16 fit copy 0.793 against 0.788, none
-    0.756: tools/results/bench_encoder_46.md)."""
+    tools/results/bench_encoder_46_last_stop.md; re-measured under two seeds, 0.791 / 0.814
+    against 0.809 / 0.795: tools/results/bench_encoder_46.md, _seed1.md)."""
     adapt_lr: float = bounded(1e-3, gt=0.0, hi=1.0)
     """Adam learning rate of the adaptation."""
     adapt_layers: int = bounded(0, lo=0, hi=65)
@@ -446,7 +446,8 @@ class InferConfig(Checked):
     The frozen ones below run once on every constraint row and anchor, and each step runs the
     head alone: 3 (two hidden layers and the output) took half the stage's time (0.38 s against
     0.73) but kept only half its gain on 46 held-out standard shapes (median F@1 % 0.774 against
-    0.793 for all and 0.756 for none; tools/results/bench_encoder_adapt_layers.md)."""
+    0.793 for all and 0.756 for none, with the code fits on a since-reverted bf16 copy of the
+    decoder; tools/results/bench_encoder_adapt_layers.md)."""
     adapt_anchor: float = bounded(1.0, lo=0.0)
     """Weight of the anchor term: |change| of the clamped field at unobserved points."""
     adapt_radius: float = bounded(0.1, gt=0.0, hi=2.0)
