@@ -158,7 +158,8 @@ def _adapt_steps(adapted: Decoder, first: int, z: torch.Tensor, rows: tuple, anc
     X = torch.cat([P, A])
     with torch.no_grad(), autocast:  # the trunk's features, at the precision the head will see
         parts = [adapted.trunk(z.expand(len(x), -1), x, first) for x in X.split(TRUNK_CHUNK_ROWS)]
-    H, inp = torch.cat([h for h, _ in parts]), torch.cat([i for _, i in parts])
+    inp = torch.cat([i for _, i in parts])
+    H = inp if first == 0 else torch.cat([h for h, _ in parts])  # below layer 0 the features are the input
     m, n_anchor = min(cfg.batch, len(P)), min(len(A), int(ANCHOR_ROWS_FRACTION * cfg.batch))
     for it in range(cfg.adapt_iters):
         if it % ADAPT_THREADS_EVERY == 0:
@@ -166,8 +167,9 @@ def _adapt_steps(adapted: Decoder, first: int, z: torch.Tensor, rows: tuple, anc
         idx = torch.randint(len(P), (m,), generator=g).to(device)
         a = torch.randint(len(A), (n_anchor,), generator=g).to(device) if n_anchor else idx[:0]
         pick = torch.cat([idx, a + len(P)])
+        h = H[pick]
         with autocast:
-            pred = adapted.head(H[pick], inp[pick], first).float()
+            pred = adapted.head(h, h if H is inp else inp[pick], first).float()
         loss = constraint_loss(pred[:m], T[idx], U[idx], F[idx], cfg).mean()
         if n_anchor:
             loss = loss + cfg.adapt_anchor * (pred[m:].clamp(-cfg.clamp, cfg.clamp) - A_target[a]).abs().mean()

@@ -326,4 +326,3 @@ def test_family_starts_give_every_family_a_start_where_one_family_fits_best(tiny
     # more family starts than families: the rest are the best remaining codes, no start twice
     many = initial_code(model.decoder, codes, cons, InferConfig(starts=4, family_starts=3), fams)
     assert len(many) == 4 and len({tuple(z.tolist()) for z in many}) == 4 and sum(is_mug(z) for z in many) >= 1
-
