@@ -20,7 +20,7 @@ from typing import Any, Sequence
 
 from sdfnet import __version__
 from sdfnet.errors import SdfnetError
-from sdfnet.files import check_writable
+from sdfnet.io import check_writable
 
 
 class _Parser(argparse.ArgumentParser):
@@ -182,7 +182,7 @@ def _bar(desc: str, unit: str = "shape"):
 
 
 def _print_json(obj: Any) -> None:
-    from sdfnet.files import json_default
+    from sdfnet.io import json_default
 
     print(json.dumps(obj, default=json_default))
 
@@ -206,7 +206,7 @@ RECIPE_FILE_ONLY = ("families", "name", "sampling")
 
 def cmd_generate(args) -> int:
     from sdfnet.config import GenerateConfig, Recipe, read_toml
-    from sdfnet.data import MANIFEST, generate_dataset, load_recipe
+    from sdfnet.data.dataset import MANIFEST, generate_dataset, load_recipe
     from sdfnet.shapes import family
 
     if args.recipe and "scenes" in read_toml(args.recipe):
@@ -231,7 +231,7 @@ def cmd_generate(args) -> int:
 def _generate_scenes(args) -> int:
     """``sdfnet generate`` of a scene recipe (one with ``scenes = N``): ``scenes.generate_scenes``."""
     from sdfnet.config import Recipe, SceneRecipe
-    from sdfnet.scenes import SCENES_MANIFEST, generate_scenes, load_scene_recipe
+    from sdfnet.data.scenes import SCENES_MANIFEST, generate_scenes, load_scene_recipe
 
     recipe = load_scene_recipe(args.recipe)
     flags = given_flags(Recipe, args, skip=RECIPE_FILE_ONLY)
@@ -250,7 +250,7 @@ def cmd_import(args) -> int:
     from tqdm import tqdm
 
     from sdfnet.config import ImportConfig
-    from sdfnet.ingest import import_meshes, summary_line
+    from sdfnet.data.ingest import import_meshes, summary_line
 
     cfg = config_from_args(ImportConfig, args)
     bar = None
@@ -277,7 +277,7 @@ def cmd_sample(args) -> int:
 
     target = Path(args.target)
     if target.is_dir():
-        from sdfnet.data import read_manifest, sample_dataset
+        from sdfnet.data.dataset import read_manifest, sample_dataset
 
         base = config_from_dict(SampleConfig, read_manifest(target).get("recipe", {}).get("sampling", {}))
         cfg = config_from_args(SampleConfig, args, base)
@@ -286,8 +286,8 @@ def cmd_sample(args) -> int:
         return 0
     if not args.out:
         raise SdfnetError(f"{target}: sampling one mesh needs --out FILE.npz")
-    from sdfnet.files import check_outputs
-    from sdfnet.sampling import sample_file
+    from sdfnet.io import check_outputs
+    from sdfnet.data.sampling import sample_file
 
     check_outputs([args.out], [target])
     s = sample_file(target, args.out, config_from_args(SampleConfig, args), seed=args.seed)
@@ -301,7 +301,7 @@ def cmd_sample(args) -> int:
 def _recorded_encoder(ckpt: Path):
     """The ``EncoderConfig`` a run's checkpoint recorded (None: no checkpoint or no encoder), so
     ``--resume`` keeps the run's encoder settings as it keeps its training settings."""
-    from sdfnet.model import load_checkpoint, recorded_encoder_config
+    from sdfnet.prior.model import load_checkpoint, recorded_encoder_config
 
     return recorded_encoder_config(load_checkpoint(ckpt)) if ckpt.is_file() else None
 
@@ -313,14 +313,14 @@ def cmd_train(args) -> int:
     ckpt = Path(args.out) / "checkpoints" / "latest.pt"
     base = None
     if args.resume and ckpt.is_file():  # resume continues the run as it was
-        from sdfnet.model import load_checkpoint, recorded_configs
+        from sdfnet.prior.model import load_checkpoint, recorded_configs
 
         base = recorded_configs(load_checkpoint(ckpt))
     model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
     enc_cfg = prefixed_config(EncoderConfig, args, "encoder_", _recorded_encoder(ckpt) if args.resume else None)
     check_writable(Path(args.out) / "config.json")
-    from sdfnet.data import load_samples, merge_samples
-    from sdfnet.train import train
+    from sdfnet.data.dataset import load_samples, merge_samples
+    from sdfnet.prior.train import train
 
     samples = merge_samples([load_samples(d, "train") for d in args.dataset], [Path(d).name for d in args.dataset])
     datasets = [str(Path(d).resolve()) for d in args.dataset]
@@ -331,7 +331,7 @@ def cmd_train(args) -> int:
         return 0
     print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
     if not args.no_encoder:
-        from sdfnet.amortised import train_encoder
+        from sdfnet.prior.encoder import train_encoder
 
         train_encoder(args.out, samples, enc_cfg, log=print)
     return 0
@@ -339,9 +339,9 @@ def cmd_train(args) -> int:
 
 def cmd_scan(args) -> int:
     from sdfnet.config import ScanConfig
-    from sdfnet.scan import scan_file
+    from sdfnet.sensing.scan import scan_file
 
-    from sdfnet.scenes import read_scene, scene_file, scene_viewpoint_of
+    from sdfnet.data.scenes import read_scene, scene_file, scene_viewpoint_of
 
     mesh, viewpoint = args.mesh, args.viewpoint
     scene = scene_file(mesh)
@@ -388,7 +388,8 @@ def _fit_bar():
 
 def cmd_reconstruct(args) -> int:
     from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig
-    from sdfnet.pipeline import deepsdf_protocol, reconstruct
+    from sdfnet.pipelines.cloud import deepsdf_protocol
+    from sdfnet.pipelines.reconstruct import reconstruct
 
     infer_base, extract_base = deepsdf_protocol() if args.protocol == "deepsdf" else (InferConfig(), ExtractConfig())
     infer_cfg = config_from_args(InferConfig, args, infer_base)
@@ -421,7 +422,7 @@ def cmd_reconstruct(args) -> int:
 def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
     """``reconstruct --scene``: ``objectmap.reconstruct_scene_file`` into the folder ``--out``."""
     from sdfnet.config import SceneConfig
-    from sdfnet.objectmap import OBJECTS_FILE, reconstruct_scene_file
+    from sdfnet.pipelines.scene import OBJECTS_FILE, reconstruct_scene_file
 
     for flag, value in (("--pose given", args.pose == "given" or None), ("--viewpoint", args.viewpoint),
                         ("--floor", args.floor), ("--budget", args.budget), ("--column-normals", args.column_normals)):
@@ -449,7 +450,7 @@ def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from sdfnet.metrics import evaluate_files
+    from sdfnet.eval.metrics import evaluate_files
 
     from sdfnet.config import EvalConfig
 
@@ -467,7 +468,7 @@ def cmd_evaluate(args) -> int:
 
 def _evaluate_scene(args, cfg) -> int:
     """``evaluate --scene PRED_DIR GT_SCENE.json``: ``objectmap.evaluate_scene``."""
-    from sdfnet.objectmap import evaluate_scene
+    from sdfnet.pipelines.scene import evaluate_scene
 
     rep = evaluate_scene(args.pred, args.gt, cfg)
     if args.json:
@@ -484,7 +485,7 @@ def _evaluate_scene(args, cfg) -> int:
 
 
 def cmd_view(args) -> int:
-    from sdfnet.files import check_outputs
+    from sdfnet.io import check_outputs
     from sdfnet.viz import view_files
 
     check_outputs([args.screenshot], [args.mesh, *args.clouds, args.compare])
@@ -496,7 +497,7 @@ def cmd_view(args) -> int:
 
 def cmd_demo(args) -> int:
     from sdfnet.config import DemoConfig
-    from sdfnet.pipeline import demo
+    from sdfnet.pipelines.demo import demo
 
     cfg = config_from_args(DemoConfig, args)
     check_writable(Path(args.out) / "summary.json")
@@ -505,7 +506,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from sdfnet.bench import bench
+    from sdfnet.bench.sweep import bench
     from sdfnet.config import BenchConfig
 
     cfg = config_from_args(BenchConfig, args)

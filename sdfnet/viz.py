@@ -13,7 +13,7 @@ from typing import Sequence
 import numpy as np
 
 from sdfnet.errors import SdfnetError
-from sdfnet.files import atomic_path
+from sdfnet.io import atomic_path
 
 PALETTE = ("#d9c28f", "#8fb3d9", "#a3d98f", "#d98fb8")
 """Colours of meshes without scalars, by grid column (+ mesh index): muted, so the red scan
@@ -153,7 +153,7 @@ def render(meshes: Sequence[tuple[np.ndarray, np.ndarray]] = (), clouds: Sequenc
 
 def distance_to(mesh, points: np.ndarray) -> np.ndarray:
     """Exact unsigned distance ``(n,)`` from ``points (n, 3)`` to a trimesh (libigl AABB tree)."""
-    from sdfnet.distance import MeshSDF
+    from sdfnet.geometry.distance import MeshSDF
 
     return np.abs(MeshSDF(mesh.vertices, mesh.faces, "winding")(points))
 
@@ -180,8 +180,8 @@ def scene_panel(path: str | Path, clouds: Sequence[np.ndarray] = (), title: str 
     """One panel of a scene file's objects (``scenes.read_scene``: a generated ``scene.json`` or
     a reconstruction's ``objects.json``), each mesh in its own colour, titled ``title`` (default:
     the folder's name) with their families."""
-    from sdfnet.files import load_mesh
-    from sdfnet.scenes import read_scene
+    from sdfnet.io import load_mesh
+    from sdfnet.data.scenes import read_scene
 
     path = Path(path)
     doc = read_scene(path)
@@ -201,8 +201,8 @@ def view_files(paths: Sequence[str | Path], compare: str | Path | None = None,
     ``compare`` each mesh is coloured by its distance to that ground-truth mesh (shared colour
     scale) and the ground truth is shown last. Without ``screenshot`` a window opens, which
     needs a display (one-line error otherwise)."""
-    from sdfnet.files import load_cloud, load_mesh
-    from sdfnet.scenes import scene_file
+    from sdfnet.io import load_cloud, load_mesh
+    from sdfnet.data.scenes import scene_file
 
     if screenshot is None:
         require_display()  # before loading anything: nothing could be shown

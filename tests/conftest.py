@@ -18,7 +18,7 @@ if not os.environ.get("DISPLAY"):  # headless: VTK's EGL window, no X server nee
 def tiny_dataset(tmp_path_factory) -> Path:
     from sdfnet.config import SampleConfig
     from sdfnet.config import Recipe
-    from sdfnet.data import generate_dataset, sample_dataset
+    from sdfnet.data.dataset import generate_dataset, sample_dataset
 
     out = tmp_path_factory.mktemp("data")
     recipe = Recipe(families={"chair": 3, "mug": 3}, seed=3, test_fraction=0.34, segments=24,
@@ -31,8 +31,8 @@ def tiny_dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_run(tiny_dataset, tmp_path_factory) -> Path:
     from sdfnet.config import ModelConfig, TrainConfig
-    from sdfnet.data import load_samples
-    from sdfnet.train import train
+    from sdfnet.data.dataset import load_samples
+    from sdfnet.prior.train import train
 
     out = tmp_path_factory.mktemp("run")
     train(load_samples(tiny_dataset), out, ModelConfig(latent_dim=8, hidden=64, layers=3, skip=(2,)),

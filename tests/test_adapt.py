@@ -7,12 +7,13 @@ import numpy as np
 import torch
 import trimesh
 
-from sdfnet.adapt import anchor_points, adapt_decoder
+from sdfnet.fit.adapt import anchor_points, adapt_decoder
 from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
-from sdfnet.infer import build_constraints, fit_latent, initial_code
-from sdfnet.model import TrainedModel, autocast_for
-from sdfnet.pipeline import reconstruct_cloud
-from sdfnet.scan import scan_mesh
+from sdfnet.fit.constraints import build_constraints
+from sdfnet.fit.latent import fit_latent, initial_code
+from sdfnet.prior.model import TrainedModel, autocast_for
+from sdfnet.pipelines.cloud import reconstruct_cloud
+from sdfnet.sensing.scan import scan_mesh
 
 VIEW = np.array([1.2, 1.0, 1.8])
 

@@ -26,7 +26,7 @@ def w(tiny_dataset, tiny_run, tmp_path_factory) -> SimpleNamespace:
     mesh = root / "mesh.ply"
     trimesh.creation.icosphere(2, radius=0.5).export(mesh)
     cloud = root / "cloud.ply"
-    from sdfnet.scan import scan_file
+    from sdfnet.sensing.scan import scan_file
 
     scan_file(mesh, (1.5, 1.0, 2.0), cloud)
     run = root / "run"

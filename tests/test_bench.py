@@ -5,11 +5,11 @@ import shutil
 import pytest
 from conftest import png_is_not_blank
 
-import sdfnet.bench
-from sdfnet.bench import bench
+import sdfnet.bench.sweep
+from sdfnet.bench.sweep import bench
 from sdfnet.config import BenchConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.report import METRICS, markdown_report, pareto_front, summarise
+from sdfnet.bench.report import METRICS, markdown_report, pareto_front, summarise
 
 TINY_RECIPE = 'name = "tiny"\nsegments = 12\n[families]\nmug = 2\n[sampling]\npoints = 500\nsurface_points = 200\n'
 
@@ -73,14 +73,14 @@ def _fail_if_called(*args, **kwargs):
 
 
 def test_bench_refuses_a_missing_run_before_generating(tmp_path, monkeypatch):
-    monkeypatch.setattr(sdfnet.bench, "generate_dataset", _fail_if_called)
+    monkeypatch.setattr(sdfnet.bench.sweep, "generate_dataset", _fail_if_called)
     with pytest.raises(SdfnetError, match="nosuch"):
         bench(tmp_path / "out", BenchConfig(recipe="demo"), run=tmp_path / "nosuch", log=lambda s: None)
     assert not (tmp_path / "out" / "data").exists()
 
 
 def test_bench_refuses_a_bad_recipe_and_a_stale_data_dir_before_generating(tmp_path, monkeypatch):
-    monkeypatch.setattr(sdfnet.bench, "generate_dataset", _fail_if_called)
+    monkeypatch.setattr(sdfnet.bench.sweep, "generate_dataset", _fail_if_called)
     with pytest.raises(SdfnetError, match="unknown recipe 'nosuch'"):
         bench(tmp_path / "out", BenchConfig(recipe="nosuch"), log=lambda s: None)
     (tmp_path / "stale" / "data" / "meshes").mkdir(parents=True)
@@ -96,7 +96,7 @@ def test_failed_sampling_leaves_no_half_built_data(tmp_path, monkeypatch):
         generated.append(sorted(p.name for p in (path / "meshes").iterdir()))
         raise SdfnetError("sampling failed")
 
-    monkeypatch.setattr(sdfnet.bench, "sample_dataset", sample_then_fail)
+    monkeypatch.setattr(sdfnet.bench.sweep, "sample_dataset", sample_then_fail)
     with pytest.raises(SdfnetError, match="sampling failed"):
         bench(tmp_path / "out", BenchConfig(recipe=str(tmp_path / "tiny.toml")), log=lambda s: None)
     assert generated == [["mug_000.ply", "mug_001.ply"]]  # it got as far as the meshes

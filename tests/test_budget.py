@@ -8,9 +8,8 @@ import torch
 
 from sdfnet.config import ExtractConfig, InferConfig, ModelConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.model import Decoder
-from sdfnet.pipeline import (BUDGET_SAFETY, ITERS_FULL, PLAN_ITERS, PLAN_RESOLUTIONS, RESOLUTION_FULL, choose_plan,
-                             measure_speeds, plan_budget, plan_cost)
+from sdfnet.prior.model import Decoder
+from sdfnet.pipelines.budget import BUDGET_SAFETY, ITERS_FULL, PLAN_ITERS, PLAN_RESOLUTIONS, RESOLUTION_FULL, choose_plan, measure_speeds, plan_budget, plan_cost
 
 SETTINGS = list(itertools.product(PLAN_ITERS, PLAN_RESOLUTIONS))
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from sdfnet.capture import Camera, camera_json, read_camera, read_depth, write_depth
+from sdfnet.sensing.capture import Camera, camera_json, read_camera, read_depth, write_depth
 from sdfnet.config import CaptureConfig, ScanConfig
-from sdfnet.distance import MeshSDF
+from sdfnet.geometry.distance import MeshSDF
 from sdfnet.errors import SdfnetError
-from sdfnet.evidence import cube_segments, flying_pixels, observe, support_plane
-from sdfnet.scan import scan_depth, scan_file
-from sdfnet.shapes import FLOOR_Y
+from sdfnet.sensing.evidence import cube_segments, flying_pixels, observe, support_plane
+from sdfnet.sensing.scan import scan_depth, scan_file
+from sdfnet.frame import FLOOR_Y
 
 # What open3d.io.write_pinhole_camera_parameters writes (Open3D 0.20, ../shared/ANCHORS.md):
 # matrices column-major, extrinsic world->camera. This one: fx 500, fy 480, cx 319.5, cy 239.5,
@@ -146,7 +146,7 @@ def test_empty_ray_samples_are_outside_the_shape_and_bounded_exactly():
     the nearest observed point) is at least the true sdf; none leaves the image's frustum."""
     from scipy.spatial import cKDTree
 
-    from sdfnet.infer import empty_ray_points
+    from sdfnet.fit.constraints import empty_ray_points
 
     mesh = _sphere_mesh()
     depth, cam = scan_depth(mesh, (1.5, 1.0, 2.0), ScanConfig(floor=True, width=64, height=48))
@@ -313,7 +313,7 @@ def test_object_cut_by_the_image_border_is_not_carved():
     no evidence, so no empty-ray row lands in the unseen part (all lie outside the true shape)."""
     from scipy.spatial import cKDTree
 
-    from sdfnet.infer import empty_ray_points
+    from sdfnet.fit.constraints import empty_ray_points
 
     mesh = _sphere_mesh()
     depth, cam = scan_depth(mesh, (1.5, 1.0, 2.0), ScanConfig(floor=True, width=64, height=48, fov=20.0))

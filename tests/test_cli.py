@@ -128,7 +128,7 @@ def test_view_distance_is_exact_for_spheres():
 
 def test_train_mixes_several_datasets_into_one_run(tiny_dataset, tmp_path):
     """Generated families plus a user's own meshes: one code per shape of every dataset."""
-    from sdfnet.data import read_manifest
+    from sdfnet.data.dataset import read_manifest
 
     run = tmp_path / "run"
     cfg = tmp_path / "train.toml"

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from sdfnet.config import SampleConfig
-from sdfnet.data import (
+from sdfnet.data.dataset import (
     MANIFEST,
     MESH_HASH,
     Recipe,
@@ -23,7 +23,7 @@ from sdfnet.data import (
     sample_dataset,
 )
 from sdfnet.errors import SdfnetError
-from sdfnet.files import load_mesh, read_json, write_json
+from sdfnet.io import load_mesh, read_json, write_json
 
 SAMPLED = ("mesh_report", "sign", "samples", "points")
 
@@ -149,7 +149,7 @@ def test_recipe_stretch_scales_each_shape_by_its_recorded_factors(tmp_path):
 
 
 def test_merged_sample_sets_keep_every_shape_and_prefix_clashing_ids():
-    from sdfnet.data import SampleSet, merge_samples
+    from sdfnet.data.dataset import SampleSet, merge_samples
 
     a = SampleSet(["chair_000", "mug_000"], np.zeros((2, 5, 3), np.float32), np.zeros((2, 5), np.float32))
     b = SampleSet(["chair_000"], np.ones((1, 7, 3), np.float32), np.ones((1, 7), np.float32), ["mine"])

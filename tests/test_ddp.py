@@ -14,11 +14,11 @@ import pytest
 import torch
 
 from sdfnet.config import TrainConfig
-from sdfnet.data import load_samples
+from sdfnet.data.dataset import load_samples
 from sdfnet.config import PRESETS
-from sdfnet.model import LatentField
-from sdfnet.model import TrainedModel, load_checkpoint
-from sdfnet.train import train
+from sdfnet.prior.model import LatentField
+from sdfnet.prior.model import TrainedModel, load_checkpoint
+from sdfnet.prior.train import train
 
 pytestmark = pytest.mark.skipif(not torch.distributed.is_available() or not torch.distributed.is_gloo_available(),
                                 reason="torch.distributed with gloo is not available")

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from sdfnet.config import EncoderConfig, InferConfig, ScanConfig
-from sdfnet.model import PointEncoder, TrainedModel, encoder_inputs
+from sdfnet.prior.model import PointEncoder, TrainedModel, encoder_inputs
 
 from conftest import assert_user_error, run_cli
 
@@ -22,8 +22,8 @@ TINY = EncoderConfig(width=16, points=128, views=4, steps=600, shapes_per_batch=
 @pytest.fixture(scope="module")
 def encoder_run(tiny_run, tiny_dataset, tmp_path_factory):
     """The tiny run with a tiny encoder trained on it."""
-    from sdfnet.amortised import train_encoder
-    from sdfnet.data import load_samples
+    from sdfnet.prior.encoder import train_encoder
+    from sdfnet.data.dataset import load_samples
 
     run = tmp_path_factory.mktemp("encoder_run") / "run"
     shutil.copytree(tiny_run, run)
@@ -53,8 +53,8 @@ def test_encoder_inputs_repeat_small_clouds_and_point_views_at_the_camera():
 
 
 def test_train_encoder_learns_and_is_stored_with_the_run(encoder_run, tiny_dataset):
-    from sdfnet.amortised import train_encoder
-    from sdfnet.data import load_samples
+    from sdfnet.prior.encoder import train_encoder
+    from sdfnet.data.dataset import load_samples
 
     run, summary = encoder_run
     assert summary["retrained"] and summary["steps"] == TINY.steps and np.isfinite(summary["final_loss"])
@@ -67,8 +67,8 @@ def test_train_encoder_learns_and_is_stored_with_the_run(encoder_run, tiny_datas
 
 
 def _view_of(model: TrainedModel, dataset, shape_id: str, eye=(1.6, 1.2, 2.0), points=400):
-    from sdfnet.files import load_mesh
-    from sdfnet.scan import scan_mesh
+    from sdfnet.io import load_mesh
+    from sdfnet.sensing.scan import scan_mesh
 
     mesh = load_mesh(dataset / "meshes" / f"{shape_id}.ply")
     return scan_mesh(mesh, np.array(eye), ScanConfig(points=points)), np.array(eye)
@@ -87,7 +87,8 @@ def test_proposal_lands_nearer_its_shapes_code_than_the_mean_code(encoder_run, t
 
 
 def test_encoder_starts_are_the_proposals_neighbours_and_the_best_scoring_codes(encoder_run, tiny_dataset):
-    from sdfnet.infer import BEST_INIT_SUBSET, build_constraints, initial_code, score_codes, _tensors
+    from sdfnet.fit.latent import BEST_INIT_SUBSET, initial_code, score_codes
+    from sdfnet.fit.constraints import build_constraints, constraint_tensors
 
     run, _ = encoder_run
     model = TrainedModel.load(run, "cpu")
@@ -96,7 +97,7 @@ def test_encoder_starts_are_the_proposals_neighbours_and_the_best_scoring_codes(
     cfg = InferConfig(init="encoder", starts=2, clamp=model.clamp)
     cons = build_constraints(cloud, eye, cfg)
     cands = torch.cat([model.codes.mean(0, keepdim=True), model.codes])
-    P, T, U, F = _tensors(cons, torch.device("cpu"))
+    P, T, U, F = constraint_tensors(cons, torch.device("cpu"))
     idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:BEST_INIT_SUBSET]
     scores = score_codes(model.decoder, cands, P[idx], T[idx], U[idx], F[idx], cfg)
     far = torch.full_like(model.codes[:1], 50.0)  # a proposal nearest the code of largest norm
@@ -111,7 +112,8 @@ def test_encoder_starts_are_the_proposals_neighbours_and_the_best_scoring_codes(
 
 
 def test_fit_with_zero_iterations_keeps_the_start(encoder_run, tiny_dataset):
-    from sdfnet.infer import build_constraints, fit_latent
+    from sdfnet.fit.constraints import build_constraints
+    from sdfnet.fit.latent import fit_latent
 
     run, _ = encoder_run
     model = TrainedModel.load(run, "cpu")
@@ -126,7 +128,8 @@ def test_fit_with_zero_iterations_keeps_the_start(encoder_run, tiny_dataset):
 def test_encoder_start_never_fits_worse_than_the_best_training_code(encoder_run, tiny_dataset, case):
     """Hard inputs: whatever the encoder proposes, the starts the fit gets include one that
     scores no worse than the best training code on the same rows."""
-    from sdfnet.infer import BEST_INIT_SUBSET, build_constraints, initial_code, score_codes, _tensors
+    from sdfnet.fit.latent import BEST_INIT_SUBSET, initial_code, score_codes
+    from sdfnet.fit.constraints import build_constraints, constraint_tensors
 
     run, _ = encoder_run
     model = TrainedModel.load(run, "cpu")
@@ -135,7 +138,7 @@ def test_encoder_start_never_fits_worse_than_the_best_training_code(encoder_run,
     if case == "ten-points":
         cloud = cloud[:10]
     elif case == "million-points":  # subsampled to max_points before anything sees it
-        from sdfnet.infer import prepare_cloud
+        from sdfnet.fit.constraints import prepare_cloud
 
         dense = np.repeat(cloud, 2500, axis=0) + rng.normal(scale=1e-3, size=(2500 * len(cloud), 3))
         cloud, _ = prepare_cloud(dense, InferConfig())
@@ -143,7 +146,7 @@ def test_encoder_start_never_fits_worse_than_the_best_training_code(encoder_run,
     elif case == "other-family":  # a lamp: the tiny run knows chairs and mugs only
         import trimesh
 
-        from sdfnet.scan import scan_mesh
+        from sdfnet.sensing.scan import scan_mesh
         from sdfnet.shapes import make_shape
 
         lamp = make_shape("lamp", 7, segments=24)
@@ -156,7 +159,7 @@ def test_encoder_start_never_fits_worse_than_the_best_training_code(encoder_run,
     cfg = InferConfig(init="encoder", clamp=model.clamp)
     cons = build_constraints(cloud, eye, cfg)
     starts = initial_code(model.decoder, model.codes, cons, cfg, proposal=model.propose([cloud], [eye]))
-    P, T, U, F = _tensors(cons, torch.device("cpu"))
+    P, T, U, F = constraint_tensors(cons, torch.device("cpu"))
     idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:BEST_INIT_SUBSET]
     rows = P[idx], T[idx], U[idx], F[idx]
     best_code = float(score_codes(model.decoder, model.codes, *rows, cfg).min())
@@ -164,8 +167,8 @@ def test_encoder_start_never_fits_worse_than_the_best_training_code(encoder_run,
 
 
 def test_reconstruct_uses_the_encoder_by_default(encoder_run, tiny_dataset, tmp_path):
-    from sdfnet.pipeline import reconstruct
-    from sdfnet.scan import scan_file
+    from sdfnet.pipelines.reconstruct import reconstruct
+    from sdfnet.sensing.scan import scan_file
 
     run, _ = encoder_run
     scan = tmp_path / "scan.ply"
@@ -207,10 +210,10 @@ def test_posed_fit_adds_the_encoders_pose_hypotheses(encoder_run, tiny_dataset):
     the best ``PROPOSAL_STARTS`` of them, best first, at the hypotheses' own yaws and scales; the
     whole posed reconstruction runs with them and returns a finite mesh and pose."""
     from sdfnet.config import ExtractConfig
-    from sdfnet.infer import build_constraints
-    from sdfnet.pipeline import reconstruct_posed
-    from sdfnet.pose import PROPOSAL_SCALE_QUANTILES, PROPOSAL_STARTS, Pose, proposal_starts, yaw_hypotheses
-    from sdfnet.shapes import FLOOR_Y
+    from sdfnet.fit.constraints import build_constraints
+    from sdfnet.pipelines.posed import reconstruct_posed
+    from sdfnet.fit.pose import PROPOSAL_SCALE_QUANTILES, PROPOSAL_STARTS, Pose, proposal_starts, yaw_hypotheses
+    from sdfnet.frame import FLOOR_Y
 
     run, _ = encoder_run
     model = TrainedModel.load(run, "cpu")

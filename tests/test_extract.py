@@ -4,8 +4,9 @@ import trimesh
 
 from sdfnet.config import ExtractConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.extract import extract_mesh, grid_axes
-from sdfnet.shapes import FRAME_BOUNDS, box_sdf, sphere_sdf, torus_sdf
+from sdfnet.geometry.extract import extract_mesh, grid_axes
+from sdfnet.frame import FRAME_BOUNDS
+from sdfnet.shapes import box_sdf, sphere_sdf, torus_sdf
 
 
 def _dc(m):
@@ -161,8 +162,8 @@ def test_small_floaters_are_dropped_and_large_parts_kept():
 
 
 def test_sparse_gives_the_dense_mesh_on_a_trained_decoder(tiny_run):
-    from sdfnet.model import LatentField
-    from sdfnet.model import TrainedModel
+    from sdfnet.prior.model import LatentField
+    from sdfnet.prior.model import TrainedModel
 
     decoder, codes = _dc(TrainedModel.load(tiny_run, 'cpu'))
     field = LatentField(decoder, codes[0])
@@ -180,7 +181,7 @@ def test_a_bf16_field_meshes_within_a_fraction_of_a_cell_of_fp32(tiny_run):
     activations): about 1e-3 of sdf near a trained decoder's surface, 2.5 % of this 48^3 cell.
     The fp32 field at the mesh's own vertices is not zero (marching cubes interpolates
     linearly), so the bf16 mesh's vertices are held to the fp32 mesh's residual plus that."""
-    from sdfnet.model import LatentField, TrainedModel
+    from sdfnet.prior.model import LatentField, TrainedModel
 
     decoder, codes = _dc(TrainedModel.load(tiny_run, 'cpu'))
     cfg = ExtractConfig(resolution=48, min_component=0)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sdfnet.errors import SdfnetError
-from sdfnet.files import (atomic_path, check_outputs, check_writable, load_cloud, load_mesh, write_cloud, write_json,
+from sdfnet.io import (atomic_path, check_outputs, check_writable, load_cloud, load_mesh, write_cloud, write_json,
                           write_mesh)
 
 # write_cloud stores PLY coordinates as float32: rounding to nearest changes each value by at

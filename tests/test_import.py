@@ -14,10 +14,10 @@ import pytest
 import trimesh
 
 from sdfnet.config import ExtractConfig, ImportConfig, InferConfig, ModelConfig, SampleConfig, ScanConfig, TrainConfig
-from sdfnet.data import MANIFEST, MESH_HASH, SIGN_MODE, load_samples, read_manifest, sample_dataset
+from sdfnet.data.dataset import MANIFEST, MESH_HASH, SIGN_MODE, load_samples, read_manifest, sample_dataset
 from sdfnet.errors import SdfnetError
-from sdfnet.files import read_json
-from sdfnet.ingest import FIT, ROOM, import_meshes, load_source, to_source
+from sdfnet.io import read_json
+from sdfnet.data.ingest import FIT, ROOM, import_meshes, load_source, to_source
 
 TOL = 1e-6  # written meshes are float32 PLY (trimesh's export): 2^-24 relative, well below this
 FLOOR_Y = -0.75
@@ -137,10 +137,10 @@ def test_open_and_self_intersecting_meshes_are_sampled_with_winding_sign(w):
 
 
 def test_end_to_end_train_then_reconstruct_an_imported_mesh(w, tmp_path):
-    from sdfnet.model import TrainedModel
-    from sdfnet.pipeline import reconstruct_cloud
-    from sdfnet.scan import scan_mesh
-    from sdfnet.train import train
+    from sdfnet.prior.model import TrainedModel
+    from sdfnet.pipelines.cloud import reconstruct_cloud
+    from sdfnet.sensing.scan import scan_mesh
+    from sdfnet.prior.train import train
 
     if "samples" not in read_manifest(w.out)["shapes"][0]:
         sample_dataset(w.out, SampleConfig(points=3000, surface_points=500), workers=1)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from sdfnet.metrics import FSCORE_THRESHOLDS, IOU_PADDING, IOU_POINTS, evaluate_meshes, point_metrics, sample_surface
+from sdfnet.eval.metrics import FSCORE_THRESHOLDS, IOU_PADDING, IOU_POINTS, evaluate_meshes, point_metrics, sample_surface
 
 
 def _sag(sphere, radius):

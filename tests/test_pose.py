@@ -7,10 +7,10 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.infer import Constraints
-from sdfnet.capture import up_rotation
-from sdfnet.pose import YAW_HYPOTHESES, Pose, fit_pose, pose_starts, yaw_hypotheses, yaw_matrix
-from sdfnet.shapes import FLOOR_Y
+from sdfnet.fit.constraints import Constraints
+from sdfnet.sensing.capture import up_rotation
+from sdfnet.fit.pose import YAW_HYPOTHESES, Pose, fit_pose, pose_starts, yaw_hypotheses, yaw_matrix
+from sdfnet.frame import FLOOR_Y
 
 
 @pytest.mark.parametrize("up", [(0, 1, 0), (0, 0, 1), (1, 2, 3), (0, -1, 0), (1e-9, -1, 0), (-0.2, -0.9, 0.1)])
@@ -118,9 +118,9 @@ def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run,
     import json
 
     from conftest import assert_user_error, run_cli
-    from sdfnet.data import read_manifest
-    from sdfnet.files import load_mesh, write_cloud
-    from sdfnet.scan import scan_mesh
+    from sdfnet.data.dataset import read_manifest
+    from sdfnet.io import load_mesh, write_cloud
+    from sdfnet.sensing.scan import scan_mesh
     from sdfnet.config import ScanConfig
 
     shape = [s for s in read_manifest(tiny_dataset)["shapes"] if s["split"] == "train"][0]
@@ -183,8 +183,8 @@ def test_an_object_on_its_side_is_fitted_without_a_crash_and_warned_about(lying)
     import trimesh
 
     from sdfnet.config import ExtractConfig, ScanConfig
-    from sdfnet.pipeline import POOR_FIT_RESIDUAL, reconstruct_posed
-    from sdfnet.scan import scan_mesh
+    from sdfnet.pipelines.posed import POOR_FIT_RESIDUAL, reconstruct_posed
+    from sdfnet.sensing.scan import scan_mesh
 
     model = _two_boxes_model()
     mesh = _two_boxes_mesh(np.array([0.1, -0.1]))
@@ -210,9 +210,9 @@ def test_training_stores_each_shapes_height_and_posed_starts_use_it(tiny_run, ti
     never above the mesh's true top (a sample's y - |sdf| is a lower bound of it) and within
     0.03 below it; a family's subset follows ``start_codes``; a checkpoint without heights loads
     with None (the probe's fallback)."""
-    from sdfnet.data import read_manifest
-    from sdfnet.files import load_mesh
-    from sdfnet.model import TrainedModel, load_checkpoint
+    from sdfnet.data.dataset import read_manifest
+    from sdfnet.io import load_mesh
+    from sdfnet.prior.model import TrainedModel, load_checkpoint
 
     model = TrainedModel.load(tiny_run, "cpu")
     manifest = {s["id"]: s for s in read_manifest(tiny_dataset)["shapes"]}
@@ -233,7 +233,7 @@ def test_training_stores_each_shapes_height_and_posed_starts_use_it(tiny_run, ti
 
 def _two_boxes_model():
     from sdfnet.config import ModelConfig, TrainConfig
-    from sdfnet.model import TrainedModel
+    from sdfnet.prior.model import TrainedModel
 
     codes = torch.tensor([[0.0, 0.0], [0.2, -0.2], [-0.2, 0.1], [0.1, 0.3]])
     return TrainedModel(TwoBoxesDecoder(), codes, ["a", "b", "c", "d"], ["box"] * 4, ModelConfig(latent_dim=2),
@@ -247,8 +247,8 @@ def test_a_second_object_in_a_posed_cloud_is_dropped_with_a_warning_and_the_refi
     import trimesh
 
     from sdfnet.config import ExtractConfig, ScanConfig
-    from sdfnet.pipeline import POOR_FIT_RESIDUAL, reconstruct_posed
-    from sdfnet.scan import scan_mesh
+    from sdfnet.pipelines.posed import POOR_FIT_RESIDUAL, reconstruct_posed
+    from sdfnet.sensing.scan import scan_mesh
 
     big = _two_boxes_mesh(np.array([0.1, -0.1]))
     small = _two_boxes_mesh(np.array([-0.3, -0.3]))

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from sdfnet.capture import camera_json, write_depth
+from sdfnet.sensing.capture import camera_json, write_depth
 from sdfnet.config import CaptureConfig, ScanConfig
-from sdfnet.distance import MeshSDF
+from sdfnet.geometry.distance import MeshSDF
 from sdfnet.errors import SdfnetError
-from sdfnet.segment import observe_posed
-from sdfnet.scan import scan_depth
+from sdfnet.sensing.segment import observe_posed
+from sdfnet.sensing.scan import scan_depth
 
 ROOM_SCALE, ROOM_SHIFT = 1.8, np.array([2.5, 0.7, -1.5])
 """The object's room: 1.8x the model's units, its floor at y = 0.7 - 0.75 * 1.8 off the origin."""
@@ -46,7 +46,7 @@ def test_observe_posed_finds_up_floor_and_the_object_in_its_own_frame(extrinsic)
     none on the floor, and every empty-ray sample lies outside the sphere."""
     from scipy.spatial import cKDTree
 
-    from sdfnet.infer import empty_ray_points
+    from sdfnet.fit.constraints import empty_ray_points
 
     mesh, depth, cam = _room_capture([_sphere(0.5, 0.0, 0.0)])
     floor_room = ROOM_SHIFT[1]
@@ -98,8 +98,8 @@ def test_intrinsic_only_capture_reconstructs_in_the_camera_frame(tiny_run, tiny_
     (said in a warning), up and floor from the plane, the mesh written in the camera's frame
     around the object's pixels, the transform in ``--json``."""
     from conftest import run_cli
-    from sdfnet.data import read_manifest
-    from sdfnet.files import load_mesh
+    from sdfnet.data.dataset import read_manifest
+    from sdfnet.io import load_mesh
 
     shape = [s for s in read_manifest(tiny_dataset)["shapes"] if s["split"] == "train"][0]
     gt = load_mesh(tiny_dataset / shape["mesh"])
@@ -144,7 +144,7 @@ def test_noise_of_one_percent_of_size_still_finds_up_and_the_floor():
 def test_two_objects_in_a_cloud_keep_the_largest_with_a_warning_and_fragments_stay():
     """A posed cloud of two objects keeps the bigger one; a leg-like fragment beside the big one
     (a sparse cloud's gap) stays with it, a stray far away does not."""
-    from sdfnet.evidence import object_clusters, object_mask, other_objects_warning
+    from sdfnet.sensing.evidence import object_clusters, object_mask, other_objects_warning
 
     rng = np.random.default_rng(0)
     big = rng.normal(size=(3000, 3))
@@ -166,8 +166,8 @@ def test_room_capture_with_pose_auto_through_the_cli(tiny_run, tiny_dataset, tmp
     finds the room's floor, and the mesh comes back in the room frame around the object; a zero
     --up is a one-line error."""
     from conftest import assert_user_error, run_cli
-    from sdfnet.data import read_manifest
-    from sdfnet.files import load_mesh
+    from sdfnet.data.dataset import read_manifest
+    from sdfnet.io import load_mesh
 
     shape = [s for s in read_manifest(tiny_dataset)["shapes"] if s["split"] == "train"][0]
     gt = load_mesh(tiny_dataset / shape["mesh"])

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sdfnet import ingest
-from sdfnet.shapes import FLOOR_Y, SHAPE_FIT
+from sdfnet.data import ingest
+from sdfnet.frame import FLOOR_Y
+from sdfnet.shapes.build import SHAPE_FIT
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 TOL = 1e-9
@@ -92,7 +93,7 @@ def test_place_is_sdfnet_imports_placement():
     rng = np.random.default_rng(0)
     v = rng.uniform([-1, -0.5, 0], [1, 0.5, 4], size=(50, 3)) + [3.0, -2.0, 7.0]  # z up, off centre
     placed, transform, scale = ro.place(v, ro.orientation("z"))
-    bounds = ingest._rotated_bounds(v, "z")
+    bounds = ingest.rotated_bounds(v, "z")
     assert np.isclose(scale, ingest.fit_scale(bounds))
     assert np.allclose(transform, ingest.frame_transform(bounds, scale, "z"), atol=TOL)
     assert np.allclose(placed, ingest.apply_transform(transform, v), atol=TOL)

@@ -3,12 +3,13 @@ import pytest
 import trimesh
 
 from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
-from sdfnet.data import read_manifest
+from sdfnet.data.dataset import read_manifest
 from sdfnet.errors import SdfnetError
-from sdfnet.files import load_mesh, write_cloud
-from sdfnet.infer import FINALISTS, SCREEN_ROWS, build_constraints
-from sdfnet.pipeline import reconstruct
-from sdfnet.scan import scan_file, scan_mesh
+from sdfnet.io import load_mesh, write_cloud
+from sdfnet.fit.latent import FINALISTS, SCREEN_ROWS
+from sdfnet.fit.constraints import build_constraints
+from sdfnet.pipelines.reconstruct import reconstruct
+from sdfnet.sensing.scan import scan_file, scan_mesh
 
 
 def _test_shape(ds):
@@ -114,7 +115,7 @@ def test_a_million_point_scan_is_subsampled_to_max_points(tiny_run, tiny_dataset
 
 
 def test_prepare_cloud_dedups_keeping_first_normals_and_subsamples():
-    from sdfnet.infer import prepare_cloud
+    from sdfnet.fit.constraints import prepare_cloud
 
     rng = np.random.default_rng(1)
     base = rng.uniform(-0.5, 0.5, (3000, 3))
@@ -154,7 +155,8 @@ def test_prepare_cloud_dedups_keeping_first_normals_and_subsamples():
 def test_noisy_and_other_family_clouds_give_finite_meshes_near_the_cloud(tiny_run, tmp_path):
     """A lamp (a family the tiny model never saw) and the same scan with 1 % noise: both must
     give a finite mesh inside the frame that passes near the observed points."""
-    from sdfnet.shapes import FRAME_BOUNDS, make_shape
+    from sdfnet.frame import FRAME_BOUNDS
+    from sdfnet.shapes import make_shape
 
     rng = np.random.default_rng(0)
     lamp = make_shape("lamp", 7, segments=24)
@@ -206,10 +208,10 @@ def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
     # cloud alone cannot tell it is wrong
     import torch
 
-    from sdfnet.infer import check_viewpoint
-    from sdfnet.model import LatentField
-    from sdfnet.model import TrainedModel
-    from sdfnet.pipeline import reconstruct_cloud
+    from sdfnet.fit.constraints import check_viewpoint
+    from sdfnet.prior.model import LatentField
+    from sdfnet.prior.model import TrainedModel
+    from sdfnet.pipelines.cloud import reconstruct_cloud
 
     m = TrainedModel.load(tiny_run)
     decoder = m.decoder
@@ -236,8 +238,9 @@ def test_several_starts_share_the_batch_and_the_best_one_continues(tiny_run):
     (the decoder's own field under a training code) is the one kept, and comes back unharmed."""
     import torch
 
-    from sdfnet.infer import Constraints, fit_latent
-    from sdfnet.model import TrainedModel
+    from sdfnet.fit.constraints import Constraints
+    from sdfnet.fit.latent import fit_latent
+    from sdfnet.prior.model import TrainedModel
 
     model = TrainedModel.load(tiny_run, "cpu")
     true = model.codes[1]
@@ -267,9 +270,9 @@ def test_a_family_hint_starts_only_from_that_familys_codes(tiny_run, tmp_path):
     family is refused in one line that lists the run's families."""
     import torch
 
-    from sdfnet.infer import initial_code
-    from sdfnet.model import TrainedModel
-    from sdfnet.pipeline import reconstruct_cloud
+    from sdfnet.fit.latent import initial_code
+    from sdfnet.prior.model import TrainedModel
+    from sdfnet.pipelines.cloud import reconstruct_cloud
 
     model = TrainedModel.load(tiny_run, "cpu")
     fams = np.array(model.families)
@@ -277,7 +280,7 @@ def test_a_family_hint_starts_only_from_that_familys_codes(tiny_run, tmp_path):
     pts = np.random.default_rng(0).uniform(-0.8, 0.8, size=(2000, 3))
     with torch.no_grad():  # the decoder's own field under a chair code: a chair code fits it best
         target = model.decoder(chair.expand(len(pts), -1), torch.as_tensor(pts, dtype=torch.float32)).numpy()
-    from sdfnet.infer import Constraints
+    from sdfnet.fit.constraints import Constraints
 
     cons = Constraints(pts, target.astype(np.float64), np.full(len(pts), np.inf), np.zeros(len(pts), bool))
     cfg = InferConfig(starts=2, family_starts=0)
@@ -304,8 +307,9 @@ def test_family_starts_give_every_family_a_start_where_one_family_fits_best(tiny
     code instead (and with none, no mug is started from)."""
     import torch
 
-    from sdfnet.infer import Constraints, initial_code
-    from sdfnet.model import TrainedModel
+    from sdfnet.fit.constraints import Constraints
+    from sdfnet.fit.latent import initial_code
+    from sdfnet.prior.model import TrainedModel
 
     model = TrainedModel.load(tiny_run, "cpu")
     codes, fams = model.start_codes()

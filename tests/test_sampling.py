@@ -4,9 +4,9 @@ import trimesh
 
 from sdfnet.config import SampleConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.distance import MeshSDF
-from sdfnet.meshes import check_and_clean
-from sdfnet.sampling import sample_mesh
+from sdfnet.geometry.distance import MeshSDF
+from sdfnet.geometry.meshes import check_and_clean
+from sdfnet.data.sampling import sample_mesh
 from sdfnet.shapes import box_sdf, sphere_sdf, torus_sdf
 
 
@@ -102,11 +102,11 @@ def _meshes() -> dict[str, trimesh.Trimesh]:
 
 @pytest.mark.parametrize("name", list(_meshes()))
 def test_numpy_mesh_checks_agree_with_trimesh(name):
-    from sdfnet.distance import _part_labels
-    from sdfnet.meshes import _inspect
+    from sdfnet.geometry.distance import _part_labels
+    from sdfnet.geometry.meshes import inspect_arrays
 
     mesh = _meshes()[name]
-    got = _inspect(mesh.vertices, mesh.faces, name)
+    got = inspect_arrays(mesh.vertices, mesh.faces, name)
     rep = got.report
     assert (rep.watertight, rep.winding_consistent) == (mesh.is_watertight, mesh.is_winding_consistent)
     assert got.closed == (mesh.is_watertight and mesh.is_winding_consistent)
@@ -120,24 +120,24 @@ def test_numpy_mesh_checks_agree_with_trimesh(name):
 
 
 def test_surface_samples_and_normals_are_trimeshs_bit_for_bit():
-    from sdfnet.meshes import _face_normals, _inspect
-    from sdfnet.sampling import _surface_samples
+    from sdfnet.geometry.meshes import face_normals, inspect_arrays
+    from sdfnet.data.sampling import _surface_samples
 
     for name, mesh in _meshes().items():
-        got = _inspect(mesh.vertices, mesh.faces, name)
+        got = inspect_arrays(mesh.vertices, mesh.faces, name)
         p, face = _surface_samples(got, 5000, np.random.default_rng(3))
         q, qface = trimesh.sample.sample_surface(mesh, 5000, seed=np.random.default_rng(3))
         assert np.array_equal(face, qface) and np.array_equal(p, q), name
-        assert np.array_equal(_face_normals(got.cross), mesh.face_normals), name
+        assert np.array_equal(face_normals(got.cross), mesh.face_normals), name
 
 
 def test_surface_samples_are_area_uniform_on_the_surface():
-    from sdfnet.meshes import _inspect
-    from sdfnet.sampling import _surface_samples
+    from sdfnet.geometry.meshes import inspect_arrays
+    from sdfnet.data.sampling import _surface_samples
 
     box = trimesh.creation.box((1.0, 0.6, 0.8))
     n = 60_000
-    p, face = _surface_samples(_inspect(box.vertices, box.faces, "box"), n, np.random.default_rng(0))
+    p, face = _surface_samples(inspect_arrays(box.vertices, box.faces, "box"), n, np.random.default_rng(0))
     # on a face: a face's normal coordinate is copied exactly, the others are three roundings
     # of numbers below 1 away from inside it
     assert np.abs(box_sdf((0.5, 0.3, 0.4))(p)).max() <= 3 * np.finfo(float).eps
@@ -148,7 +148,7 @@ def test_surface_samples_are_area_uniform_on_the_surface():
 
 
 def test_edge_lengths_are_numpys_norms_bit_for_bit():
-    from sdfnet.distance import _edge_lengths
+    from sdfnet.geometry.distance import _edge_lengths
 
     t = np.random.default_rng(0).normal(size=(1000, 3, 3)) * 10.0 ** np.arange(-3, 3, 0.006)[:, None, None]
     ref = np.stack([np.linalg.norm(t[:, i] - t[:, j], axis=1) for i, j in ((1, 2), (2, 0), (0, 1))], axis=1)

@@ -11,10 +11,10 @@ import pytest
 import trimesh
 
 from sdfnet.config import CaptureConfig, ScanConfig, SceneRecipe
-from sdfnet.distance import MeshSDF
-from sdfnet.scan import scan_depth
-from sdfnet.scenes import TOP_LIFT, Scene, generate_scenes, make_scene, pose_shape, yaw_matrix
-from sdfnet.segment import observe_scene
+from sdfnet.geometry.distance import MeshSDF
+from sdfnet.sensing.scan import scan_depth
+from sdfnet.data.scenes import TOP_LIFT, Scene, generate_scenes, make_scene, pose_shape, yaw_matrix
+from sdfnet.sensing.segment import observe_scene
 from sdfnet.shapes import make_shape, shape_seed
 
 SEGMENTS = 16
@@ -52,7 +52,7 @@ def test_scene_recipe_is_reproducible_and_objects_never_interpenetrate(tmp_path)
     """Same recipe, byte-identical files; every pair of objects has a manifold3d intersection
     volume of 0, objects on the floor keep the recipe's gap, objects on a top stand on it, and
     each object's transform maps its dataset-frame shape onto its mesh."""
-    from sdfnet.scenes import _manifold
+    from sdfnet.data.scenes import _manifold
 
     recipe = _recipe()
     a, b = generate_scenes(recipe, tmp_path / "a"), generate_scenes(recipe, tmp_path / "b")
@@ -132,7 +132,7 @@ def test_a_bottle_stays_one_object_though_its_neck_rises_from_its_shoulder(monke
     """A bottle's shoulder is a dense layer well up its height with a piece (the neck) standing
     inside it: only its slope tells it from a table top (``TOP_FLATNESS``). This bottle's neck was
     split off as an object of its own on the scene bench (datasets/scenes.toml, seed 16)."""
-    import sdfnet.segment as segment
+    import sdfnet.sensing.segment as segment
 
     bottle = pose_shape(make_shape("bottle", 1708266129, SEGMENTS), 0.25, np.deg2rad(30), np.zeros(2), 0.0)
     depth, cam = _capture(_scene([bottle], [0.5, 0.6, 0.7]))
@@ -156,7 +156,7 @@ def test_occluded_object_is_found_and_its_empty_space_stops_at_the_object_in_fro
     behind it)."""
     from scipy.spatial import cKDTree
 
-    from sdfnet.infer import empty_ray_points
+    from sdfnet.fit.constraints import empty_ray_points
 
     chair = _place("chair", 5, [0.0, -0.9])
     cabinet = _place("cabinet", 6, [0.0, 0.2])
@@ -175,7 +175,7 @@ def test_occluded_object_is_found_and_its_empty_space_stops_at_the_object_in_fro
 def test_a_gap_seen_through_is_empty_space_and_a_gap_behind_an_occluder_is_hidden():
     """``gap_hidden``: the straight gap between two objects standing apart, with the floor seen
     between them, is not hidden; the same gap with a box in front of it is."""
-    from sdfnet.segment import gap_hidden
+    from sdfnet.sensing.segment import gap_hidden
 
     left, right = _place("cabinet", 41, [-0.6, 0.0]), _place("cabinet", 42, [0.6, 0.0])
     a = np.array([left.vertices[:, 0].max(), 0.3, 0.0])
@@ -229,8 +229,8 @@ def test_fifty_objects_are_segmented_and_reconstructed_within_the_bound(tiny_run
     """50 objects on a wide floor: the segmentation finds most of them, the map reconstructs the
     largest ``max_objects`` only (with a warning naming the rest), one progress step each."""
     from sdfnet.config import ExtractConfig, InferConfig, SceneConfig
-    from sdfnet.model import TrainedModel
-    from sdfnet.objectmap import reconstruct_scene
+    from sdfnet.prior.model import TrainedModel
+    from sdfnet.pipelines.scene import reconstruct_scene
 
     # smaller furniture on the scanner's 6 m floor, so that most of 50 show a few hundred pixels
     recipe = _recipe(families={"stool": 1, "cabinet": 1, "bottle": 1}, scenes=1, min_objects=50, max_objects=50,
@@ -262,7 +262,7 @@ def test_reconstruct_scene_cli_writes_the_map_and_evaluate_scene_scores_it(tiny_
     nearest training shape's family), all in the capture's world; ``evaluate --scene`` scores
     it; a second run replaces it whole; ``view`` draws it; bad combinations are one-line errors."""
     from conftest import assert_user_error, png_is_not_blank, run_cli
-    from sdfnet.scenes import write_scene
+    from sdfnet.data.scenes import write_scene
 
     chair = _place("chair", 21, [0.0, 0.0], scale=0.6)
     mug = _place("mug", 22, [1.2, 0.3], scale=0.6)
@@ -327,9 +327,9 @@ def test_evaluate_scene_counts_matches_misses_and_inventions(tmp_path):
     30 000, 0.97-0.99); with an object left
     out it is missed; with an object far from any true one it is invented."""
     from sdfnet.config import EvalConfig
-    from sdfnet.files import write_mesh
-    from sdfnet.objectmap import evaluate_scene
-    from sdfnet.scenes import write_scene
+    from sdfnet.io import write_mesh
+    from sdfnet.pipelines.scene import evaluate_scene
+    from sdfnet.data.scenes import write_scene
 
     objects = [_place("cabinet", 31, [0.0, 0.0]), _place("mug", 32, [1.0, 0.0]), _place("chair", 33, [0.0, 1.2])]
     write_scene(_scene(objects, [2.0, 2.0, 2.0]), tmp_path)
@@ -354,7 +354,7 @@ def test_evaluate_scene_counts_matches_misses_and_inventions(tmp_path):
 
 
 def test_yaw_matrix_matches_pose():
-    from sdfnet.pose import yaw_matrix as pose_yaw
+    from sdfnet.fit.pose import yaw_matrix as pose_yaw
 
     assert np.allclose(yaw_matrix(0.7), pose_yaw(0.7))
 
@@ -363,7 +363,7 @@ def test_an_empty_floor_maps_to_no_objects_through_the_cli(tiny_run, tmp_path):
     """A capture of a bare floor: exit 0, a map with no objects and a warning saying so, no
     scene.ply."""
     from conftest import run_cli
-    from sdfnet.capture import camera_json, write_depth
+    from sdfnet.sensing.capture import camera_json, write_depth
 
     slab = trimesh.creation.box([1.0, 0.002, 1.0])  # flat on the floor: all of it is floor
     slab.apply_translation([0.0, 0.001, 0.0])

@@ -13,9 +13,9 @@ import trimesh
 
 import igl
 from sdfnet.config import SampleConfig
-from sdfnet.distance import MeshSDF, bodies_overlap, mesh_field, split_long_triangles
-from sdfnet.meshes import check_and_clean
-from sdfnet.sampling import sample_mesh
+from sdfnet.geometry.distance import MeshSDF, bodies_overlap, mesh_field, split_long_triangles
+from sdfnet.geometry.meshes import check_and_clean
+from sdfnet.data.sampling import sample_mesh
 from sdfnet.shapes import box_sdf, sphere_sdf, torus_sdf
 
 EXACT = 1e-12  # relative: float64 distance arithmetic is good to ~1e-16; leave room for sqrt etc.

@@ -5,9 +5,10 @@ import pytest
 import trimesh
 
 from sdfnet.config import Recipe
-from sdfnet.data import generate_dataset
+from sdfnet.data.dataset import generate_dataset
 from sdfnet.errors import SdfnetError
-from sdfnet.shapes import FAMILIES, FLOOR_Y, make_shape, shape_seed
+from sdfnet.shapes import FAMILIES, make_shape, shape_seed
+from sdfnet.frame import FLOOR_Y
 
 
 @pytest.mark.parametrize("name", sorted(FAMILIES))

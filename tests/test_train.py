@@ -7,12 +7,12 @@ import pytest
 import torch
 
 from sdfnet.config import ModelConfig, TrainConfig
-from sdfnet.data import SampleSet, load_samples
+from sdfnet.data.dataset import SampleSet, load_samples
 from sdfnet.errors import SdfnetError
 from sdfnet.config import PRESETS
-from sdfnet.model import Decoder, LatentField
-from sdfnet.model import TrainedModel, load_checkpoint
-from sdfnet.train import train
+from sdfnet.prior.model import Decoder, LatentField
+from sdfnet.prior.model import TrainedModel, load_checkpoint
+from sdfnet.prior.train import train
 
 TINY = ModelConfig(latent_dim=8, hidden=64, layers=3, skip=(2,))
 
@@ -86,7 +86,7 @@ def test_foreign_and_truncated_checkpoints_are_user_errors(tmp_path, tiny_run):
 
 
 def test_eikonal_sum_is_zero_for_a_distance_and_counts_every_sample():
-    from sdfnet.train import _eikonal_sum
+    from sdfnet.prior.train import _eikonal_sum
 
     x = torch.randn(2 * 10, 3, dtype=torch.float64, requires_grad=True)
     exact = x.norm(dim=-1) - 0.5  # a true distance: |grad| = 1
@@ -320,7 +320,7 @@ def test_bad_requests_fail_before_anything_is_written(tiny_dataset, tmp_path, wh
 def test_step_is_one_adam_step_on_the_clamped_l1_loss():
     """``step`` alone, as tools/bench_train.py calls it: the returned error is the batch's clamped
     L1 sum, and exactly the decoder and the batch's codes moved."""
-    from sdfnet.train import step
+    from sdfnet.prior.train import step
 
     torch.manual_seed(0)
     dec, codes = Decoder(TINY), torch.nn.Embedding(5, TINY.latent_dim)

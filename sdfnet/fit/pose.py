@@ -1,0 +1,432 @@
+"""Pose: the similarity transform from the model's frame into a capture's, fitted with the code.
+
+What ``--pose auto`` runs (``pipeline.reconstruct_posed``).
+
+A capture's points are first turned so that its up direction is +y (``up_rotation``; the
+support plane's normal, an extrinsic's world +y, or the user's ``--up``). What is left is a yaw
+about +y, a shift and a scale: a point ``m`` of the model's frame lands at
+
+    c = scale * R_yaw(yaw) m + shift        (in the up-turned capture frame)
+
+with ``shift[1]`` tied to the floor, so the model's floor (y = ``FLOOR_Y``) lands on the capture's
+floor height. ``fit_pose`` optimises yaw, the shift on the floor, log scale and the code together
+(DSP-SLAM fits the same 7-DoF pose with Gauss-Newton; here Adam, several starts batched through the
+decoder as one tensor as ``infer.fit_latent`` does: many hypotheses aligned pose-only, the best
+few fitted with their codes). Constraints stay in capture units; the decoder sees their points
+mapped into its frame and its sdf, times the scale, is compared with the targets in capture
+units at a fixed clamp (``_pose_rows`` says why neither unit alone works).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from sdfnet.config import InferConfig
+from sdfnet.fit.constraints import Constraints, constraint_tensors, constraint_loss
+from sdfnet.fit.latent import LR_DROP_FACTOR, SELECT_ROWS, adam_step
+from sdfnet.prior.model import Decoder, autocast_for
+from sdfnet.frame import FLOOR_Y, yaw_matrix
+
+YAW_HYPOTHESES = 12
+"""Yaw starts every 30 degrees from the footprint's principal axis. The loss's basin in yaw is
+about +-20 degrees wide (a held-out table: 8x the minimum 20 degrees off), and one view's
+footprint axis was 25 degrees off the table's own, so the axis and its quarter turns alone
+missed it."""
+
+POSE_LR_YAW, POSE_LR_SHIFT, POSE_LR_LOG_SCALE = 0.02, 0.01, 0.01
+"""Adam step sizes for yaw (radians), the shift (in units of the initial scale) and log scale:
+about 1 degree, 1 % of the object and 1 % of its size per step, so 300 steps can turn a start a
+quarter turn and move it half its size. Not measured."""
+
+POSE_SCALE_SLACK = 1.5
+"""A start's scale stays within 1.5x of where it began (its code's height-matched scale; the
+code's own height moves in the fit too): where no code fits, the trained field far
+from its shapes saturates, and shrinking the object always lowered the loss (a mug at 5 % of
+its size)."""
+
+POSE_ONLY = 0.3
+"""Share of the iterations in which only the pose moves (the code stays at its start)."""
+
+SEARCH_STARTS = 4
+"""A posed fit aligns ``SEARCH_STARTS x cfg.starts`` hypotheses in its pose-only phase and
+continues with the best ``cfg.starts``: scored before alignment (the centre guessed, the scale
+read from heights), the right code at the right scale ranked below shorter codes scaled up (a
+held-out table's starts all 1.2-1.4x too big, where the true pose's loss was lower). The
+pose-only steps cost the same whatever the number of starts (they share each step's rows)."""
+
+def posed_fit_config(cfg: InferConfig) -> InferConfig:
+    """``cfg`` as ``fit_pose`` runs it: ``pose_iters`` iterations of ``pose_batch`` rows at
+    ``pose_lr`` (the posed fit was measured at these; the code fit's own are tuned apart)."""
+    return dataclasses.replace(cfg, iters=cfg.pose_iters, batch=cfg.pose_batch, lr=cfg.pose_lr)
+
+
+SEARCH_SELECT_ROWS = 4096
+"""Rows on which the aligned hypotheses are ranked (shared by all: 32 x 4096 = 0.13 M rows)."""
+
+POSE_FAMILY_STARTS = 4
+"""Of the hypotheses a posed fit aligns, this many go to the best of each family not yet among
+them: with unknown scale, a shelf code scaled to a chair's height won every start on a held-out
+chair (F@1 % 0.27; with family starts 0.80, the unposed fit's 0.82). Once aligned, the best
+``cfg.starts`` go on whatever their family."""
+
+START_ROWS = 256
+"""Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
+height-matched scale (the training shape's stored height; the fit refines it): one decoder
+pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, the rows of 150 steps of a
+posed fit)."""
+
+
+@dataclasses.dataclass
+class Pose:
+    """Model frame -> capture frame: ``c = up.T @ (scale * yaw_matrix(yaw) @ m + shift)``."""
+    yaw: float
+    shift: np.ndarray
+    scale: float
+    up: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
+
+    def matrix(self) -> np.ndarray:
+        """``(4, 4)`` homogeneous model -> capture transform (row-major, column vectors)."""
+        m = np.eye(4)
+        m[:3, :3] = self.up.T @ (self.scale * yaw_matrix(self.yaw))
+        m[:3, 3] = self.up.T @ np.asarray(self.shift, dtype=np.float64)
+        return m
+
+    def to_capture(self, points: np.ndarray) -> np.ndarray:
+        """``points (n, 3)`` of the model's frame in the capture's frame."""
+        m = self.matrix()
+        return np.asarray(points) @ m[:3, :3].T + m[:3, 3]
+
+
+def yaw_hypotheses(points: np.ndarray, count: int = YAW_HYPOTHESES) -> np.ndarray:
+    """``(count,)`` yaw starts (radians) from the principal axis of the xz footprint of
+    ``points (n, 3)`` (up-turned capture frame) and its turns by ``2 pi / count``."""
+    xz = np.asarray(points)[:, [0, 2]]
+    xz = xz - xz.mean(0)
+    _, vecs = np.linalg.eigh(xz.T @ xz)
+    major = vecs[:, -1]
+    # the model's x axis (yaw 0) along the major axis: R_yaw maps +x to (cos, -sin) in (x, z)
+    base = float(np.arctan2(-major[1], major[0]))
+    return base + 2 * np.pi * np.arange(count) / count
+
+
+def _to_model(P: torch.Tensor, yaw: torch.Tensor, shift_xz: torch.Tensor, log_scale: torch.Tensor,
+              floor_y: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points ``P (k, b, 3)`` of the up-turned capture frame mapped into the model's frame by each
+    start's pose (``yaw, log_scale (k,)``, ``shift_xz (k, 2)``), and each start's scale ``(k,)``."""
+    s = log_scale.exp()
+    ty = floor_y - FLOOR_Y * s  # the model's floor lands on the capture's
+    t = torch.stack([shift_xz[:, 0], ty, shift_xz[:, 1]], 1)
+    q = (P - t[:, None]) / s[:, None, None]
+    c, sn = yaw.cos()[:, None], yaw.sin()[:, None]
+    m = torch.stack([c * q[..., 0] - sn * q[..., 2], q[..., 1], sn * q[..., 0] + c * q[..., 2]], -1)
+    return m, s
+
+
+def _same_rows(P, T, U, F, idx: torch.Tensor, k: int) -> tuple:
+    """The rows ``idx`` of ``P, T, U, F``, the same for each of ``k`` starts: ``(k, b, 3)`` and ``(k, b)`` views."""
+    return P[idx].expand(k, -1, -1), T[idx].expand(k, -1), U[idx].expand(k, -1), F[idx].expand(k, -1)
+
+
+def _start_rows(constraints: Constraints, cfg: InferConfig, k: int, device: torch.device) -> tuple:
+    """The ``START_ROWS`` seeded rows every hypothesis is scored on, for ``k`` of them
+    (``_same_rows``)."""
+    P, T, U, F = constraint_tensors(constraints, device)
+    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:START_ROWS].to(device)
+    return _same_rows(P, T, U, F, idx, k)
+
+
+def _pose_rows(decoder: Decoder, code, yaw, shift_xz, log_scale, P, T, U, F, floor_y: float,
+               cfg: InferConfig) -> torch.Tensor:
+    """Per-start mean constraint loss ``(k,)`` on the rows ``P (k, b, 3)`` (targets ``T, U, F
+    (k, b)``), all in capture units: the decoder's sdf at the mapped points times the start's
+    scale is the moved shape's sdf (an sdf scales with its shape), compared at the clamp
+    ``cfg.clamp`` of the capture's units (the caller's ``capture_cfg``). Weighed in model units
+    instead, a larger scale always cost less (every residual shrinks with it: a chair blown up
+    2.6x); clamped in model units and weighed by the scale, a smaller one did (a poorly fitting
+    mug shrank to 5 % of its size, every row at the clamp)."""
+    m, s = _to_model(P, yaw, shift_xz, log_scale, floor_y)
+    k, b = P.shape[:2]
+    with autocast_for(P.device, cfg.precision):  # as the unposed fit: bf16 where it is fast (3.3x on AMX)
+        pred = decoder(code.repeat_interleave(b, 0), m.reshape(-1, 3)).float()
+    pred = pred.view(k, b) * s[:, None]
+    return constraint_loss(pred.reshape(-1), T.reshape(-1), U.reshape(-1), F.reshape(-1), cfg).view(k, b).mean(1)
+
+
+def capture_cfg(cfg: InferConfig, scale0: float) -> InferConfig:
+    """``cfg`` with its clamp in capture units: the model's clamp at the typical scale ``scale0``."""
+    return dataclasses.replace(cfg, clamp=cfg.clamp * scale0)
+
+
+@torch.no_grad()
+def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
+                yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig,
+                families: list[str] | None = None, count: int | None = None) -> tuple:
+    """The ``count`` (default ``cfg.starts``) best (code, yaw, scale) hypotheses: every candidate
+    code (the training ``codes (c, d)``) at every yaw in ``yaws``, at the scale ``scales`` (one
+    number, or ``(c,)``, one per code: where that training shape would be as tall as the
+    observation), scored on ``START_ROWS`` seeded rows. The first ``count - POSE_FAMILY_STARTS``
+    are the best hypotheses, at most ``ceil(count / len(yaws))`` per yaw (left to the scores
+    alone, every start crowded onto one wrong yaw: a chair a quarter turn off, where its seat
+    still fits), the rest the best of each family (``families``, one per code) not yet chosen (a
+    shelf's front fits one view of almost anything).
+    Returns ``(code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,))`` tensors, best first."""
+    device = codes.device
+    k = len(codes)
+    base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
+    ref = float(np.exp(np.median(base)))
+    sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
+    rows = _start_rows(constraints, cfg, k, device)
+    lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
+    ccfg = capture_cfg(cfg, ref)
+    scores = torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
+                                     floor_y, ccfg).cpu() for y in yaws])
+    order = [divmod(int(i), k) for i in scores.flatten().argsort()]
+    n = min(count or cfg.starts, len(order))
+    per_yaw = -(-n // len(yaws))
+    fam = families or [None] * k
+    chosen, per, fams_used = [], {}, set()
+    for y, c in order:
+        if len(chosen) >= max(1, n - POSE_FAMILY_STARTS):
+            break
+        if per.get(y, 0) < per_yaw:
+            chosen.append((y, c))
+            per[y] = per.get(y, 0) + 1
+            fams_used.add(fam[c])
+    for y, c in order:
+        if len(chosen) >= n:
+            break
+        if fam[c] is not None and fam[c] not in fams_used:
+            chosen.append((y, c))
+            fams_used.add(fam[c])
+    chosen += [h for h in order if h not in chosen][:n - len(chosen)]
+    ys, cs = [y for y, _ in chosen], [c for _, c in chosen]
+    yaw = torch.as_tensor(np.asarray(yaws)[ys], dtype=torch.float32, device=device)
+    log_scale = torch.as_tensor(base[cs], dtype=torch.float32, device=device)
+    chosen_xz = torch.as_tensor(np.tile(shift_xz, (len(cs), 1)), dtype=torch.float32, device=device)
+    return codes[torch.as_tensor(cs, device=device)].clone(), yaw, chosen_xz, log_scale
+
+
+PROPOSAL_SCALE_QUANTILES = (0.1, 0.3, 0.5, 0.7, 0.9)
+"""The encoder proposes a code for every yaw hypothesis at each of these quantiles of the
+training codes' height-matched scales: the scale is what the training codes' scoring got wrong
+(a short table scaled up 1.4x outranked the right one), and the encoder sees the points at each
+candidate size. Not measured."""
+
+PROPOSAL_STARTS = 8
+"""Of the encoder's (yaw, scale) hypotheses, the best this many join the training codes' in
+the pose-only alignment (which costs the same whatever the number of starts). Unlike the
+unposed fit's starts these are the raw proposals: on 18 held-out depth captures they lifted the
+median F@1 % from 0.558 to 0.574 (room extrinsic; intrinsic only 0.588 -> 0.589) for ~0.3 s
+(tools/bench_pose.py, tools/results/bench_pose_encoder*.md)."""
+
+
+@torch.no_grad()
+def proposal_starts(propose, decoder: Decoder, constraints: Constraints, points: np.ndarray,
+                    viewpoint: np.ndarray | None, floor_y: float, yaws: np.ndarray, shift_xz: np.ndarray,
+                    scales, cfg: InferConfig, count: int = PROPOSAL_STARTS) -> tuple:
+    """``pose_starts``'s tuple for the encoder: the observed ``points (n, 3)`` (up-turned capture
+    frame, seen from ``viewpoint``) mapped into the model's frame by every yaw in ``yaws`` and
+    every scale at ``PROPOSAL_SCALE_QUANTILES`` of ``scales``, a code proposed for each
+    (``propose(clouds, viewpoints)``, ``TrainedModel.propose``: one forward for all), each
+    hypothesis scored on ``START_ROWS`` seeded rows; the best ``count``, best first."""
+    device = next(decoder.parameters()).device
+    qs = np.quantile(np.asarray(scales, dtype=np.float64).reshape(-1), PROPOSAL_SCALE_QUANTILES)
+    yaw = torch.as_tensor(np.repeat(yaws, len(qs)), dtype=torch.float32, device=device)
+    log_scale = torch.as_tensor(np.tile(np.log(qs), len(yaws)), dtype=torch.float32, device=device)
+    k = len(yaw)
+    sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
+    pts = torch.as_tensor(points, dtype=torch.float32, device=device)
+    clouds, _ = _to_model(pts.expand(k, -1, -1), yaw, sxz, log_scale, floor_y)
+    eyes = None if viewpoint is None else _to_model(torch.as_tensor(viewpoint, dtype=torch.float32, device=device)
+                                                    .expand(k, 1, 3), yaw, sxz, log_scale, floor_y)[0][:, 0]
+    codes = propose(list(clouds.cpu().numpy()), [None] * k if eyes is None else list(eyes.cpu().numpy()), cfg.seed)
+    scores = _pose_rows(decoder, codes, yaw, sxz, log_scale, *_start_rows(constraints, cfg, k, device), floor_y,
+                        capture_cfg(cfg, float(np.median(qs))))
+    best = scores.argsort()[:count]
+    return codes[best].clone(), yaw[best], sxz[best], log_scale[best]
+
+
+def join_starts(*starts: tuple) -> tuple:
+    """Several ``pose_starts``-like tuples as one (for ``fit_pose``)."""
+    return tuple(torch.cat(parts) for parts in zip(*starts))
+
+
+class _Starts:
+    """The starts' parameters ``[code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,)]``, their
+    Adam optimiser (one group each) and each scale's bounds (``POSE_SCALE_SLACK``)."""
+
+    def __init__(self, starts: tuple, cfg: InferConfig, scale0: float):
+        self.params = [t.detach().clone().requires_grad_(True) for t in starts]
+        lrs = (cfg.lr, POSE_LR_YAW, POSE_LR_SHIFT * scale0, POSE_LR_LOG_SCALE)
+        self.opt = torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in zip(self.params, lrs)])
+        slack = float(np.log(POSE_SCALE_SLACK))
+        self.scale_bounds = (self.params[3].detach() - slack, self.params[3].detach() + slack)
+
+    def step(self, loss: torch.Tensor, it: int) -> None:
+        adam_step(self.opt, loss, "pose optimisation", it)
+        with torch.no_grad():
+            self.params[3].copy_(torch.clamp(self.params[3], *self.scale_bounds))
+
+    def keep(self, idx: torch.Tensor) -> None:
+        """Continue with the starts ``idx`` alone, each with its Adam moments."""
+        kept = []
+        for grp, p in zip(self.opt.param_groups, self.params):
+            new = p.detach()[idx].clone().requires_grad_(True)
+            state = self.opt.state.pop(p, None)
+            if state:
+                self.opt.state[new] = {"step": state["step"], "exp_avg": state["exp_avg"][idx].clone(),
+                                       "exp_avg_sq": state["exp_avg_sq"][idx].clone()}
+            grp["params"] = [new]
+            kept.append(new)
+        self.params = kept
+        self.scale_bounds = tuple(b[idx] for b in self.scale_bounds)
+
+
+def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts: tuple,
+             scale0: float, cfg: InferConfig = InferConfig(),
+             progress: Callable[[int, int, float], None] | None = None) -> tuple[torch.Tensor, Pose, dict]:
+    """Optimise code, yaw, shift on the floor and log scale of each start in ``starts``
+    (``pose_starts``'s tuple) on ``constraints`` (up-turned capture frame and units), all starts
+    sharing each step's ``cfg.batch`` rows: the pose alone for the first ``POSE_ONLY`` of the
+    iterations, after which the best ``cfg.starts`` of them (on ``SEARCH_SELECT_ROWS`` shared
+    rows) go on with their codes free; keep the one with the lowest loss on ``SELECT_ROWS``
+    shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
+    capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. ``progress(iteration,
+    iters, loss)`` is called after every step with the best start's loss, as ``infer.fit_latent``
+    does. Returns ``(code (d,), Pose (up = identity: the caller composes its up rotation), stats)``."""
+    device = starts[0].device
+    decoder.eval()
+    for p in decoder.parameters():
+        p.requires_grad_(False)
+    P, T, U, F = constraint_tensors(constraints, device)
+    run = _Starts(starts, cfg, scale0)
+    g = torch.Generator().manual_seed(cfg.seed)
+    ccfg = capture_cfg(cfg, scale0)
+    searched = len(starts[0])
+    t0 = time.perf_counter()
+    pose_only, drop = int(cfg.iters * POSE_ONLY), int(cfg.iters * cfg.lr_drop_at)
+    try:
+        for it in range(cfg.iters):
+            if it == pose_only and len(run.params[0]) > cfg.starts:
+                run.keep(shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg,
+                                        cfg.seed + 2).argsort()[:cfg.starts])
+            # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
+            # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
+            run.opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
+            if it == drop:
+                for grp in run.opt.param_groups[1:]:
+                    grp["lr"] /= LR_DROP_FACTOR
+            code, yaw, sxz, log_scale = run.params
+            k = len(code)
+            idx = torch.randint(len(P), (k, max(1, min(cfg.batch, len(P)) // k)), generator=g).to(device)
+            per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
+                                   ccfg) + cfg.code_reg * code.pow(2).mean(1)
+            run.step(per_start.sum(), it)
+            if progress is not None:
+                progress(it + 1, cfg.iters, float(per_start.detach().min()))
+    finally:
+        for p in decoder.parameters():
+            p.requires_grad_(True)
+    final = shared_losses(decoder, run.params, P, T, U, F, SELECT_ROWS, floor_y, ccfg, cfg.seed + 1)
+    code, yaw, sxz, log_scale = (t.detach() for t in run.params)
+    j = int(final.argmin())
+    s = float(log_scale[j].exp())
+    pose = Pose(float(yaw[j]) % (2 * np.pi), np.array([float(sxz[j, 0]), floor_y - FLOOR_Y * s, float(sxz[j, 1])]), s)
+    stats = {"iters": cfg.iters, "final_loss": float(final[j]), "losses": final.tolist(), "kept_start": j,
+             "starts": len(code), "searched": searched, "seconds": time.perf_counter() - t0}
+    return code[j], pose, stats
+
+
+@torch.no_grad()
+def shared_losses(decoder: Decoder, params: list, P, T, U, F, rows: int, floor_y: float, cfg: InferConfig,
+                   seed: int) -> torch.Tensor:
+    """Each start's loss ``(k,)`` on the same ``rows`` seeded constraint rows (code prior included)."""
+    sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(seed))[:rows].to(P.device)
+    code = params[0].detach()
+    k = len(code)
+    return (_pose_rows(decoder, code, *(t.detach() for t in params[1:]), *_same_rows(P, T, U, F, sel, k), floor_y, cfg)
+            + cfg.code_reg * code.pow(2).mean(1)).cpu()
+
+
+def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float, code: torch.Tensor,
+                 pose: Pose, scales: np.ndarray, cfg: InferConfig, iters: int,
+                 families: list[str] | None = None) -> tuple[torch.Tensor, Pose, dict]:
+    """A second search from the first round's ``pose`` (up = identity) and ``code``: every
+    training code scored again at the fitted place and yaw (and its half turn), each at its own
+    height-matched scale (``scales (c,)``), now that the position is about right (scored at the
+    guessed centre, short tables scaled up 1.4x outranked tables of the right height); the best
+    ``cfg.starts`` and the first round's winner are fitted for ``iters`` steps and the best kept."""
+    yaws = np.array([pose.yaw, pose.yaw + np.pi])
+    fresh = pose_starts(decoder, codes, constraints, floor_y, yaws, pose.shift[[0, 2]], scales, cfg, families)
+    device = code.device
+    winner = (code[None], torch.tensor([pose.yaw], dtype=torch.float32, device=device),
+              torch.as_tensor(pose.shift[[0, 2]][None], dtype=torch.float32, device=device),
+              torch.tensor([np.log(pose.scale)], dtype=torch.float32, device=device))
+    starts = join_starts(fresh, winner)
+    run_cfg = dataclasses.replace(posed_fit_config(cfg), iters=iters, starts=len(starts[0]))
+    code2, pose2, fit = fit_pose(decoder, constraints, floor_y, starts, 1.0, run_cfg)
+    fit["kept_first_round"] = fit["kept_start"] == len(starts[0]) - 1
+    return code2, pose2, fit
+
+
+HEIGHT_COLUMNS, HEIGHT_LEVELS = 8, 20
+"""``code_heights`` probes each code's field on an 8 x 8 grid of vertical columns over the frame's
+floor, 20 heights each (1280 decoder rows a code: 0.25 M rows for 200 codes, about a second)."""
+
+
+@torch.no_grad()
+def code_heights(decoder: Decoder, codes: torch.Tensor, clamp: float) -> np.ndarray:
+    """``(c,)`` height above the floor of each code's shape (frame units), from a coarse probe:
+    the highest level at which some column comes within ``clamp / 2`` of the surface (a trained
+    field's values are only meaningful below its training ``clamp``), less that margin. Exact
+    for a flat top; a thin top between columns (a bottle's neck) reads low by up to a third, a
+    start for the scale that the fit refines."""
+    device = codes.device
+    xs = np.linspace(-0.92, 0.92, HEIGHT_COLUMNS)
+    tau = 0.5 * clamp
+    ys = np.linspace(FLOOR_Y, 1.0, HEIGHT_LEVELS)
+    gx, gy, gz = np.meshgrid(xs, ys, xs, indexing="ij")
+    pts = torch.as_tensor(np.stack([gx, gy, gz], -1).reshape(-1, 3), dtype=torch.float32, device=device)
+    heights = np.empty(len(codes))
+    for i, z in enumerate(codes):
+        d = decoder(z.expand(len(pts), -1), pts).float().cpu().numpy().reshape(HEIGHT_COLUMNS, HEIGHT_LEVELS, -1)
+        near = (d.min(axis=(0, 2)) < tau).nonzero()[0]
+        heights[i] = (ys[near[-1]] - tau - FLOOR_Y) if len(near) else ys[-1] - FLOOR_Y
+    return np.maximum(heights, ys[1] - ys[0])
+
+
+def to_model_constraints(constraints: Constraints, pose: Pose) -> Constraints:
+    """``constraints`` (up-turned capture frame, capture units) in the model's frame and units
+    under ``pose`` (up = identity): what ``adapt.adapt_decoder`` and the model-frame tools take."""
+    m = np.linalg.inv(pose.matrix())
+    pts = constraints.points @ m[:3, :3].T + m[:3, 3]
+    return Constraints(pts, constraints.target / pose.scale, constraints.upper / pose.scale, constraints.free)
+
+
+YAW_SYMMETRY_TOLERANCE = 0.01
+"""A fitted shape counts as turned into itself by a yaw when its clamped field on its own surface
+moves by less than this (model units) at 90 % of the points: eta, the finest offset the
+constraints resolve. (The median is not enough: a square seat maps onto itself under a quarter
+turn while the chair's back does not.)"""
+
+
+@torch.no_grad()
+def yaw_identifiable(decoder: Decoder, code: torch.Tensor, points: np.ndarray, clamp: float) -> bool:
+    """Whether the fitted shape's yaw can be told: False when a quarter or half turn about the
+    frame's vertical axis leaves its field (clamped to ``clamp``) on ``points (n, 3)`` (model
+    frame, on its surface) within ``YAW_SYMMETRY_TOLERANCE`` (a round mug body, a bottle, a
+    rectangular table, whose yaw is known only up to a half turn)."""
+    device = code.device
+    p = torch.as_tensor(points, dtype=torch.float32, device=device)
+    base = decoder(code.expand(len(p), -1), p).float().clamp(-clamp, clamp)
+    for deg in (90, 180):
+        r = torch.as_tensor(yaw_matrix(np.deg2rad(deg)), dtype=torch.float32, device=device)
+        turned = decoder(code.expand(len(p), -1), p @ r.T).float().clamp(-clamp, clamp)
+        if float((turned - base).abs().quantile(0.9)) < YAW_SYMMETRY_TOLERANCE:
+            return False
+    return True

@@ -1,0 +1,196 @@
+"""``--pose auto``: a cloud or capture in a frame of its own, placed into the model's frame by a
+search over yaw, place and scale fitted jointly with the code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+import numpy as np
+import torch
+from sdfnet.config import ENCODER_INITS, ExtractConfig, InferConfig
+from sdfnet.sensing.capture import up_rotation
+from sdfnet.errors import SdfnetError
+from sdfnet.sensing.evidence import EmptyRays, object_mask, other_objects_warning
+from sdfnet.fit.constraints import Constraints, build_constraints, check_viewpoint, prepare_cloud
+from sdfnet.prior.model import Decoder, TrainedModel
+from sdfnet.pipelines.cloud import adapted_mesh, resolve_init
+
+
+SHIFT_BEHIND = 0.25
+"""The first guess of an object's centre lies this far (model units: the posed fit works on the
+cloud divided by its scale guess) behind the centroid of its visible points, away from the
+camera: one view sees the near half of an object about 0.5-1.5 units deep. Not measured."""
+
+
+@dataclasses.dataclass
+class PosedFrame:
+    """A capture turned so up is +y and divided by ``unit`` (the training codes' median
+    height-matched scale: near the model's units whatever the capture's, so eta, the clamp and the
+    step sizes keep their meaning): ``points (n, 3)``, ``viewpoint (3,) | None``, ``floor`` height,
+    ``empty`` rays, each code's ``scales (c,)`` in these units, the ``turn (3, 3)``."""
+    points: np.ndarray
+    viewpoint: np.ndarray | None
+    floor: float
+    empty: EmptyRays | None
+    scales: np.ndarray
+    turn: np.ndarray
+    unit: float
+
+    def place(self, pose):
+        """``pose`` (model -> this frame, up = identity) as the model -> input-frame ``Pose``."""
+        from sdfnet.fit.pose import Pose
+
+        return Pose(pose.yaw, pose.shift * self.unit, pose.scale * self.unit, self.turn)
+
+
+def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray, floor: float | None,
+                 heights: np.ndarray, empty: EmptyRays | None, name: str) -> PosedFrame:
+    """The ``PosedFrame`` of ``cloud (n, 3)`` standing on a floor normal to ``up`` at height
+    ``floor`` along it (None: its lowest point); ``heights (c,)``: the start codes' heights."""
+    turn = up_rotation(up)
+    pts = cloud @ turn.T
+    vp = None if viewpoint is None else turn @ check_viewpoint(cloud, viewpoint, name)
+    floor_y = float(pts[:, 1].min()) if floor is None else float(floor)
+    tall = float(pts[:, 1].max()) - floor_y
+    if not tall > 0:
+        raise SdfnetError(f"{name}: no point lies above the floor (y = {floor_y:g} along up {np.round(up, 3).tolist()})")
+    scales = tall / heights
+    unit = float(np.median(scales))
+    if empty is not None:
+        empty = EmptyRays(turn @ empty.origin / unit, empty.directions @ turn.T, empty.near / unit, empty.far / unit)
+    return PosedFrame(pts / unit, None if vp is None else vp / unit, floor_y / unit, empty, scales / unit, turn, unit)
+
+
+POOR_FIT_RESIDUAL = 0.02
+"""A posed fit whose field lies farther than this (model units, median over the observed surface
+points) from the points it was fitted to is reported as poor: an object lying on its side, of a
+family the run never saw, or two objects fitted as one. The 54 posed fits of tools/bench_pose.py
+(18 held-out shapes, 3 inputs) stayed at or under 0.0019 (median 0.0004), a two-box shape lying
+on its side gave 3.2: gross misfits only (a table fitted 1.4x too big is not one)."""
+
+
+def start_heights(model: TrainedModel, family: str = "") -> np.ndarray:
+    """``(c,)`` heights of ``model.start_codes(family)``'s shapes: stored at training, or, for a
+    run trained before they were, probed from the codes' fields (``pose.code_heights``, a second
+    or more)."""
+    from sdfnet.fit.pose import code_heights
+
+    heights = model.start_heights(family)
+    return code_heights(model.decoder, model.start_codes(family)[0], model.clamp) if heights is None else heights
+
+
+def check_pose(pose: str) -> None:
+    if pose not in ("given", "auto"):
+        raise SdfnetError(f"--pose must be given or auto, got {pose!r}")
+
+
+def _start_centre(frame: PosedFrame) -> np.ndarray:
+    """``(2,)`` first guess of the object's xz centre: its points' centroid, ``SHIFT_BEHIND``
+    farther from the camera."""
+    centre = frame.points[:, [0, 2]].mean(0)
+    if frame.viewpoint is not None:
+        away = centre - frame.viewpoint[[0, 2]]
+        centre = centre + SHIFT_BEHIND * away / max(np.linalg.norm(away), 1e-12)
+    return centre
+
+
+def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame, cfg: InferConfig) -> tuple:
+    """The posed fit's starts on ``cons`` (``frame``'s units): every start code scored at the
+    footprint's yaws (``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an
+    encoder init, the encoder's proposals (``pose.proposal_starts``)."""
+    from sdfnet.fit.pose import SEARCH_STARTS, join_starts, pose_starts, proposal_starts, yaw_hypotheses
+
+    codes, families = model.start_codes(cfg.family)
+    yaws, centre = yaw_hypotheses(frame.points), _start_centre(frame)
+    starts = pose_starts(model.decoder, codes, cons, frame.floor, yaws, centre, frame.scales, cfg, families,
+                         SEARCH_STARTS * cfg.starts)
+    if cfg.init in ENCODER_INITS:
+        starts = join_starts(starts, proposal_starts(model.propose, model.decoder, cons, frame.points, frame.viewpoint,
+                                                     frame.floor, yaws, centre, frame.scales, cfg))
+    return starts
+
+
+def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
+                      infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
+                      floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None,
+                      empty: EmptyRays | None = None, split_objects: bool = True,
+                      progress: Callable[[int, int, float], None] | None = None):
+    """``reconstruct_cloud`` for a cloud in its own frame and units (``--pose auto``): the
+    object stands on a floor whose normal is ``up (3,)``, at any yaw, place and size. Turns the
+    cloud so up is +y, takes the floor height ``floor`` (along ``up``; None: the lowest point),
+    scores every training code at the footprint's yaws and at the scale that makes it as tall as
+    the cloud (``pose.pose_starts``), fits pose and code together (``pose.fit_pose``), adapts the
+    decoder in the model's frame, and extracts the mesh, written back in the cloud's frame.
+    ``empty``: a depth capture's empty rays, in the cloud's frame. ``split_objects``: keep only
+    the largest object in view (``evidence.object_mask``, with a warning naming the others);
+    False when the caller has (``observe_posed``). ``progress(iteration, iters, loss)`` follows the
+    posed fit.
+
+    Returns ``(ExtractResult (capture frame), info)``; ``info["pose"]`` holds the 4x4 model ->
+    capture ``transform``, ``scale``, ``yaw_deg`` (None where the fitted shape is turned into
+    itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
+    start codes' heights (default: the run's, stored at training; for older runs
+    ``pose.code_heights`` probes them, a second or more per call)."""
+    from sdfnet.fit.pose import fit_pose, posed_fit_config, second_round, to_model_constraints
+
+    t0 = time.perf_counter()
+    decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
+    infer_cfg = resolve_init(dataclasses.replace(infer_cfg, clamp=model.clamp), model)
+    n_in = len(cloud)
+    cloud, _ = prepare_cloud(cloud, infer_cfg, name)
+    warnings = []
+    if split_objects:
+        keep, others = object_mask(cloud)
+        warnings, cloud = other_objects_warning(int(keep.sum()), others), cloud[keep]
+    heights = start_heights(model, infer_cfg.family) if heights is None else heights
+    frame = posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
+    cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
+    starts = pose_search_starts(model, cons, frame, infer_cfg)
+    t_start = time.perf_counter() - t0
+    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, posed_fit_config(infer_cfg), progress)
+    model_cons = to_model_constraints(cons, pose)
+    seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
+    if infer_cfg.pose_refit_iters > 0:
+        t1 = time.perf_counter()
+        code, pose, refit = second_round(decoder, codes, cons, frame.floor, code, pose, frame.scales, infer_cfg,
+                                         infer_cfg.pose_refit_iters, families)
+        fit["refit"] = {"kept_first_round": refit["kept_first_round"], "final_loss": refit["final_loss"]}
+        fit["final_loss"] = refit["final_loss"]
+        model_cons = to_model_constraints(cons, pose)
+        seconds["refit"] = time.perf_counter() - t1
+    res, adapted = adapted_mesh(decoder, code, model_cons, infer_cfg, extract_cfg, seconds)
+    placed = frame.place(pose)
+    res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
+    info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"], "final_loss": fit["final_loss"],
+            "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,
+            "adapt": adapted, "warnings": warnings + ([] if viewpoint is not None else
+            ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"]),
+            "pose": _pose_report(model.decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
+                                 frame.floor * frame.unit, fit)}
+    if info["pose"]["surface_residual"] > POOR_FIT_RESIDUAL:
+        info["warnings"].append(f"the fitted shape fits poorly (median distance to the observed points "
+                                f"{info['pose']['surface_residual']:.3f} model units, over {POOR_FIT_RESIDUAL:g}): is the "
+                                f"object lying on its side, or of a family the run was not trained on?")
+    return res, info
+
+
+def _pose_report(decoder: Decoder, code: torch.Tensor, surface: np.ndarray, clamp: float, placed, pose, up: np.ndarray,
+                 floor: float, fit: dict) -> dict:
+    """``info["pose"]``: the placed pose (model -> capture), the yaw where it is identifiable
+    (``pose.yaw_identifiable`` on the fit's ``surface`` points, model frame), the fitted field's
+    median |sdf| on those points (``surface_residual``, model units), up, floor, losses. The
+    ``decoder`` is the run's own, not the adapted copy: adaptation bends the field onto these
+    very points, which would hide a poor fit of the prior."""
+    from sdfnet.fit.pose import yaw_identifiable
+
+    sub = surface[::max(1, len(surface) // 2000)]
+    identifiable = yaw_identifiable(decoder, code, sub, clamp)
+    with torch.no_grad():
+        pts = torch.as_tensor(sub, dtype=torch.float32, device=code.device)
+        residual = float(decoder(code.expand(len(pts), -1), pts).float().abs().median())
+    return {"transform": placed.matrix().tolist(), "scale": placed.scale, "surface_residual": residual,
+            "yaw_deg": float(np.degrees(pose.yaw)) if identifiable else None, "yaw_identifiable": identifiable,
+            "up": [float(x) for x in np.asarray(up) / np.linalg.norm(up)], "floor": floor,
+            "start_losses": fit["losses"], "kept_start": fit["kept_start"], **({"refit": fit["refit"]} if "refit" in fit else {})}
