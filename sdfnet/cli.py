@@ -12,6 +12,7 @@ import dataclasses
 import inspect
 import json
 import math
+import os
 import re
 import sys
 import textwrap
@@ -21,6 +22,7 @@ from typing import Any, Sequence
 from sdfnet import __version__
 from sdfnet.errors import SdfnetError
 from sdfnet.io import check_writable
+from sdfnet.runtime import progress_bar
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,17 +31,27 @@ class _Parser(argparse.ArgumentParser):
 
 
 def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass (read from its source)."""
-    try:
-        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    except (OSError, TypeError):
-        return {}
-    body = tree.body[0].body
-    docs = {}
-    for a, b in zip(body, body[1:]):
-        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
-            docs[a.target.id] = " ".join(str(b.value.value).split())
+    """The docstring under each field of a dataclass and of its dataclass bases (read from source)."""
+    docs: dict[str, str] = {}
+    for part in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(part):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(part)))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body
+        for a, b in zip(body, body[1:]):
+            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+                docs[a.target.id] = " ".join(str(b.value.value).split())
     return docs
+
+
+def config_parts(cls) -> list[type]:
+    """The dataclasses that declare ``cls``'s fields, in field order: ``cls`` alone, or the
+    concerns it is composed of (``InferConfig``: fit, starts, pose, adaptation, compute)."""
+    return [part for part in reversed(cls.__mro__)
+            if dataclasses.is_dataclass(part) and part.__dict__.get("__annotations__")]
 
 
 def _tuple_of(kind):
@@ -67,11 +79,17 @@ def add_config_args(parser: argparse.ArgumentParser, cls, skip: Sequence[str] = 
     """Add ``--field-name`` for every field of dataclass ``cls`` (default None = keep the dataclass
     default); with ``prefix`` (e.g. ``encoder_``) ``--encoder-field-name``, read back by
     ``given_flags(cls, args, prefix=prefix)``."""
-    g = parser.add_argument_group(group or cls.__name__)
     docs = field_docs(cls)
+    parts = config_parts(cls)
+    groups = {}
+    for part in parts:  # one --help section per concern, its docstring as the description
+        g = (parser.add_argument_group(group or cls.__name__) if len(parts) == 1 else
+             parser.add_argument_group(part.__name__, " ".join(part.__doc__.split())))
+        groups.update(dict.fromkeys(part.__dict__["__annotations__"], g))
     for f in dataclasses.fields(cls):
         if f.name in skip or f.default is dataclasses.MISSING:
             continue
+        g = groups[f.name]
         default = f.default
         dest = prefix + f.name
         flag = "--" + dest.replace("_", "-")
@@ -165,19 +183,26 @@ def _shard(s: str):
     return i, n
 
 
-def _bar(desc: str, unit: str = "shape"):
-    from tqdm import tqdm
-
+def _item_bar(desc: str, unit: str = "shape", leave: bool = True):
+    """``progress(k, n, name)`` for the per-item callbacks (generate, sample, import, objects): a
+    bar opened at the first item and closed at the last; ``.close()`` ends it early (a refusal)."""
     bar = None
 
-    def update(k, n, name):
+    def update(k: int, n: int, name: str) -> None:
         nonlocal bar
         if bar is None:
-            bar = tqdm(total=n, desc=desc, unit=unit, dynamic_ncols=True)
-        bar.set_postfix_str(name)
+            bar = progress_bar(desc=desc, unit=unit, total=n, leave=leave)
+        bar.set_postfix_str(name, refresh=False)
         bar.update(1)
         if k == n:
+            close()
+
+    def close() -> None:
+        nonlocal bar
+        if bar is not None:
             bar.close()
+            bar = None
+    update.close = close
     return update
 
 
@@ -223,7 +248,7 @@ def cmd_generate(args) -> int:
             family(n)
         recipe = config_from_args(Recipe, args, Recipe(families={n: gen.count for n in names}), skip=RECIPE_FILE_ONLY)
     check_writable(Path(args.out) / MANIFEST)
-    m = generate_dataset(recipe, args.out, progress=_bar("generate"))
+    m = generate_dataset(recipe, args.out, progress=_item_bar("generate"))
     print(f"wrote {len(m['shapes'])} meshes and {Path(args.out) / 'dataset.json'}")
     return 0
 
@@ -240,32 +265,22 @@ def _generate_scenes(args) -> int:
         raise SdfnetError(f"{args.recipe}: a scene recipe takes no --{unusable[0].replace('_', '-')}")
     recipe = dataclasses.replace(recipe, **flags)
     check_writable(Path(args.out) / SCENES_MANIFEST)
-    m = generate_scenes(recipe, args.out, progress=_bar("generate scenes", "scene"))
+    m = generate_scenes(recipe, args.out, progress=_item_bar("generate scenes", "scene"))
     print(f"wrote {len(m['scenes'])} scenes ({sum(s['objects'] for s in m['scenes'])} objects) and "
           f"{Path(args.out) / SCENES_MANIFEST}")
     return 0
 
 
 def cmd_import(args) -> int:
-    from tqdm import tqdm
-
     from sdfnet.config import ImportConfig
     from sdfnet.data.ingest import import_meshes, summary_line
 
     cfg = config_from_args(ImportConfig, args)
-    bar = None
-
-    def progress(k: int, n: int, name: str) -> None:
-        nonlocal bar
-        if bar is None:  # cleared when closed (leave=False): a refusal after some files stays one line
-            bar = tqdm(total=n, desc="import", unit="file", dynamic_ncols=True, leave=False)
-        bar.set_postfix_str(name, refresh=False)
-        bar.update(1)
+    progress = _item_bar("import", "file", leave=False)  # cleared when closed: a refusal after some files stays one line
     try:
         m = import_meshes(args.dir, args.out, cfg, progress=progress)
     finally:
-        if bar is not None:
-            bar.close()
+        progress.close()
     for r in m["import"]["rejected"]:
         print(f"warning: {Path(args.dir) / r['source']}: rejected ({r['reason']}): {r['message']}", file=sys.stderr)
     print(f"{summary_line(m)} -> {Path(args.out) / 'dataset.json'}")
@@ -281,7 +296,7 @@ def cmd_sample(args) -> int:
 
         base = config_from_dict(SampleConfig, read_manifest(target).get("recipe", {}).get("sampling", {}))
         cfg = config_from_args(SampleConfig, args, base)
-        sample_dataset(target, cfg, workers=args.workers, shard=args.shard, progress=_bar("sample"))
+        sample_dataset(target, cfg, workers=args.workers, shard=args.shard, progress=_item_bar("sample"))
         print(f"sampled {target}: {cfg.points} points per shape into {target / 'samples'}")
         return 0
     if not args.out:
@@ -364,16 +379,13 @@ def cmd_scan(args) -> int:
 
 def _fit_bar():
     """A tqdm bar over the latent fit's iterations (on stderr; sparse updates when redirected)."""
-    from tqdm import tqdm
-
     bar = None
 
     def update(it: int, iters: int, loss: float) -> None:
         nonlocal bar
         if bar is None or it == 1:  # a refit starts a new bar
             update.close()
-            bar = tqdm(total=iters, desc="fit", unit="it", dynamic_ncols=True, leave=False,
-                       mininterval=0.1 if sys.stderr.isatty() else 10.0)
+            bar = progress_bar(desc="fit", unit="it", total=iters, leave=False)
         bar.update(1)
         bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
 
@@ -431,7 +443,7 @@ def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
     if args.protocol != "ours":
         raise SdfnetError("--protocol deepsdf does not apply with --scene")
     scene_cfg = config_from_args(SceneConfig, args)
-    bar = None if args.json else _bar("objects", "object")
+    bar = None if args.json else _item_bar("objects", "object")
     doc = reconstruct_scene_file(args.run, args.cloud, args.out, infer_cfg, extract_cfg, capture_cfg, scene_cfg,
                                  args.camera, args.up, args.device, progress=bar)
     if args.json:
@@ -674,7 +686,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     try:
-        return args.func(args)
+        status = args.func(args)
+        sys.stdout.flush()  # a reader that went away shows here, in the handlers, not at exit
+        return status
+    except BrokenPipeError:  # output piped into `head` and the like: the reader has what it wanted
+        # Python's documented recipe: point stdout at devnull so the exit's flush cannot fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except SdfnetError as e:
         print(f"sdfnet: error: {e}", file=sys.stderr)
         return 2
@@ -688,6 +706,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("sdfnet: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # output piped into `head` and the like
-        sys.stderr.close()
-        return 0

@@ -161,7 +161,7 @@ _BYTES_PER_BATCH_ROW = 4 * 4096
 
 SCAN_MAX_GRID = 2048
 """Largest pixel grid side of a virtual scan: 4.2 M rays per cast, ~1.4 s at embree's ~3 M
-rays/s (ANCHORS.md); so a scan keeps at most 2048^2 points."""
+rays/s (trimesh with embreex, measured on the 2-core dev machine); so a scan keeps at most 2048^2 points."""
 RESOLUTION_MIN = 4
 """Fewest grid points per axis: 3 cells, the least that can hold a closed surface off the bounds."""
 RESOLUTION_MAX = 2048
@@ -255,12 +255,8 @@ class ModelConfig(Checked):
 class TrainConfig(Checked):
     """Optimisation settings (DeepSDF's values in brackets)."""
     epochs: int = bounded(3000, lo=1, hi=10_000_000)
-    """Passes over all training shapes [DeepSDF: 2000]. On datasets/standard.toml (192 training
-    shapes, eight families) the small preset runs at ~100 k samples/s on the dev machine on a
-    slow day (1.2 s an epoch: 2000 epochs 40 min, then 1000 more 20 min) and 251 k on a fast one
-    (~20 min for 3000); 2000 epochs (final loss 0.00107) fitted held-out shapes worse than the
-    old six-family prior at 3000. On that earlier set (144 shapes) 3000 took 15.5 min and 1000
-    gave held-out F@1% 0.848 instead of 0.868."""
+    """Passes over all training shapes [DeepSDF: 2000]. Held-out accuracy still rises past 2000
+    on the standard recipe (docs/training.md gives the costs)."""
     scenes_per_batch: int = bounded(8, lo=1, hi=4096)
     """Shapes per batch [DeepSDF: 64]."""
     samples_per_scene: int = bounded(512, lo=1, hi=1 << 20)
@@ -284,9 +280,8 @@ class TrainConfig(Checked):
     """Max global grad norm of the decoder (0 = off)."""
     eikonal: float = bounded(0.0, lo=0.0)
     """Weight of the IGR eikonal term mean (|grad_x f| - 1)^2 (0 = off). It asks the field to be
-    a distance (unit gradient) also where the clamped L1 loss is flat; costs a double backward.
-    On standard.toml at 0.1: 1.7x the time per epoch and held-out F@1% 0.848 -> 0.767 (exact
-    near-surface targets need no such prior), so off by default."""
+    a distance (unit gradient) also where the clamped L1 loss is flat, at the cost of a double
+    backward; off by default, as exact near-surface targets need no such prior."""
     eikonal_fraction: float = bounded(0.25, gt=0.0, hi=1.0)
     """Fraction of each scene's batch samples the eikonal term is evaluated on."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
@@ -337,10 +332,9 @@ class EncoderConfig(Checked):
     """Adam learning rate, divided by 10 for the last quarter of the steps."""
     loss: str = bounded("code", choices=("sdf", "code", "both"))
     """code: squared distance to the shape's auto-decoded code | sdf: the proposed code's clamped
-    L1 through the frozen decoder on the shape's SDF samples | both: their sum. On standard.toml
-    after 1000 steps the held-out proposals' SDF loss was about equal (0.030-0.032), but sdf
-    wandered 6.8 from the training codes (code: 1.1) and code fell further with more steps
-    (0.019 at 6000)."""
+    L1 through the frozen decoder on the shape's SDF samples | both: their sum. code by default:
+    as good on held-out SDF loss, and its proposals stay near the training codes the fit starts
+    from."""
     noise: float = bounded(0.005, lo=0.0, hi=0.5)
     """Largest std (frame units) of the depth noise added to a training view, drawn per view."""
     outliers: float = bounded(0.1, lo=0.0, hi=0.9)
@@ -358,21 +352,19 @@ class EncoderConfig(Checked):
 
 
 @dataclasses.dataclass
-class InferConfig(Checked):
-    """Test-time latent optimisation (DeepSDF's protocol in brackets)."""
+class FitConfig(Checked):
+    """The latent-code fit: Adam on the code against the observation's constraints (DeepSDF's
+    protocol in brackets)."""
     iters: int = bounded(100, lo=0, hi=1_000_000)
-    """Adam iterations [DeepSDF: 800]; 0 = keep the best start. 100 from the encoder's starts at
-    batch 1024 beat 300 at batch 4096 from the best codes (tools/bench_encoder.py; the README's
-    "Amortised inference")."""
+    """Adam iterations [DeepSDF: 800]; 0 = keep the best start. Few, from good starts: the
+    adaptation after the fit recovers what more iterations would add."""
     lr: float = bounded(2e-2, gt=0.0, hi=10.0)
-    """Adam learning rate [DeepSDF: 5e-3] (2e-2 against 1e-2 at 100 iterations: held-out median
-    F@1 % 0.735 -> 0.759 on 8 shapes, tools/bench_encoder.py)."""
+    """Adam learning rate [DeepSDF: 5e-3]: higher than DeepSDF's, as the fit is 8x shorter."""
     lr_drop_at: float = bounded(0.75, lo=0.0, hi=1.0)
     """Fraction of the iterations after which the lr is divided by 10 [DeepSDF: 0.5]."""
     batch: int = bounded(1024, lo=1, bytes_each=lambda v: v * _BYTES_PER_BATCH_ROW)
-    """Constraints evaluated per iteration, shared by the starts [DeepSDF: 8000]. At 100
-    iterations 1024 rows scored better than 4096 (held-out median F@1 % 0.786 against 0.759 on 8
-    shapes) in 0.6 of the time: more small steps beat fewer exact ones."""
+    """Constraints evaluated per iteration, shared by the starts [DeepSDF: 8000]: more small steps
+    beat fewer exact ones at the same cost."""
     code_reg: float = bounded(1e-4, lo=0.0)
     """Weight of the code prior mean(z^2) [DeepSDF: 1e-4]."""
     eta: float = bounded(0.01, gt=0.0, hi=0.5)
@@ -380,9 +372,7 @@ class InferConfig(Checked):
     free_space: int = bounded(1, lo=0, hi=100)
     """Free-space samples per observed point, on its camera ray."""
     free_weight: float = bounded(0.3, lo=0.0)
-    """Weight of the free-space loss (0.3: on 18 held-out standard shapes, with 8 starts, the
-    worst family's median F@1 % rose from 0.68 to 0.73 (cloud path) and 0.63 to 0.75 (depth
-    path) against 1.0; tools/bench_capture.py)."""
+    """Weight of the free-space loss: below 1, so that rays graze thin parts without erasing them."""
     empty_rays: int = bounded(1, lo=0, hi=100)
     """Depth captures: samples on rays a pixel proves empty end to end (no return, or the floor
     or background behind the object) per object point; 0 = none."""
@@ -390,81 +380,89 @@ class InferConfig(Checked):
     """Clouds with more points are subsampled (at random, seeded) to this many."""
     normals_k: int = bounded(10, lo=3, hi=1000)
     """Neighbours for normal estimation (pymeshlab; a plane needs at least 3 points)."""
+    clamp: float = bounded(0.1, gt=0.0, hi=2.0)
+    """Clamp of the L1 loss; reconstruct takes the training value from the run."""
+    patience: int = bounded(60, lo=0)
+    """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never; only
+    once a single start is left)."""
+
+
+@dataclasses.dataclass
+class StartConfig(Checked):
+    """Where the fit starts: which training codes (or the encoder's proposal), and how many at once."""
     init: str = bounded("auto", choices=INITS)
     """Initial codes: auto (encoder when the run has one, else best) | encoder (half the starts
-    are the training codes nearest the code the run's point encoder proposes in one forward
-    pass, the rest the best-fitting others) | proposal (the encoder's code itself: worse as a
-    start, measured in ``infer.initial_code``) | best (the training codes, or their mean, that
-    fit the cloud best at the start: on the demo's held-out chair F@1 % 0.56 -> 0.80 against
-    mean) | mean | zero | random (DeepSDF's N(0, 0.01^2))."""
+    are the training codes nearest the encoder's proposal, the rest the best-fitting others) |
+    proposal (the encoder's code itself) | best (the training codes that fit the observation best
+    at the start) | mean | zero | random (DeepSDF's N(0, 0.01^2))."""
     starts: int = bounded(8, lo=1, hi=64)
-    """With init = best (encoder: half of them the proposal's nearest): fit this many of the
-    best-fitting training codes at once, sharing each iteration's batch (the same cost per step as one start), and keep the one with the lowest
-    loss (8 against 1: held-out median F@1 % 0.81 -> 0.90 on the cloud path, tables 0.56 ->
-    0.68; tools/bench_capture.py)."""
+    """Codes fitted at once, sharing each iteration's batch (the cost of one start per step); the
+    one with the lowest loss is kept, as one view often fits several modes at first."""
     family_starts: int = bounded(0, lo=0, hi=64)
-    """With init = best: of the ``starts``, this many go to the best-fitting code of each family
-    not yet among them (in score order), the rest to the best codes overall. On one view of a
-    real mug the 8 best codes at the start were all shelves (a box's front fits any front);
-    tools/bench_real.py."""
+    """Of the ``starts``, this many go to the best-fitting code of each family not yet among them:
+    one view of a box's front fits any family's front."""
     family: str = ""
     """A category hint: start only from the training codes of this family (``sdfnet families``;
     the run's ``config.json`` lists what it trained on). Empty: every training code. The fit
-    itself is not restricted. Mostly for real objects, where another family's boxy code often
-    fits one view best at the start (a shelf code for a mug: tools/bench_real.py)."""
+    itself is not restricted."""
     prune_at: float = bounded(1.0, lo=0.0, hi=1.0)
     """Fraction of the iterations after which only the best start continues (1 = all run to the
-    end: pruning at 0.5 scored 0.02-0.06 lower on the worst family, as a start's loss at half
-    time does not yet tell the right mode)."""
+    end: a start's loss half-way does not yet tell the right mode)."""
+
+
+@dataclasses.dataclass
+class PoseConfig(Checked):
+    """``--pose auto``: the joint fit of a similarity pose (yaw, place, scale) and the code."""
     pose_iters: int = bounded(600, lo=1, hi=1_000_000)
-    """--pose auto: iterations of the joint fit of pose and code (it has four more degrees of
-    freedom to settle than a code fit: on 8 held-out depth captures 600 against 300 took the
-    median F@1 % from 0.556 to 0.612; tools/bench_pose.py)."""
+    """Iterations of the joint fit: more than a code fit's, for the pose's four more degrees of
+    freedom to settle."""
     pose_batch: int = bounded(4096, lo=1, bytes_each=lambda v: v * _BYTES_PER_BATCH_ROW)
-    """--pose auto: constraints per iteration of the posed fit, shared by its starts."""
+    """Constraints per iteration of the posed fit, shared by its starts."""
     pose_lr: float = bounded(1e-2, gt=0.0, hi=10.0)
-    """--pose auto: the code's Adam learning rate in the posed fit (the pose's own are fixed:
-    ``pose.POSE_LR_*``)."""
+    """The code's Adam learning rate in the posed fit (the pose's own are fixed:
+    ``fit.pose.POSE_LR_*``)."""
     pose_refit_iters: int = bounded(0, lo=0, hi=1_000_000)
-    """--pose auto: a second round of this many iterations after the joint fit of pose and code:
-    every training code scored again at the fitted place and yaw, each at its own height-matched
-    scale, and the best ``starts`` fitted beside the first round's winner (``pose.second_round``);
-    0 = off."""
+    """A second round of this many iterations after the joint fit: every training code scored
+    again at the fitted place and yaw, at its own height-matched scale, and the best ``starts``
+    fitted beside the first round's winner (``fit.pose.second_round``); 0 = off."""
+
+
+@dataclasses.dataclass
+class AdaptConfig(Checked):
+    """Test-time adaptation: after the code fit, fine-tune a copy of the decoder's weights on the
+    same constraints, anchored to the prior where nothing was observed (``fit.adapt``)."""
     adapt_iters: int = bounded(50, lo=0, hi=1_000_000)
-    """After the code fit, Adam steps that fine-tune a copy of the decoder's weights on the same
-    constraints, anchored to the prior where nothing was observed (sdfnet/adapt.py); 0 = off.
-    50 at lr 1e-3 took a hand-built shelf with bins from F@1 % 0.43 to 0.56 for ~20 % of the
-    reconstruction's time; 100 at 1e-4 moved it less (0.52) in twice the steps. On 46 held-out
-    standard shapes it is what makes the 100-iteration fit as good as the old 300-iteration one
-    (median F@1 % 0.794 against 0.791; 20 steps 0.784, none 0.733;
-    tools/results/bench_encoder_46_last_stop.md; re-measured under two seeds, 0.791 / 0.814
-    against 0.809 / 0.795: tools/results/bench_encoder_46.md, _seed1.md)."""
+    """Adam steps of the adaptation (0 = off): they make a short code fit as good as a long one,
+    and recover detail no training code has."""
     adapt_lr: float = bounded(1e-3, gt=0.0, hi=1.0)
     """Adam learning rate of the adaptation."""
     adapt_layers: int = bounded(0, lo=0, hi=65)
     """How many of the decoder's last linear layers adapt, its output layer counted (0 = all).
-    The frozen ones below run once on every constraint row and anchor, and each step runs the
-    head alone: 3 (two hidden layers and the output) took half the stage's time (0.38 s against
-    0.73) but kept only half its gain on 46 held-out standard shapes (median F@1 % 0.774 against
-    0.793 for all and 0.756 for none, with the code fits on a since-reverted bf16 copy of the
-    decoder; tools/results/bench_encoder_adapt_layers.md)."""
+    The frozen ones below run once, and each step runs the head alone: about half the stage's
+    time for about half its gain."""
     adapt_anchor: float = bounded(1.0, lo=0.0)
     """Weight of the anchor term: |change| of the clamped field at unobserved points."""
     adapt_radius: float = bounded(0.1, gt=0.0, hi=2.0)
     """Points farther than this from every constraint row (frame units) count as unobserved and
     anchor the field to the fitted prior."""
-    clamp: float = bounded(0.1, gt=0.0, hi=2.0)
-    """Clamp of the L1 loss; reconstruct takes the training value from the run."""
+
+
+@dataclasses.dataclass
+class ComputeConfig(Checked):
+    """Precision, threads and the seed of the fit, the adaptation and the extraction."""
     precision: str = bounded("auto", choices=PRECISIONS)
     """auto | bf16 | fp32 autocast for the fit, the adaptation and the extraction (auto = bf16 on
-    CUDA and on CPUs with AMX: 3.3x faster per iteration here)."""
-    patience: int = bounded(60, lo=0)
-    """Stop when the loss has not improved by 0.1 % for this many iterations (0 = never; only
-    once a single start is left)."""
+    CUDA and on CPUs with AMX, where it is several times faster per iteration)."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
     threads: int = bounded(0, lo=0, hi=1024)
     """torch intra-op threads on the CPU (0 = auto: the cores not busy with other work,
-    re-checked every 25 fit iterations; see sdfnet/runtime.py)."""
+    re-checked every 25 fit iterations; see ``sdfnet.runtime``)."""
+
+
+@dataclasses.dataclass
+class InferConfig(ComputeConfig, AdaptConfig, PoseConfig, StartConfig, FitConfig):
+    """Test-time inference, one flat config of five concerns (each a base class above: fit,
+    starts, pose, adaptation, compute), so every flag keeps its one name (``--adapt-iters``)."""
 
 
 @dataclasses.dataclass
@@ -494,8 +492,8 @@ class CaptureConfig(Checked):
 class ExtractConfig(Checked):
     """Grid and clean-up settings."""
     resolution: int = bounded(96, lo=RESOLUTION_MIN, hi=RESOLUTION_MAX, bytes_each=lambda v: v ** 3 * _BYTES_PER_GRID_POINT)
-    """Grid points per axis (the grid includes both bounds exactly). 96 against 128: the same
-    held-out F@1 % in half the extraction time (tools/bench_encoder.py)."""
+    """Grid points per axis (the grid includes both bounds exactly). 96: the held-out F@1 % of 128
+    in half the extraction time."""
     method: str = bounded("sparse", choices=("dense", "sparse"))
     """dense | sparse. sparse refines blocks from a coarse grid and gives the same mesh."""
     coarse_stride: int = bounded(16, choices=(2, 4, 8, 16, 32, 64, 128, 256))
@@ -525,7 +523,8 @@ class EvalConfig(Checked):
 
 @dataclasses.dataclass
 class DemoConfig(Checked):
-    """The embedded demo: a tiny dataset, a small model, one held-out scan (≈ 3 min on 2 cores)."""
+    """The embedded demo: a tiny dataset, a small model, one held-out scan (a few minutes on 2
+    cores: docs/results.md gives the measured time)."""
     recipe: str = "demo"
     """A recipe name in datasets/ (or a path to a TOML recipe)."""
     epochs: int = bounded(1500, lo=1, hi=10_000_000)
@@ -632,9 +631,8 @@ class Recipe(Checked):
     test_fraction: float = bounded(0.2, lo=0.0, lt=1.0)
     """Per family, the last round(count * test_fraction) shapes (at least one when count > 1) are test."""
     segments: int = bounded(48, lo=3, hi=512)
-    """Circular segments of every round primitive (tessellation). A CSG solid has ~20 k faces
-    at 208; beyond 512 meshes grow past 50 k faces and sampling slows with no gain visible at
-    the 128^3-256^3 grids we extract."""
+    """Circular segments of every round primitive (tessellation); past 512 meshes grow large and
+    sampling slows with no gain visible at the grids we extract."""
     stretch: float = bounded(0.0, lo=0.0, hi=0.5)
     """Train-time augmentation: each shape is scaled per axis by exp(U(-stretch, stretch)),
     drawn from its own seed after its parameters (so 0 gives the unstretched shapes), before it

@@ -20,6 +20,7 @@ behaviour); a positive ``threads`` setting fixes it.
 from __future__ import annotations
 
 import os
+import sys
 import time
 
 LEAVE_TO_TORCH = os.environ.get("SDFNET_THREADS", "") == "torch"
@@ -114,3 +115,15 @@ def adapt_cpu_threads(threads: int = 0, min_interval_s: float = 0.0) -> int:
     if n != current:
         torch.set_num_threads(n)
     return n
+
+
+def progress_bar(it=None, enabled: bool = True, desc: str = "", unit: str = "it", **kw):
+    """``it`` wrapped in a tqdm bar on stderr (``it`` None: a manual bar, ``total=`` in ``kw``), or
+    ``it`` itself when not ``enabled``. Every progress bar of sdfnet is one of these."""
+    if not enabled:
+        return it
+    from tqdm import tqdm
+
+    # redirected to a file or CI log: update every 10 s instead of filling it with \r frames
+    interval = 0.1 if sys.stderr.isatty() else 10.0
+    return tqdm(it, desc=desc, unit=unit, dynamic_ncols=True, mininterval=interval, **kw)

@@ -19,7 +19,7 @@ from sdfnet.sensing.evidence import cube_segments, flying_pixels, observe, suppo
 from sdfnet.sensing.scan import scan_depth, scan_file
 from sdfnet.frame import FLOOR_Y
 
-# What open3d.io.write_pinhole_camera_parameters writes (Open3D 0.20, ../shared/ANCHORS.md):
+# What open3d.io.write_pinhole_camera_parameters writes (Open3D 0.20, open3d/io/PinholeCameraParameters JSON):
 # matrices column-major, extrinsic world->camera. This one: fx 500, fy 480, cx 319.5, cy 239.5,
 # a camera 2 units behind the origin along -z (world->camera translation +2 in z), 90-degree yaw.
 OPEN3D_PARAMETERS = """{

@@ -1,6 +1,8 @@
 """The CLI contract, through real subprocesses."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -21,6 +23,17 @@ def test_families_lists_parameters_and_ranges():
     assert p.returncode == 0
     for name in ("chair", "table", "mug", "lamp", "bottle", "shelf", "seat_height", "[0.5, 0.75]", "{4, pedestal}"):
         assert name in p.stdout
+
+
+def test_output_into_a_closed_pipe_exits_quietly():
+    """``sdfnet families | head -0``: the reader is gone before the first write; the verb stops
+    with status 0 and says nothing (BrokenPipeError is an OSError: it must not read as a user
+    error, nor surface at the interpreter's exit flush)."""
+    proc = subprocess.Popen([sys.executable, "-m", "sdfnet", "families"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the interpreter has even started: every write meets a closed pipe
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0 and err == "", err
 
 
 def test_whole_chain_through_the_cli(tmp_path):

@@ -4,12 +4,9 @@ the cache's checks. No network: package-sourced objects are tested only when the
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
-import sys
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,20 +15,9 @@ import trimesh
 from sdfnet.data import ingest
 from sdfnet.frame import FLOOR_Y
 from sdfnet.shapes.build import SHAPE_FIT
+from tools.bench import real_objects as ro
 
-TOOLS = Path(__file__).resolve().parents[1] / "tools"
 TOL = 1e-9
-
-
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, TOOLS / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ro = _load("real_objects")
 
 
 def _spec(name: str):
@@ -183,12 +169,12 @@ def test_package_objects_from_the_cache():
 
 
 def test_bench_real_set_overrides_take_the_fields_types():
-    """tools/bench_real.py's ``--set key=value``: InferConfig (``extract.``: ExtractConfig) fields,
+    """tools.bench.real's ``--set key=value``: InferConfig (``extract.``: ExtractConfig) fields,
     converted to each default's type, checked by the configs; unknown keys refused in one line."""
     from sdfnet.config import ExtractConfig, InferConfig
     from sdfnet.errors import SdfnetError
 
-    br = _load("bench_real")
+    from tools.bench import real as br
     infer, extract, changes = br.apply_sets(["iters=40", "lr=0.005", "init=mean", "extract.resolution=96"],
                                             InferConfig(), ExtractConfig())
     assert (infer.iters, infer.lr, infer.init, extract.resolution) == (40, 0.005, "mean", 96)

@@ -1,7 +1,8 @@
 """Metrics between a predicted and a ground-truth mesh, in ConvONet's evaluation protocol.
 
 The protocol is the literature's: Occupancy Networks' ``im2mesh/eval.py`` and Convolutional
-Occupancy Networks' ``src/eval.py`` (../shared/ANCHORS.md). They scale the ground truth so its
+Occupancy Networks' ``src/eval.py`` (github.com/autonomousvision/occupancy_networks and
+.../convolutional_occupancy_networks). They scale the ground truth so its
 bounding box's **longest edge** ``L`` is 1; here the meshes keep their units and every
 normalised length is divided by ``L`` instead, which is the same thing.
 
@@ -70,7 +71,7 @@ FSCORE_THRESHOLDS = (0.01, 0.02)
 ConvONet's ``src/eval.py`` scales the ground truth to a unit longest edge and reports the F-score
 at 0.01 (``f-score``) and 0.02 (``f-score-20``), a distance counting when ``<=`` the threshold.
 Keys ``fscore@0.01`` and ``fscore@0.02``. (Before, they were fractions of the bbox diagonal,
-1.6-1.7x looser on our shapes and not comparable with published numbers: ../shared/ANCHORS.md.)"""
+1.6-1.7x looser on our shapes and not comparable with published numbers.)"""
 
 HAUSDORFF_PERCENTILE = 90
 """``hausdorff_90`` takes this percentile of each direction's nearest-neighbour distances

@@ -28,7 +28,7 @@ import torch
 from sdfnet.config import InferConfig
 from sdfnet.fit.latent import ADAPT_THREADS_EVERY, adam_step
 from sdfnet.fit.constraints import Constraints, constraint_tensors, constraint_loss
-from sdfnet.prior.model import Decoder, autocast_for
+from sdfnet.prior.model import Decoder, autocast_for, freeze
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.frame import FRAME_BOUNDS
 
@@ -111,11 +111,9 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     the anchors, frame units), ``weight_change`` (relative L2), ``anchors``, ``layers`` (how many adapted)."""
     t0 = time.perf_counter()
     device = next(decoder.parameters()).device
-    adapted = copy.deepcopy(decoder).eval()
+    adapted = freeze(copy.deepcopy(decoder))
     reference = [p.detach().clone() for p in adapted.parameters()]
     first = head_start(adapted, cfg.adapt_layers)
-    for p in adapted.parameters():
-        p.requires_grad_(False)
     for p in adapted.head_parameters(first):
         p.requires_grad_(True)
     z = code.detach().to(device).reshape(1, -1)
@@ -126,9 +124,7 @@ def adapt_decoder(decoder: Decoder, code: torch.Tensor, constraints: Constraints
     surface = P[torch.nonzero(~F & (T == 0)).flatten()[:DRIFT_PROBE_ROWS]]
     before = _probe_loss(adapted, z, P[probe], T[probe], U[probe], F[probe], cfg)
     _adapt_steps(adapted, first, z, (P, T, U, F), (A, A_target), g, cfg)
-    for p in adapted.parameters():
-        p.requires_grad_(False)
-    adapted.eval()
+    freeze(adapted)
     stats = {"iters": cfg.adapt_iters, "loss_before": before,
              "loss_after": _probe_loss(adapted, z, P[probe], T[probe], U[probe], F[probe], cfg),
              "surface_drift": _drift(decoder, adapted, z, surface, cfg.clamp),

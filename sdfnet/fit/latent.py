@@ -18,7 +18,7 @@ import torch
 
 from sdfnet.config import ENCODER_INITS, INITS, InferConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.prior.model import Decoder, autocast_for
+from sdfnet.prior.model import Decoder, autocast_for, freeze
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.fit.constraints import Constraints, constraint_tensors, constraint_loss
 
@@ -147,16 +147,23 @@ def _chosen_starts(order: list[int], fam: list[str | None] | None, cfg: InferCon
     best of a family (``fam``: each candidate's, None for the mean) not yet chosen."""
     if not fam or cfg.family_starts == 0:
         return order[:cfg.starts]
-    chosen = order[:max(1, cfg.starts - cfg.family_starts)]
-    seen = {fam[i] for i in chosen}
-    for i in order:
-        if len(chosen) == cfg.starts:
+    return top_up_by_family(order[:max(1, cfg.starts - cfg.family_starts)], order, fam.__getitem__, cfg.starts)
+
+
+def top_up_by_family(chosen: list, order: list, family_of: Callable, n: int) -> list:
+    """``chosen`` topped up to ``n`` candidates from ``order`` (best first): the best of each family
+    (``family_of(candidate)``, None for none) not yet among them, then, with fewer families than
+    places, the best of the rest. A box's front fits one view of almost anything: without this,
+    every start can be a shelf."""
+    seen = {family_of(c) for c in chosen}
+    for c in order:
+        if len(chosen) >= n:
             break
-        if i not in chosen and fam[i] is not None and fam[i] not in seen:
-            chosen.append(i)
-            seen.add(fam[i])
-    chosen += [i for i in order if i not in chosen][:cfg.starts - len(chosen)]  # fewer families than starts
-    return chosen
+        f = family_of(c)
+        if c not in chosen and f is not None and f not in seen:
+            chosen.append(c)
+            seen.add(f)
+    return chosen + [c for c in order if c not in chosen][:n - len(chosen)]
 
 
 @torch.no_grad()
@@ -178,14 +185,22 @@ def _start_losses(decoder: Decoder, code: torch.Tensor, P, T, U, F, cfg: InferCo
     return out.cpu().numpy()
 
 
+def keep_rows(opt: torch.optim.Adam, group: dict, param: torch.Tensor, rows) -> torch.Tensor:
+    """Continue with the ``rows`` (an index or a slice) of ``param``, a stack of starts, alone: a
+    new leaf in ``param``'s place in ``group`` (one of ``opt.param_groups``) that inherits those
+    rows' Adam moments (none before the first step)."""
+    kept = param.detach()[rows].clone().requires_grad_(True)
+    state = opt.state.pop(param, None)
+    if state:
+        opt.state[kept] = {"step": state["step"], "exp_avg": state["exp_avg"][rows].clone(),
+                           "exp_avg_sq": state["exp_avg_sq"][rows].clone()}
+    group["params"] = [kept]
+    return kept
+
+
 def _keep_start(opt: torch.optim.Adam, code: torch.Tensor, k: int) -> torch.Tensor:
     """Continue with start ``k`` alone: a new leaf ``(1, d)`` that inherits its Adam moments."""
-    state = opt.state.pop(code)
-    kept = code.detach()[k:k + 1].clone().requires_grad_(True)
-    opt.param_groups[0]["params"] = [kept]
-    opt.state[kept] = {"step": state["step"], "exp_avg": state["exp_avg"][k:k + 1].clone(),
-                       "exp_avg_sq": state["exp_avg_sq"][k:k + 1].clone()}
-    return kept
+    return keep_rows(opt, opt.param_groups[0], code, slice(k, k + 1))
 
 
 def adam_step(opt: torch.optim.Optimizer, loss: torch.Tensor, what: str, iteration: int) -> None:
@@ -211,9 +226,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
 
     ``progress(iteration, iters, loss)`` is called after every step (e.g. a progress bar)."""
     device = next(decoder.parameters()).device
-    decoder.eval()
-    for p in decoder.parameters():
-        p.requires_grad_(False)
+    freeze(decoder)
     g = torch.Generator().manual_seed(cfg.seed)
     P, T, U, F = constraint_tensors(constraints, device)
     code = init_code.detach().clone().to(device).reshape(-1, init_code.shape[-1]).requires_grad_(True)

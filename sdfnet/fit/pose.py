@@ -28,8 +28,8 @@ import torch
 
 from sdfnet.config import InferConfig
 from sdfnet.fit.constraints import Constraints, constraint_tensors, constraint_loss
-from sdfnet.fit.latent import LR_DROP_FACTOR, SELECT_ROWS, adam_step
-from sdfnet.prior.model import Decoder, autocast_for
+from sdfnet.fit.latent import LR_DROP_FACTOR, SELECT_ROWS, adam_step, keep_rows, top_up_by_family
+from sdfnet.prior.model import Decoder, autocast_for, freeze
 from sdfnet.frame import FLOOR_Y, yaw_matrix
 
 YAW_HYPOTHESES = 12
@@ -189,21 +189,14 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     n = min(count or cfg.starts, len(order))
     per_yaw = -(-n // len(yaws))
     fam = families or [None] * k
-    chosen, per, fams_used = [], {}, set()
+    chosen, per = [], {}
     for y, c in order:
         if len(chosen) >= max(1, n - POSE_FAMILY_STARTS):
             break
         if per.get(y, 0) < per_yaw:
             chosen.append((y, c))
             per[y] = per.get(y, 0) + 1
-            fams_used.add(fam[c])
-    for y, c in order:
-        if len(chosen) >= n:
-            break
-        if fam[c] is not None and fam[c] not in fams_used:
-            chosen.append((y, c))
-            fams_used.add(fam[c])
-    chosen += [h for h in order if h not in chosen][:n - len(chosen)]
+    chosen = top_up_by_family(chosen, order, lambda h: fam[h[1]], n)
     ys, cs = [y for y, _ in chosen], [c for _, c in chosen]
     yaw = torch.as_tensor(np.asarray(yaws)[ys], dtype=torch.float32, device=device)
     log_scale = torch.as_tensor(base[cs], dtype=torch.float32, device=device)
@@ -274,16 +267,7 @@ class _Starts:
 
     def keep(self, idx: torch.Tensor) -> None:
         """Continue with the starts ``idx`` alone, each with its Adam moments."""
-        kept = []
-        for grp, p in zip(self.opt.param_groups, self.params):
-            new = p.detach()[idx].clone().requires_grad_(True)
-            state = self.opt.state.pop(p, None)
-            if state:
-                self.opt.state[new] = {"step": state["step"], "exp_avg": state["exp_avg"][idx].clone(),
-                                       "exp_avg_sq": state["exp_avg_sq"][idx].clone()}
-            grp["params"] = [new]
-            kept.append(new)
-        self.params = kept
+        self.params = [keep_rows(self.opt, grp, p, idx) for grp, p in zip(self.opt.param_groups, self.params)]
         self.scale_bounds = tuple(b[idx] for b in self.scale_bounds)
 
 
@@ -300,9 +284,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     iters, loss)`` is called after every step with the best start's loss, as ``infer.fit_latent``
     does. Returns ``(code (d,), Pose (up = identity: the caller composes its up rotation), stats)``."""
     device = starts[0].device
-    decoder.eval()
-    for p in decoder.parameters():
-        p.requires_grad_(False)
+    freeze(decoder)
     P, T, U, F = constraint_tensors(constraints, device)
     run = _Starts(starts, cfg, scale0)
     g = torch.Generator().manual_seed(cfg.seed)

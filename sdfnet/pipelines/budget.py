@@ -25,9 +25,9 @@ BUDGET_PER_CONSTRAINT_S = 2e-5
 SPARSE_COARSE_DIVISOR = 8
 """Sparse extraction spends about (R / 8)^3 queries on its coarse levels on our families ..."""
 SPARSE_SURFACE_FACTOR = 12
-"""... plus about 12 R^2 near the surface (bench_reconstruct: 1.9 % of 256^3 = 12.2 x 256^2)."""
+"""... plus about 12 R^2 near the surface (tools/bench/reconstruct.py: 1.9 % of 256^3 = 12.2 x 256^2)."""
 MARCHING_CUBES_S_PER_POINT = 4e-8
-"""scikit-image marching cubes: 0.5 s for 256^3 points on a sphere field (ANCHORS.md), ~3e-8 s each."""
+"""scikit-image marching cubes: 0.5 s for 256^3 points on a sphere field (measured on the 2-core dev machine), ~3e-8 s each."""
 BUDGET_SAFETY = 0.85
 """Plan for 85 % of the budget: timings measured on the spot vary by ~10 % between runs."""
 PLAN_ITERS = (50, 100, 150, 200, 300, 400, 600, 800)

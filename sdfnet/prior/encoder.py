@@ -25,9 +25,9 @@ from sdfnet.errors import SdfnetError
 from sdfnet.io import load_mesh, read_json, write_json
 from sdfnet.prior.model import (PointEncoder, TrainedModel, autocast_for, encoder_inputs, load_checkpoint, recorded_configs,
                           resolve_device, save_checkpoint)
-from sdfnet.runtime import adapt_cpu_threads
+from sdfnet.runtime import adapt_cpu_threads, progress_bar
 from sdfnet.sensing.scan import scan_mesh
-from sdfnet.prior.train import folder_lock, gather_samples, progress_bar, sample_table
+from sdfnet.prior.train import folder_lock, gather_samples, sample_table
 
 VIEW_ELEVATION_DEG = (5.0, 60.0)
 """Training views look down on the shape from this range of elevations: every bench and demo
@@ -200,7 +200,7 @@ def fit_encoder(model: TrainedModel, samples: SampleSet, views: torch.Tensor, ey
     torch.manual_seed(seed)
     g = torch.Generator().manual_seed(seed)
     encoder = PointEncoder(cfg, model.model_cfg.latent_dim).to(device).train()
-    for p in model.decoder.parameters():
+    for p in model.decoder.parameters():  # frozen, in whatever mode it is: dropout as the run trained
         p.requires_grad_(False)
     n_per = samples.sdf.shape[1]
     table = sample_table(samples, device)

@@ -158,6 +158,15 @@ def autocast_for(device: torch.device, precision: str) -> torch.autocast:
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on)
 
 
+def freeze(module: nn.Module) -> nn.Module:
+    """``module`` in eval mode with no weight asking for a gradient: what a fit of codes or poses
+    holds fixed. Returns ``module``."""
+    module.eval()
+    for p in module.parameters():
+        p.requires_grad_(False)
+    return module
+
+
 class LatentField:
     """A field: the decoder bound to one latent code. ``points (n, 3)`` -> ``sdf (n,)`` numpy.
 

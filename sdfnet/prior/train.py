@@ -12,7 +12,6 @@ import json
 import math
 import os
 import socket
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -35,7 +34,7 @@ from sdfnet.prior.model import (
     resolve_device,
     save_checkpoint,
 )
-from sdfnet.runtime import adapt_cpu_threads
+from sdfnet.runtime import adapt_cpu_threads, progress_bar
 
 LOCK_FILE = ".lock"
 """In the run folder: flocked by the training that owns the folder, holds its pid and host."""
@@ -457,15 +456,3 @@ def _dist_sum_grads(params: list[torch.Tensor], stats: torch.Tensor, world: int)
     for p, g in zip(params, flat[:-len(stats)].split([p.numel() for p in params])):
         p.grad = g.view_as(p)
     return flat[-len(stats):]
-
-
-def progress_bar(it, enabled: bool, desc: str = "train", unit: str = "epoch", **kw):
-    """``it`` wrapped in a tqdm bar (``it`` None: a manual bar of ``total``), or ``it`` itself when
-    not ``enabled``."""
-    if not enabled:
-        return it
-    from tqdm import tqdm
-
-    # redirected to a file or CI log: update every 10 s instead of filling it with \r frames
-    interval = 0.1 if sys.stderr.isatty() else 10.0
-    return tqdm(it, desc=desc, unit=unit, dynamic_ncols=True, mininterval=interval, **kw)

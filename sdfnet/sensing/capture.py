@@ -1,7 +1,7 @@
 """Depth captures: depth images and their pinhole cameras, read and written the way Open3D and
 OpenCV users already hold them, and what their pixels say about a scene.
 
-Conventions (Open3D 0.20 / OpenCV, ../shared/ANCHORS.md):
+Conventions (Open3D 0.20's ``open3d.io.write_pinhole_camera_parameters`` JSON, OpenCV's pinhole model):
 
 - depth image ``(h, w)``: z-depth in the camera frame (not the ray length); a 16-bit PNG holds
   ``round(z * depth_scale)`` (Open3D's default scale 1000), a ``.npy`` holds z in units; 0 (and
