@@ -11,8 +11,8 @@ inside): analytic shapes, meshes and a decoder bound to a latent code all are fi
 from __future__ import annotations
 
 from typing import Protocol
-import numpy as np
 
+import numpy as np
 
 FLOOR_Y = -0.75
 FRAME_BOUNDS = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])

@@ -1,7 +1,7 @@
 """Runtime: how many CPU threads torch uses, so that a busy machine costs about its share of
 cores instead of stalling every process on it.
 
-Measured in ``tools/bench_busy.py`` (README, "Speed on a busy machine"): with torch's defaults
+Measured by ``python -m tools.bench.busy`` (docs/results.md, "Speed on a busy machine"): with torch's defaults
 (one intra-op thread per core; OpenMP threads that spin while they wait for work) three sdfnet
 processes on two cores starve each other far beyond their share (an epoch 13x slower beside two
 trainings). Making the threads sleep instead (``OMP_WAIT_POLICY=PASSIVE``) cures that but costs

@@ -154,3 +154,14 @@ def test_train_mixes_several_datasets_into_one_run(tiny_dataset, tmp_path):
     name = tiny_dataset.name
     assert len(conf["shapes"]) == 2 * n and conf["shapes"][0].startswith(f"{name}0/") and len(set(conf["shapes"])) == 2 * n
     assert conf["dataset"] == [str(tiny_dataset.resolve())] * 2
+
+
+def test_recipe_names_resolve_from_any_folder(tmp_path, monkeypatch):
+    """``--recipe demo`` names ``datasets/demo.toml`` of the checkout, whatever the working folder
+    (DeepSDF's habit to avoid: scripts that only work from one folder)."""
+    from pathlib import Path
+
+    from sdfnet.pipelines.demo import recipe_path
+
+    monkeypatch.chdir(tmp_path)
+    assert recipe_path("demo") == Path(__file__).resolve().parents[1] / "datasets" / "demo.toml"

@@ -3,7 +3,7 @@ cleaned by ``meshes`` with the exact signed distance of ``distance``.
 
 Sign convention everywhere: **negative inside**, distances in the mesh's own units.
 
-End to end (``sample_mesh``, ``tools/bench_sampling.py --end-to-end``), everything around the
+End to end (``sample_mesh``, ``tools/bench/sampling.py --end-to-end``), everything around the
 distance queries runs on the arrays once: a clean mesh is checked with numpy (directed-edge
 twins give watertightness, winding and the connected parts at once) and surface points are drawn
 with trimesh's own arithmetic on the picked faces only, so samples are bit-identical to trimesh's

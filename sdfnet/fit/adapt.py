@@ -26,11 +26,11 @@ import numpy as np
 import torch
 
 from sdfnet.config import InferConfig
+from sdfnet.fit.constraints import Constraints, constraint_loss, constraint_tensors
 from sdfnet.fit.latent import ADAPT_THREADS_EVERY, adam_step
-from sdfnet.fit.constraints import Constraints, constraint_tensors, constraint_loss
+from sdfnet.frame import FRAME_BOUNDS
 from sdfnet.prior.model import Decoder, autocast_for, freeze
 from sdfnet.runtime import adapt_cpu_threads
-from sdfnet.frame import FRAME_BOUNDS
 
 ANCHOR_CANDIDATES = 1 << 14
 """Uniform candidates in the frame cube from which anchors are picked, in one 16 k-row no-grad

@@ -12,12 +12,13 @@ or a background hit behind the object): ``sensing.evidence.EmptyRays``.
 from __future__ import annotations
 
 import dataclasses
+
 import numpy as np
 import torch
-from sdfnet.config import InferConfig
-from sdfnet.sensing.evidence import EmptyRays
-from sdfnet.errors import SdfnetError
 
+from sdfnet.config import InferConfig
+from sdfnet.errors import SdfnetError
+from sdfnet.sensing.evidence import EmptyRays
 
 NORMAL_LENGTH_FLOOR = 1e-12
 """Divisor floor when normalising estimated normals: a zero-length normal stays zero instead of

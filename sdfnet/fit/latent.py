@@ -18,10 +18,9 @@ import torch
 
 from sdfnet.config import ENCODER_INITS, INITS, InferConfig
 from sdfnet.errors import SdfnetError
+from sdfnet.fit.constraints import Constraints, constraint_loss, constraint_tensors
 from sdfnet.prior.model import Decoder, autocast_for, freeze
 from sdfnet.runtime import adapt_cpu_threads
-from sdfnet.fit.constraints import Constraints, constraint_tensors, constraint_loss
-
 
 SELECT_ROWS = 16384
 """Rows on which several starts are compared before one continues: every row of a typical

@@ -27,10 +27,10 @@ import numpy as np
 import torch
 
 from sdfnet.config import InferConfig
-from sdfnet.fit.constraints import Constraints, constraint_tensors, constraint_loss
+from sdfnet.fit.constraints import Constraints, constraint_loss, constraint_tensors
 from sdfnet.fit.latent import LR_DROP_FACTOR, SELECT_ROWS, adam_step, keep_rows, top_up_by_family
-from sdfnet.prior.model import Decoder, autocast_for, freeze
 from sdfnet.frame import FLOOR_Y, yaw_matrix
+from sdfnet.prior.model import Decoder, autocast_for, freeze
 
 YAW_HYPOTHESES = 12
 """Yaw starts every 30 degrees from the footprint's principal axis. The loss's basin in yaw is
@@ -215,7 +215,7 @@ PROPOSAL_STARTS = 8
 the pose-only alignment (which costs the same whatever the number of starts). Unlike the
 unposed fit's starts these are the raw proposals: on 18 held-out depth captures they lifted the
 median F@1 % from 0.558 to 0.574 (room extrinsic; intrinsic only 0.588 -> 0.589) for ~0.3 s
-(tools/bench_pose.py, tools/results/bench_pose_encoder*.md)."""
+(tools/bench/pose.py; tools/results/pose/archive/2026-12-15_encoder-starts.md)."""
 
 
 @torch.no_grad()

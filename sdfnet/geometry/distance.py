@@ -3,7 +3,7 @@ signs, and the choice between them (``mesh_field``, ``bodies_overlap``).
 
 Sign convention everywhere: **negative inside**, distances in the mesh's own units.
 
-How ``MeshSDF`` is fast and still exact (measured in ``tools/bench_sampling.py``):
+How ``MeshSDF`` is fast and still exact (measured in ``tools/bench/sampling.py``):
 
 * the libigl AABB tree and the pseudonormals are built once per mesh, not once per call as
   ``igl.signed_distance`` does;
@@ -30,7 +30,7 @@ from concurrent.futures.process import BrokenProcessPool
 import numpy as np
 
 from sdfnet.errors import SdfnetError
-from sdfnet.geometry.meshes import MeshReport, face_normals, inspect_arrays, InspectedMesh, squared_norms
+from sdfnet.geometry.meshes import InspectedMesh, MeshReport, face_normals, inspect_arrays, squared_norms
 from sdfnet.runtime import cpu_cores
 
 SIGN_MODES = ("auto", "pseudonormal", "winding")

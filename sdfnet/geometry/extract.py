@@ -8,10 +8,10 @@ import time
 
 import numpy as np
 
-from sdfnet.config import RESOLUTION_MIN as MIN_RESOLUTION, ExtractConfig
+from sdfnet.config import RESOLUTION_MIN as MIN_RESOLUTION
+from sdfnet.config import ExtractConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.frame import Field
-
 
 REFINE_CHUNK = 1 << 15
 """Kept 2-blocks handled per pass at the finest sparse level: bounds the ``(chunk, 27, 8)``

@@ -8,11 +8,12 @@ import dataclasses
 import math
 import time
 from typing import Callable
+
 import torch
+
 from sdfnet.config import ExtractConfig, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.prior.model import Decoder, autocast_for
-
 
 # The --budget cost model (each constant measured on the 2-core dev machine; rerun
 # `sdfnet bench` and refit them if the pipeline's stages change):

@@ -8,17 +8,19 @@ import json
 import time
 from pathlib import Path
 from typing import Callable
+
 import numpy as np
+
 from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig
-from sdfnet.sensing.capture import Camera, read_camera, read_depth
 from sdfnet.errors import SdfnetError
 from sdfnet.io import load_cloud
-from sdfnet.sensing.evidence import observe
-from sdfnet.sensing.segment import observe_posed
-from sdfnet.prior.model import TrainedModel
-from sdfnet.sensing.scan import sidecar_path
 from sdfnet.pipelines.cloud import reconstruct_cloud
 from sdfnet.pipelines.posed import check_pose, reconstruct_posed
+from sdfnet.prior.model import TrainedModel
+from sdfnet.sensing.capture import Camera, read_camera, read_depth
+from sdfnet.sensing.evidence import observe
+from sdfnet.sensing.scan import sidecar_path
+from sdfnet.sensing.segment import observe_posed
 
 
 def reconstruct_capture(model: TrainedModel, depth: np.ndarray, camera: Camera,

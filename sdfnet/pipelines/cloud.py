@@ -7,18 +7,20 @@ from __future__ import annotations
 import dataclasses
 import time
 from typing import Callable
+
 import numpy as np
 import torch
+
 from sdfnet.config import ENCODER_INITS, ExtractConfig, InferConfig
-from sdfnet.fit.adapt import adapt_decoder
 from sdfnet.errors import SdfnetError
-from sdfnet.geometry.extract import extract_mesh
-from sdfnet.sensing.evidence import EmptyRays
+from sdfnet.fit.adapt import adapt_decoder
 from sdfnet.fit.constraints import Constraints, build_constraints, check_viewpoint, prepare_cloud
 from sdfnet.fit.latent import fit_latent, initial_code
+from sdfnet.frame import FRAME_BOUNDS
+from sdfnet.geometry.extract import extract_mesh
 from sdfnet.prior.model import Decoder, LatentField, TrainedModel
 from sdfnet.runtime import adapt_cpu_threads
-from sdfnet.frame import FRAME_BOUNDS
+from sdfnet.sensing.evidence import EmptyRays
 
 FRAME_REFUSE_FRACTION, FRAME_REFUSE_MARGIN = 0.5, 0.5
 """Refuse when over half of the cloud lies more than 0.5 beyond the cube: nothing the model

@@ -8,11 +8,18 @@ import dataclasses
 import time
 from pathlib import Path
 from typing import Callable
+
 import numpy as np
-from sdfnet.config import DemoConfig, ExtractConfig
+
+from sdfnet.config import PRESETS, DemoConfig, ExtractConfig, ScanConfig, TrainConfig
+from sdfnet.data.dataset import generate_dataset, load_recipe, load_samples, sample_dataset
 from sdfnet.errors import SdfnetError
+from sdfnet.eval.metrics import evaluate_meshes
 from sdfnet.io import load_cloud, load_mesh, versions, write_json
 from sdfnet.pipelines.reconstruct import reconstruct
+from sdfnet.prior.train import train
+from sdfnet.sensing.scan import scan_file
+from sdfnet.viz import distance_to, render
 
 
 def recipe_path(name_or_path: str) -> Path:
@@ -21,7 +28,7 @@ def recipe_path(name_or_path: str) -> Path:
     p = Path(name_or_path)
     if p.suffix == ".toml":
         return p
-    for root in (Path.cwd(), Path(__file__).resolve().parent.parent):
+    for root in (Path.cwd(), Path(__file__).resolve().parents[2]):  # the repo root of a source checkout
         if (root / "datasets" / f"{name_or_path}.toml").is_file():
             return root / "datasets" / f"{name_or_path}.toml"
     raise SdfnetError(f"unknown recipe '{name_or_path}' (give a path to a .toml file)")
@@ -33,14 +40,6 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     Writes ``out/data/``, ``out/run/``, ``out/reconstruction.ply``, ``out/reconstruction.png``,
     ``out/scan.ply`` (+ ``scan.json``) and ``out/summary.json``. Returns the summary.
     """
-    from sdfnet.data.dataset import generate_dataset, load_recipe, load_samples, sample_dataset
-    from sdfnet.eval.metrics import evaluate_meshes
-    from sdfnet.config import PRESETS
-    from sdfnet.config import ScanConfig
-    from sdfnet.sensing.scan import scan_file
-    from sdfnet.config import TrainConfig
-    from sdfnet.prior.train import train
-    from sdfnet.viz import distance_to, render
 
     out = Path(out)
     timings = {}

@@ -7,16 +7,30 @@ from __future__ import annotations
 import dataclasses
 import time
 from typing import Callable
+
 import numpy as np
 import torch
-from sdfnet.config import ENCODER_INITS, ExtractConfig, InferConfig
-from sdfnet.sensing.capture import up_rotation
-from sdfnet.errors import SdfnetError
-from sdfnet.sensing.evidence import EmptyRays, object_mask, other_objects_warning
-from sdfnet.fit.constraints import Constraints, build_constraints, check_viewpoint, prepare_cloud
-from sdfnet.prior.model import Decoder, TrainedModel
-from sdfnet.pipelines.cloud import adapted_mesh, resolve_init
 
+from sdfnet.config import ENCODER_INITS, ExtractConfig, InferConfig
+from sdfnet.errors import SdfnetError
+from sdfnet.fit.constraints import Constraints, build_constraints, check_viewpoint, prepare_cloud
+from sdfnet.fit.pose import (
+    SEARCH_STARTS,
+    code_heights,
+    fit_pose,
+    join_starts,
+    pose_starts,
+    posed_fit_config,
+    proposal_starts,
+    second_round,
+    to_model_constraints,
+    yaw_hypotheses,
+    yaw_identifiable,
+)
+from sdfnet.pipelines.cloud import adapted_mesh, resolve_init
+from sdfnet.prior.model import Decoder, TrainedModel
+from sdfnet.sensing.capture import up_rotation
+from sdfnet.sensing.evidence import EmptyRays, object_mask, other_objects_warning
 
 SHIFT_BEHIND = 0.25
 """The first guess of an object's centre lies this far (model units: the posed fit works on the
@@ -66,7 +80,7 @@ def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
 POOR_FIT_RESIDUAL = 0.02
 """A posed fit whose field lies farther than this (model units, median over the observed surface
 points) from the points it was fitted to is reported as poor: an object lying on its side, of a
-family the run never saw, or two objects fitted as one. The 54 posed fits of tools/bench_pose.py
+family the run never saw, or two objects fitted as one. The 54 posed fits of tools/bench/pose.py
 (18 held-out shapes, 3 inputs) stayed at or under 0.0019 (median 0.0004), a two-box shape lying
 on its side gave 3.2: gross misfits only (a table fitted 1.4x too big is not one)."""
 
@@ -75,7 +89,6 @@ def start_heights(model: TrainedModel, family: str = "") -> np.ndarray:
     """``(c,)`` heights of ``model.start_codes(family)``'s shapes: stored at training, or, for a
     run trained before they were, probed from the codes' fields (``pose.code_heights``, a second
     or more)."""
-    from sdfnet.fit.pose import code_heights
 
     heights = model.start_heights(family)
     return code_heights(model.decoder, model.start_codes(family)[0], model.clamp) if heights is None else heights
@@ -100,7 +113,6 @@ def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame
     """The posed fit's starts on ``cons`` (``frame``'s units): every start code scored at the
     footprint's yaws (``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an
     encoder init, the encoder's proposals (``pose.proposal_starts``)."""
-    from sdfnet.fit.pose import SEARCH_STARTS, join_starts, pose_starts, proposal_starts, yaw_hypotheses
 
     codes, families = model.start_codes(cfg.family)
     yaws, centre = yaw_hypotheses(frame.points), _start_centre(frame)
@@ -133,7 +145,6 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     itself by a yaw: a round body), ``up``, ``floor`` and the per-start losses. ``heights``: the
     start codes' heights (default: the run's, stored at training; for older runs
     ``pose.code_heights`` probes them, a second or more per call)."""
-    from sdfnet.fit.pose import fit_pose, posed_fit_config, second_round, to_model_constraints
 
     t0 = time.perf_counter()
     decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
@@ -183,7 +194,6 @@ def _pose_report(decoder: Decoder, code: torch.Tensor, surface: np.ndarray, clam
     median |sdf| on those points (``surface_residual``, model units), up, floor, losses. The
     ``decoder`` is the run's own, not the adapted copy: adaptation bends the field onto these
     very points, which would hide a poor fit of the prior."""
-    from sdfnet.fit.pose import yaw_identifiable
 
     sub = surface[::max(1, len(surface) // 2000)]
     identifiable = yaw_identifiable(decoder, code, sub, clamp)

@@ -15,13 +15,13 @@ import numpy as np
 from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.io import MESH_SUFFIXES, check_outputs, check_suffix, versions, write_mesh
-from sdfnet.prior.model import TrainedModel
-from sdfnet.runtime import adapt_cpu_threads
-from sdfnet.sensing.scan import read_viewpoint, sidecar_path
 from sdfnet.pipelines.budget import check_budget, plan_budget
 from sdfnet.pipelines.capture import load_input, reconstruct_capture
 from sdfnet.pipelines.cloud import reconstruct_cloud
 from sdfnet.pipelines.posed import check_pose, reconstruct_posed
+from sdfnet.prior.model import TrainedModel
+from sdfnet.runtime import adapt_cpu_threads
+from sdfnet.sensing.scan import read_viewpoint, sidecar_path
 
 
 def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,

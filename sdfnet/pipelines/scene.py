@@ -27,20 +27,21 @@ from typing import Callable
 import numpy as np
 import torch
 
-from sdfnet.sensing.capture import Camera
 from sdfnet.config import CaptureConfig, EvalConfig, ExtractConfig, InferConfig, SceneConfig
-from sdfnet.errors import SdfnetError
-from sdfnet.io import check_outputs, current_umask, load_mesh, versions, write_json, write_mesh
-from sdfnet.eval.metrics import evaluate_meshes
-from sdfnet.prior.model import TrainedModel
-from sdfnet.pipelines.capture import load_input
-from sdfnet.pipelines.posed import reconstruct_posed, start_heights
-from sdfnet.pipelines.cloud import resolve_init
-from sdfnet.runtime import adapt_cpu_threads
-from sdfnet.sensing.scan import sidecar_path
 from sdfnet.data.scenes import OBJECTS_DIR, OBJECTS_FILE, SCENE_MESH, read_scene
-from sdfnet.sensing.segment import observe_scene
+from sdfnet.errors import SdfnetError
+from sdfnet.eval.metrics import evaluate_meshes
 from sdfnet.geometry.meshes import concatenate_meshes
+from sdfnet.io import check_outputs, current_umask, load_mesh, versions, write_json, write_mesh
+from sdfnet.pipelines.capture import load_input
+from sdfnet.pipelines.cloud import resolve_init
+from sdfnet.pipelines.posed import reconstruct_posed, start_heights
+from sdfnet.prior.model import TrainedModel
+from sdfnet.runtime import adapt_cpu_threads
+from sdfnet.sensing.capture import Camera
+from sdfnet.sensing.scan import sidecar_path
+from sdfnet.sensing.segment import observe_scene
+
 
 def nearest_family(model: TrainedModel, code: torch.Tensor) -> str:
     """The family of the training shape whose code is nearest ``code (d,)``."""

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from typing import Sequence
+
 import numpy as np
+
 from sdfnet.frame import Field
 
 

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from sdfnet.shapes import csg
-
 import numpy as np
-from sdfnet.shapes.spec import Choice, Family, Range
 
+from sdfnet.shapes import csg
+from sdfnet.shapes.spec import Choice, Family, Range
 
 _LIP = 0.035  # height of a bottle's lip
 

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from sdfnet.shapes import csg
-
 import itertools
+
 import numpy as np
+
+from sdfnet.shapes import csg
 from sdfnet.shapes.spec import Choice, Family, Range
 
 

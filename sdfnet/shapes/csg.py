@@ -4,9 +4,9 @@ boxes, cylinders, legs and their layouts, stretchers, aprons, pedestals, knobs."
 from __future__ import annotations
 
 import numpy as np
+
 from sdfnet.errors import SdfnetError
 from sdfnet.shapes.spec import Choice
-
 
 # Depth by which parts fused by a union overlap: parts that merely touch (a face on a face, a
 # ring on a wall) make the boolean cut slivers far below float32 resolution.

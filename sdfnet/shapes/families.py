@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from sdfnet.shapes import chair, table, mug, lamp, bottle, shelf, stool, cabinet
-from sdfnet.shapes.spec import Family
-
 import zlib
-from sdfnet.errors import SdfnetError
 
+from sdfnet.errors import SdfnetError
+from sdfnet.shapes import bottle, cabinet, chair, lamp, mug, shelf, stool, table
+from sdfnet.shapes.spec import Family
 
 FAMILIES: dict[str, Family] = {f.name: f for f in [
     chair.FAMILY, table.FAMILY, mug.FAMILY, lamp.FAMILY, bottle.FAMILY, shelf.FAMILY, stool.FAMILY, cabinet.FAMILY,

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from sdfnet.shapes import csg
-
 import numpy as np
+
+from sdfnet.shapes import csg
 from sdfnet.shapes.spec import Choice, Family, Range
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from typing import Callable
+
 import numpy as np
 
 

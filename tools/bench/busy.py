@@ -1,8 +1,8 @@
 """Speed on a busy machine: a reconstruction and a training epoch, alone and beside one or two
 other trainings, under several CPU threading policies (about 5 minutes on 2 cores).
 
-    python tools/bench_busy.py                    # markdown table on stdout
-    python tools/bench_busy.py --out tools/results/bench_busy.md
+    python -m tools.bench.busy                    # markdown table on stdout
+    python -m tools.bench.busy --out tools/results/busy/latest.md
 
 Every measurement runs in a fresh process (OpenMP reads its wait policy when torch loads), and
 the background trainings run under the same policy as the measured process: that is the real
@@ -15,7 +15,7 @@ situation, several sdfnet processes with the same defaults. Policies:
 - ``spin=N``: ``GOMP_SPINCOUNT=N`` (libgomp spins N times before a waiting thread sleeps).
 - ``sdfnet``: whatever sdfnet's runtime picks by itself (``sdfnet.runtime``).
 
-Results: ``tools/results/bench_busy.md``.
+Results: ``tools/results/busy/latest.md``.
 
 Run it on an otherwise idle machine: it makes its own load.
 """
@@ -32,7 +32,10 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from tools.bench.provenance import titled
+
+ROOT = Path(__file__).resolve().parents[2]
+"""The repository root: the children run ``python -m tools.bench.busy`` there."""
 POLICIES = ("torch", "passive", "one", "sdfnet")
 LOADS = (0, 1, 2)
 SETTLE_S = 4.0
@@ -59,7 +62,7 @@ def policy_env(policy: str) -> dict[str, str]:
 def synthetic_samples(shapes: int = 48, per_shape: int = 20_000):
     import numpy as np
 
-    from sdfnet.data import SampleSet
+    from sdfnet.data.dataset import SampleSet
 
     rng = np.random.default_rng(0)
     pts = rng.uniform(-1, 1, (shapes, per_shape, 3)).astype(np.float32)
@@ -70,10 +73,10 @@ def synthetic_samples(shapes: int = 48, per_shape: int = 20_000):
 def child(work: str, workdir: Path, epochs: int) -> None:
     """Run one workload and print its seconds as JSON (``forever``: train until killed)."""
     from sdfnet.config import PRESETS, ExtractConfig, InferConfig, TrainConfig
-    from sdfnet.train import train
+    from sdfnet.prior.train import train
 
     if work == "reconstruct":
-        from sdfnet.pipeline import reconstruct
+        from sdfnet.pipelines.reconstruct import reconstruct
 
         t0 = time.perf_counter()
         reconstruct(workdir / "run", workdir / "scan.ply", workdir / f"rec-{os.getpid()}.ply",
@@ -96,9 +99,9 @@ def child(work: str, workdir: Path, epochs: int) -> None:
 def prepare(workdir: Path) -> None:
     """A small trained run and a scan of a held-out shape to reconstruct (not timed)."""
     from sdfnet.config import PRESETS, Recipe, SampleConfig, TrainConfig
-    from sdfnet.data import generate_dataset, load_samples, read_manifest, sample_dataset
-    from sdfnet.scan import scan_file
-    from sdfnet.train import train
+    from sdfnet.data.dataset import generate_dataset, load_samples, read_manifest, sample_dataset
+    from sdfnet.sensing.scan import scan_file
+    from sdfnet.prior.train import train
 
     data = workdir / "data"
     generate_dataset(Recipe(families={"chair": 4, "mug": 4}, segments=24,
@@ -113,13 +116,13 @@ def prepare(workdir: Path) -> None:
 def measure(work: str, policy: str, load: int, workdir: Path, epochs: int) -> float:
     """Seconds of ``work`` under ``policy`` beside ``load`` background trainings."""
     env = policy_env(policy)
-    cmd = [sys.executable, __file__, "--child", "--workdir", str(workdir), "--epochs", str(epochs)]
-    background = [subprocess.Popen(cmd + ["--work", "forever"], env=env, stdout=subprocess.DEVNULL,
+    cmd = [sys.executable, "-m", "tools.bench.busy", "--child", "--workdir", str(workdir), "--epochs", str(epochs)]
+    background = [subprocess.Popen(cmd + ["--work", "forever"], env=env, cwd=ROOT, stdout=subprocess.DEVNULL,
                                    stderr=subprocess.DEVNULL) for _ in range(load)]
     try:
         if background:
             time.sleep(SETTLE_S)
-        p = subprocess.run(cmd + ["--work", work], env=env, capture_output=True, text=True, timeout=1800)
+        p = subprocess.run(cmd + ["--work", work], env=env, cwd=ROOT, capture_output=True, text=True, timeout=1800)
         if p.returncode != 0:
             raise RuntimeError(p.stderr[-2000:])
         return json.loads(p.stdout.strip().splitlines()[-1])["seconds"]
@@ -148,20 +151,18 @@ def table(results: dict, policies=POLICIES) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", help="also write the markdown table here")
+def main(argv: list[str] | None = None) -> int | None:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.busy", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", help="also write the markdown table to this file (e.g. tools/results/busy/latest.md)")
     ap.add_argument("--policies", default=",".join(POLICIES))
     ap.add_argument("--loads", default="0,1,2", help="numbers of background trainings")
     ap.add_argument("--epochs", type=int, default=12, help="epochs per timed training (median per epoch)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--work", help=argparse.SUPPRESS)
     ap.add_argument("--workdir", help=argparse.SUPPRESS)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.child:
-        sys.path.insert(0, str(ROOT))
         return child(args.work, Path(args.workdir), args.epochs)
-    sys.path.insert(0, str(ROOT))
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
@@ -171,11 +172,14 @@ def main() -> None:
                 for load in map(int, args.loads.split(",")):
                     results[(work, policy, load)] = t = measure(work, policy, load, workdir, args.epochs)
                     print(f"{policy:8s} {work:11s} beside {load}: {t:.3f} s", file=sys.stderr, flush=True)
-    text = f"cores: {os.cpu_count()}, load average before: {os.getloadavg()[0]:.2f}\n\n{table(results, args.policies.split(','))}\n"
+    text = titled(f"cores: {os.cpu_count()}, load average before: {os.getloadavg()[0]:.2f}\n\n"
+                  f"{table(results, args.policies.split(','))}\n")
     print(text)
     if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,37 +1,40 @@
 """Depth captures against clouds: the same capture of each held-out shape reconstructed by
 today's cloud path (its object pixels + the viewpoint) and by the depth path (every pixel's
-evidence), without and with the floor in view. ConvONet's metrics (sdfnet/metrics.py).
+evidence), without and with the floor in view. ConvONet's metrics (sdfnet/eval/metrics.py).
 
-    python tools/bench_capture.py RUN_DIR DATASET_DIR [--shapes 18] [--out tools/results/bench_capture]
+    python -m tools.bench.capture RUN_DIR DATASET_DIR [--shapes 18] [--out tools/results/capture/latest]
 
-Rows per shape (one view, ``sdfnet.bench.viewpoints(1)``):
+Rows per shape (one view, ``sdfnet.bench.sweep.viewpoints(1)``):
   cloud        the capture's hit pixels back-projected, + viewpoint (reconstruct_cloud)
   depth        the same capture, misses as empty rays (reconstruct_capture)
   depth+floor  a capture that also sees the floor: plane found and removed, its rays empty
-Writes OUT.md (per-family medians, times, ratios) and OUT.csv; with --gallery a PNG row of one
-shape by both paths (OUT_gallery.png).
+Writes OUT.md (per-family medians, times, ratios) and OUT.csv (default OUT
+``tools/results/capture/latest``); with --gallery a PNG row of one shape by both paths
+(OUT_gallery.png).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import sys
 import dataclasses
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from sdfnet.bench import pick_shapes, viewpoints
+from sdfnet.bench.sweep import pick_shapes, viewpoints
 from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig, ScanConfig
-from sdfnet.data import read_manifest
-from sdfnet.files import load_mesh
-from sdfnet.metrics import evaluate_meshes
-from sdfnet.model import TrainedModel
-from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud
-from sdfnet.scan import scan_depth
+from sdfnet.data.dataset import read_manifest
+from sdfnet.io import load_mesh
+from sdfnet.eval.metrics import evaluate_meshes
+from sdfnet.prior.model import TrainedModel
+from sdfnet.pipelines.capture import reconstruct_capture
+from sdfnet.pipelines.cloud import reconstruct_cloud
+from sdfnet.sensing.scan import scan_depth
+from tools.bench.provenance import titled
 
 KEYS = ("fscore@0.01", "fscore@0.02", "chamfer_l1", "iou")
 
@@ -40,7 +43,7 @@ def top_iou(pred, gt, shape: dict, n: int = 50_000) -> float:
     """IoU of a table's top: uniform points in the slab of the ground truth's top (its top
     thickness below its highest y), over its x/z extent grown 20 % (a square fitted where the
     truth is round overshoots the corners); NaN for other shapes."""
-    from sdfnet.metrics import inside_mesh
+    from sdfnet.eval.metrics import inside_mesh
 
     if shape["family"] != "table" or pred is None:
         return float("nan") if pred is not None else 0.0
@@ -54,7 +57,7 @@ def top_iou(pred, gt, shape: dict, n: int = 50_000) -> float:
 
 
 def adapt_columns(info: dict) -> dict:
-    """What the decoder's adaptation cost and moved (sdfnet/adapt.py; zeros when it was off)."""
+    """What the decoder's adaptation cost and moved (sdfnet/fit/adapt.py; zeros when it was off)."""
     a = info.get("adapt") or {}
     return {"adapt_seconds": a.get("seconds", 0.0), "fit_loss": a.get("loss_before", info["final_loss"]),
             "adapted_loss": a.get("loss_after", info["final_loss"]), "surface_drift": a.get("surface_drift", 0.0),
@@ -92,7 +95,10 @@ def summarise(rows: list[dict], round_tops: set[str]) -> str:
     """The markdown table: per-family medians per method, then the round-top tables' top IoU."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     fams = list(dict.fromkeys(r["family"] for r in rows))
-    med = lambda m, k, f=None: float(np.median([r[k] for r in rows if r["method"] == m and (f is None or r["family"] == f)]))
+
+    def med(m, k, f=None):
+        return float(np.median([r[k] for r in rows if r["method"] == m and (f is None or r["family"] == f)]))
+
     out = ["| method | " + " | ".join(f"F@1 % {f}" for f in fams) + " | F@1 % all | worst family | F@2 % | "
            f"Chamfer-L1 | IoU | s / shape | time vs {methods[0]} |", "|" + "---|" * (len(fams) + 8)]
     base_t = med(methods[0], "seconds")
@@ -108,12 +114,13 @@ def summarise(rows: list[dict], round_tops: set[str]) -> str:
     return "\n".join(out)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.capture", description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("dataset")
     ap.add_argument("--shapes", type=int, default=18)
-    ap.add_argument("--out", default="tools/results/bench_capture")
+    ap.add_argument("--out", default="tools/results/capture/latest", help="writes OUT.md, OUT.csv (+ OUT_gallery.png)")
     ap.add_argument("--gallery", default="table_024", help="shape id of the gallery row ('' for none)")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--starts", type=int, default=InferConfig.starts, help="InferConfig.starts for every row")
@@ -125,7 +132,7 @@ def main() -> None:
     ap.add_argument("--family-starts", type=int, default=InferConfig.family_starts, help="InferConfig.family_starts")
     ap.add_argument("--methods", default="cloud,depth,depth+floor", help="which rows to run")
     ap.add_argument("--save", default=None, help="write every predicted mesh to DIR/<shape>_<method>.ply")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     root = Path(args.dataset)
     model = TrainedModel.load(args.run, args.device)
     test = [s for s in read_manifest(root)["shapes"] if s["split"] == "test"]
@@ -162,16 +169,17 @@ def main() -> None:
         w.writeheader()
         w.writerows(rows)
     table = summarise(rows, round_tops)
-    out.with_suffix(".md").write_text(
-        f"# Depth captures against clouds\n\n`python tools/bench_capture.py {' '.join(sys.argv[1:])}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
+    out.with_suffix(".md").write_text(titled(
+        f"# Depth captures against clouds\n\n`python -m tools.bench.capture {' '.join(argv)}`: {len(shapes)} held-out shapes, one view {np.round(view, 3).tolist()}, "
         f"{scan_cfg.width}x{scan_cfg.height} capture, starts {infer_cfg.starts} ({infer_cfg.family_starts} of them family starts; pruned at {infer_cfg.prune_at:g}), empty rays {infer_cfg.empty_rays}, "
         f"adaptation {infer_cfg.adapt_iters} iterations at lr {infer_cfg.adapt_lr:g}, "
         f"{'each shape told its family (--family-hint), ' if args.family_hint else ''}"
         f"other settings default; ConvONet's metrics (F@1 % of the longest "
-        f"edge), medians.\n\n{table}\n")
+        f"edge), medians.\n\n{table}\n"))
     print(table)
     if gallery is not None:
         render_row(out.parent / f"{out.name}_gallery.png", args.gallery, gallery)
+    return 0
 
 
 def render_row(path: Path, shape_id: str, m: dict) -> None:
@@ -191,4 +199,4 @@ def render_row(path: Path, shape_id: str, m: dict) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

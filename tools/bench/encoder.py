@@ -1,10 +1,10 @@
 """Amortised inference against today's fit: the same one-view scan of each held-out shape
-reconstructed end to end (``pipeline.reconstruct``: load, constraints and normals, start, fit,
+reconstructed end to end (``pipelines.reconstruct``: load, constraints and normals, start, fit,
 adaptation, extraction, write; ``--json``'s total) with a list of settings, side by side in one
-process. ConvONet's metrics (sdfnet/metrics.py).
+process. ConvONet's metrics (sdfnet/eval/metrics.py).
 
-    python tools/bench_encoder.py RUN_DIR DATASET_DIR [--shapes 18] [--rows NAME:k=v,k=v ...]
-        [--split test|train] [--out tools/results/bench_encoder]
+    python -m tools.bench.encoder RUN_DIR DATASET_DIR [--shapes 18] [--rows NAME:k=v,k=v ...]
+        [--split test|train] [--out tools/results/encoder/latest]
 
 A row is a name and InferConfig / ExtractConfig overrides, e.g. ``enc+50:init=encoder,iters=50`` or
 ``r128:extract.resolution=128``;
@@ -19,22 +19,21 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_real beside this file
-
-from sdfnet.bench import pick_shapes, viewpoints
+from sdfnet.bench.sweep import pick_shapes, viewpoints
 from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
-from sdfnet.data import read_manifest
-from sdfnet.files import load_mesh
-from sdfnet.metrics import evaluate_meshes
-from sdfnet.pipeline import reconstruct
-from sdfnet.scan import scan_file
+from sdfnet.data.dataset import read_manifest
+from sdfnet.io import load_mesh
+from sdfnet.eval.metrics import evaluate_meshes
+from sdfnet.pipelines.reconstruct import reconstruct
+from sdfnet.sensing.scan import scan_file
+from tools.bench.provenance import titled
+from tools.bench.real import apply_sets
 
 DEFAULT_ROWS = (
     "before:init=best,iters=300,batch=4096,lr=0.01,extract.resolution=128",  # the defaults until 2026-12-15
@@ -51,10 +50,8 @@ DEFAULT_ROWS = (
 
 
 def parse_row(spec: str) -> tuple[str, InferConfig, ExtractConfig]:
-    """``NAME:k=v,k=v`` -> ``(name, InferConfig, ExtractConfig)`` (``bench_real.apply_sets``'s
+    """``NAME:k=v,k=v`` -> ``(name, InferConfig, ExtractConfig)`` (``tools.bench.real.apply_sets``'s
     keys: an InferConfig field, or ``extract.FIELD``)."""
-    from bench_real import apply_sets
-
     name, _, rest = spec.partition(":")
     infer, extract, _ = apply_sets([kv for kv in rest.split(",") if kv], InferConfig(), ExtractConfig())
     return name, infer, extract
@@ -94,12 +91,13 @@ def summarise(rows: list[dict], names: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.encoder", description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("dataset")
     ap.add_argument("--shapes", type=_shape_count, default=18)
     ap.add_argument("--rows", nargs="+", default=list(DEFAULT_ROWS), help="NAME:k=v,k=v (first = baseline)")
-    ap.add_argument("--out", default="tools/results/bench_encoder")
+    ap.add_argument("--out", default="tools/results/encoder/latest", help="writes OUT.md and OUT.csv")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--split", choices=("test", "train"), default="test", help="held-out (default) or training shapes")
     args = ap.parse_args(argv)
@@ -136,10 +134,10 @@ def main(argv: list[str] | None = None) -> int:
         for k in keys:
             r.setdefault(k, 0.0)
     table = summarise(rows, [n for n, _, _ in specs])
-    out.with_suffix(".md").write_text(
-        f"# Amortised inference against today's fit\n\n`python tools/bench_encoder.py {' '.join(sys.argv[1:])}`: "
+    out.with_suffix(".md").write_text(titled(
+        f"# Amortised inference against today's fit\n\n`python -m tools.bench.encoder {' '.join(argv)}`: "
         f"{len(shapes)} {'held-out' if args.split == 'test' else 'training'} shapes, one {ScanConfig.points}-point view from {np.round(view, 3).tolist()}, "
-        f"every stage of `reconstruct --json`'s total, ConvONet's F@1 % (of the longest edge).\n\n{table}\n")
+        f"every stage of `reconstruct --json`'s total, ConvONet's F@1 % (of the longest edge).\n\n{table}\n"))
     print(table)
     return 0
 

@@ -1,7 +1,7 @@
 """Render one shape of every family (``sdfnet.shapes.FAMILIES``) into a small PNG grid.
 
-    python tools/gallery.py                 # -> tools/gallery.png (900 x 600)
-    python tools/gallery.py --index 3 --out /tmp/g.png
+    python -m tools.bench.gallery                 # -> tools/results/families/latest.png (900 x 600)
+    python -m tools.bench.gallery --index 3 --out /tmp/g.png
 
 Shapes are drawn in the shared dataset frame with one camera for all panels, so their sizes
 compare directly (the floor is at y = FLOOR_Y, +y up). Off-screen: with no DISPLAY it uses EGL
@@ -16,10 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from sdfnet.frame import FLOOR_Y
+from sdfnet.shapes import FAMILIES, make_shape, shape_seed
+from sdfnet.viz import Panel, render_panels
 
-from sdfnet.shapes import FAMILIES, FLOOR_Y, make_shape, shape_seed  # noqa: E402
-from sdfnet.viz import Panel, render_panels  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_OUT = ROOT / "tools" / "results" / "families" / "latest.png"
 
 # One camera for every panel, looking at the frame centre from the open side (families put
 # backs at +z), +y up.
@@ -49,6 +51,7 @@ def family_shapes(dataset_seed: int = 0, index: int = 0, segments: int = 48) -> 
 def render(shapes: dict, out: Path, size: tuple[int, int] = (900, 600), cols: int = 3) -> Path:
     """Draw each ``name -> (vertices, faces)`` on the floor in its own panel of a grid, to a PNG
     of ``size`` pixels (off-screen, written atomically by ``sdfnet.viz.render_panels``)."""
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
     panels = [Panel([floor(), (v, f)], title=f"{name} ({len(f)} faces)", colors=COLORS)
               for name, (v, f) in shapes.items()]
     grid = [panels[k:k + cols] for k in range(0, len(panels), cols)]
@@ -56,15 +59,17 @@ def render(shapes: dict, out: Path, size: tuple[int, int] = (900, 600), cols: in
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description="Render one shape per family to a PNG grid.")
-    ap.add_argument("--out", type=Path, default=Path(__file__).with_name("gallery.png"))
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.gallery",
+                                 description="Render one shape per family to a PNG grid.")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="PNG to write (default tools/results/families/latest.png)")
     ap.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
     ap.add_argument("--index", type=int, default=0, help="shape index within each family (default 0)")
     ap.add_argument("--segments", type=int, default=48, help="circular segments (default 48, as recipes)")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     print(render(family_shapes(a.seed, a.index, a.segments), a.out))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

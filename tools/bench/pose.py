@@ -1,11 +1,11 @@
 """Unknown pose: the same held-out captures reconstructed in the model's frame and moved into a frame of their own.
 
-    python tools/bench_pose.py RUN_DIR DATASET [--shapes 18] [--out tools/results/bench_pose] [--seed 0]
+    python -m tools.bench.pose RUN_DIR DATASET [--shapes 18] [--out tools/results/pose/latest] [--seed 0]
                                [--methods given-cloud,auto-cloud,given-depth,auto-depth,auto-camera]
                                [--set key=value ...] [--gallery SHAPE_ID] [--device auto]
 
-Per held-out shape (``sdfnet.bench.pick_shapes``), from the standard bench's view
-(``sdfnet.bench.viewpoints(1)``), the object is moved by a random yaw, a shift of up to 2 units
+Per held-out shape (``sdfnet.bench.sweep.pick_shapes``), from the standard bench's view
+(``sdfnet.bench.sweep.viewpoints(1)``), the object is moved by a random yaw, a shift of up to 2 units
 along the floor, a scale in [0.5, 2] (log-uniform) and a floor height in [-1, 1]; the camera moves
 with it, so every capture sees the object as before:
 
@@ -38,15 +38,15 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from sdfnet.bench import pick_shapes, viewpoints  # noqa: E402
-from sdfnet.config import BenchConfig, CaptureConfig, ExtractConfig, InferConfig, ScanConfig  # noqa: E402
-from sdfnet.data import read_manifest  # noqa: E402
-from sdfnet.files import load_mesh  # noqa: E402
-from sdfnet.metrics import evaluate_meshes  # noqa: E402
-from sdfnet.scan import scan_depth, scan_mesh  # noqa: E402
-from sdfnet.shapes import FLOOR_Y  # noqa: E402
+from sdfnet.bench.sweep import pick_shapes, viewpoints
+from sdfnet.config import BenchConfig, CaptureConfig, ExtractConfig, InferConfig, ScanConfig
+from sdfnet.data.dataset import read_manifest
+from sdfnet.eval.metrics import evaluate_meshes
+from sdfnet.frame import FLOOR_Y
+from sdfnet.io import load_mesh
+from sdfnet.sensing.scan import scan_depth, scan_mesh
+from tools.bench.provenance import titled
+from tools.bench.real import apply_sets
 
 SHIFT_MAX, SCALE_RANGE, FLOOR_RANGE = 2.0, (0.5, 2.0), (-1.0, 1.0)
 """The issue's moves: a shift of up to 2 units, a scale in [0.5, 2]; the floor anywhere near the origin."""
@@ -65,8 +65,10 @@ def _diagonal(vertices: np.ndarray) -> float:
     return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
 
 
-def _moved(rng):
-    from sdfnet.pose import Pose
+def moved(rng):
+    """A random move of an object and its camera: ``(Pose, floor height)``, drawn from ``rng`` in a
+    fixed order (``tools.experiments.diag_pose`` redraws the same moves from the same seed)."""
+    from sdfnet.fit.pose import Pose
 
     yaw = rng.uniform(0, 2 * np.pi)
     scale = float(np.exp(rng.uniform(*np.log(SCALE_RANGE))))
@@ -79,11 +81,13 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
               ) -> tuple[list[dict], dict]:
     import trimesh
 
-    from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud, reconstruct_posed
+    from sdfnet.pipelines.capture import reconstruct_capture
+    from sdfnet.pipelines.cloud import reconstruct_cloud
+    from sdfnet.pipelines.posed import reconstruct_posed
 
     gt = load_mesh(root / shape["mesh"])
     vp = viewpoints(1)[0]
-    true, floor = _moved(rng)
+    true, floor = moved(rng)
     moved_gt = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
     depth_cfg = ScanConfig(floor=True, seed=BenchConfig.seed)
     cloud = scan_mesh(gt, vp, ScanConfig(points=BenchConfig.scan_points, seed=BenchConfig.seed))
@@ -198,16 +202,16 @@ def _line(shape_id: str, rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.pose", description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("dataset")
     ap.add_argument("--shapes", type=int, default=18)
-    ap.add_argument("--out", default="tools/results/bench_pose")
+    ap.add_argument("--out", default="tools/results/pose/latest", help="writes OUT.md and OUT.csv (+ OUT_gallery.png)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random moves")
     ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, of {', '.join(METHODS)}")
     ap.add_argument("--gallery", default="", help="shape id whose posed meshes make OUT_gallery.png ('': none)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override an InferConfig field (extract.KEY: ExtractConfig), as tools/bench_real.py")
+                    help="override an InferConfig field (extract.KEY: ExtractConfig), as tools.bench.real")
     ap.add_argument("--device", default="auto")
     a = ap.parse_args(argv)
     methods = tuple(m for m in a.methods.split(",") if m)
@@ -215,15 +219,13 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--methods takes {', '.join(METHODS)}")
     if a.gallery and "auto-camera" not in methods:
         ap.error("--gallery draws the auto-camera row: add it to --methods")
-    from sdfnet.model import TrainedModel
-    from sdfnet.pipeline import start_heights
+    from sdfnet.prior.model import TrainedModel
+    from sdfnet.pipelines.posed import start_heights
 
     model = TrainedModel.load(a.run, a.device)
     root = Path(a.dataset)
     shapes = pick_shapes([s for s in read_manifest(root)["shapes"] if s["split"] == "test"], a.shapes)
     t0 = time.perf_counter()
-    from bench_real import apply_sets
-
     infer_cfg, extract_cfg, changes = apply_sets(a.set, InferConfig(), ExtractConfig())
     heights = start_heights(model, infer_cfg.family)  # once for every posed row (a probe for old runs)
     t_heights = time.perf_counter() - t0
@@ -243,8 +245,8 @@ def main(argv: list[str] | None = None) -> int:
         w.writeheader()
         w.writerows(rows)
     table = summarise(rows)
-    cmd = " ".join(["python tools/bench_pose.py", *(argv if argv is not None else sys.argv[1:])])
-    out.with_suffix(".md").write_text(
+    cmd = " ".join(["python -m tools.bench.pose", *(argv if argv is not None else sys.argv[1:])])
+    out.with_suffix(".md").write_text(titled(
         f"# Unknown pose: (a) the pose given against (b, c) `--pose auto`\n\n`{cmd}`: {len(shapes)} held-out shapes, "
         f"one view each ({np.round(viewpoints(1)[0], 3).tolist()}; clouds {BenchConfig.scan_points} points, depth "
         f"captures {ScanConfig.width}x{ScanConfig.height} with the floor in view). The posed rows move object and camera "
@@ -254,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Medians; F@1 % is ConvONet's (longest edge, scale-free); 'F vs given' and 'time vs given' divide by the "
         f"pose-given row of the same input (auto-camera by given-depth); settings: "
         f"{'defaults' if not a.set else 'defaults but ' + ', '.join(a.set)}; run `{a.run}` (epoch "
-        f"{model.epoch}); the training shapes' heights: {heights_from}.\n\n{table}\n")
+        f"{model.epoch}); the training shapes' heights: {heights_from}.\n\n{table}\n"))
     print(table)
     return 0
 

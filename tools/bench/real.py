@@ -1,18 +1,18 @@
 """Real objects from one view: ours (cloud path and depth path) against screened Poisson.
 
-    python tools/bench_real.py RUN_DIR [--views 1] [--out tools/results/bench_real] [--gallery]
+    python -m tools.bench.real RUN_DIR [--views 1] [--out tools/results/real/latest] [--gallery]
                                [--objects N] [--set key=value ...] [--family-hint] [--cache DIR]
 
-The objects are ``tools/real_objects.py``'s: CAD, artist and scanned meshes of the six families
+The objects are ``tools/bench/real_objects.py``'s: CAD, artist and scanned meshes of the six families
 shipped inside PyPI packages (plus one hand-written chair), never trained on, in the dataset
-frame as ``sdfnet import`` places them. Per object and viewpoint (``sdfnet.bench.viewpoints``):
+frame as ``sdfnet import`` places them. Per object and viewpoint (``sdfnet.bench.sweep.viewpoints``):
 
   ours cloud   ``scan_mesh`` with the standard bench's cloud settings (3000 points, seed = view
                index), reconstructed by ``reconstruct_cloud``
-  ours depth   a ``scan_depth`` capture (160x120, as tools/bench_capture.py), ``reconstruct_capture``
+  ours depth   a ``scan_depth`` capture (160x120, as tools/bench/capture.py), ``reconstruct_capture``
   poisson      screened Poisson (``baselines.reconstruct_classical``) on the same cloud as ours cloud
 
-Scores (``sdfnet.metrics``): the literature's F@1 % of the ground truth's longest bbox edge
+Scores (``sdfnet.eval.metrics``): the literature's F@1 % of the ground truth's longest bbox edge
 (``fscore@0.01``), Chamfer-L1 (in longest edges) and IoU from ``evaluate_meshes``, and beside them
 F@1 % of the bbox **diagonal** (the same threshold as a fraction of the longest edge, one set of samples).
 Writes OUT.md (per object, medians, ratios ours / Poisson, targets met or missed) and OUT.csv;
@@ -34,16 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import real_objects  # noqa: E402
-from sdfnet.baselines import reconstruct_classical  # noqa: E402
-from sdfnet.bench import pick_shapes, viewpoints  # noqa: E402
-from sdfnet.config import BenchConfig, CaptureConfig, ExtractConfig, InferConfig, ScanConfig  # noqa: E402
-from sdfnet.errors import SdfnetError  # noqa: E402
-from sdfnet.metrics import bbox_scales, evaluate_meshes  # noqa: E402
-from sdfnet.scan import scan_depth, scan_mesh  # noqa: E402
+from sdfnet.bench.sweep import pick_shapes, viewpoints
+from sdfnet.config import BenchConfig, CaptureConfig, ExtractConfig, InferConfig, ScanConfig
+from sdfnet.errors import SdfnetError
+from sdfnet.eval.baselines import reconstruct_classical
+from sdfnet.eval.metrics import bbox_scales, evaluate_meshes
+from sdfnet.sensing.scan import scan_depth, scan_mesh
+from tools.bench import real_objects
+from tools.bench.provenance import titled
 
 METHODS = ("ours cloud", "ours depth", "poisson")
 COLUMNS = ("object", "family", "view", "method", "f1_longest", "f1_diagonal", "chamfer_l1", "iou", "seconds",
@@ -125,7 +123,8 @@ def _trimesh(v, f):
 def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: InferConfig,
                extract_cfg: ExtractConfig, log=print, methods=METHODS) -> tuple[list[dict], dict]:
     """Rows of ``methods`` (default all three) on one object from one viewpoint, and their meshes."""
-    from sdfnet.pipeline import reconstruct_capture, reconstruct_cloud
+    from sdfnet.pipelines.capture import reconstruct_capture
+    from sdfnet.pipelines.cloud import reconstruct_cloud
 
     gt, name = obj["mesh"], obj["name"]
     cloud = scan_mesh(gt, viewpoint, ScanConfig(points=BenchConfig.scan_points, seed=BenchConfig.seed + view))
@@ -243,20 +242,20 @@ def write_report(out: Path, rows: list[dict], objects: list[dict], header: str) 
         w.writeheader()
         w.writerows(rows)
     goals = "\n".join(f"- {'met' if ok else 'missed'}: {t} (measured {v})" for t, v, ok in targets(rows))
-    text = (f"# Real objects from one view\n\n{header}\n\n## Per object\n\n{per_object_table(rows)}\n\n"
+    text = titled(f"# Real objects from one view\n\n{header}\n\n## Per object\n\n{per_object_table(rows)}\n\n"
             f"## Medians over objects, and ours / Poisson\n\n{medians_table(rows)}\n\n"
             f"Per family, median F@1 % (diagonal):\n\n{family_table(rows)}\n\n## Targets\n\n{goals}\n\n"
             f"## Objects\n\n{sources_table(objects)}\n\n"
             f"Provenance (package, version, path in the archive, SHA-256, licence, assembly, transform): "
-            f"`python tools/real_objects.py --out DIR` writes it to DIR/sources.json.\n")
+            f"`python -m tools.bench.real_objects --out DIR` writes it to DIR/sources.json.\n")
     out.with_suffix(".md").write_text(text)
     return text
 
 
 def render_gallery(path: Path, entries: list[tuple[dict, dict, list[dict]]]) -> None:
     """One row per object: the truth with the cloud, then each method coloured by its distance to
-    the truth (``sdfnet.report.ERROR_CLIM``), F@1 % (diagonal) in the titles."""
-    from sdfnet.report import ERROR_CLIM, GALLERY_PANEL
+    the truth (``sdfnet.bench.report.ERROR_CLIM``), F@1 % (diagonal) in the titles."""
+    from sdfnet.bench.report import ERROR_CLIM, GALLERY_PANEL
     from sdfnet.viz import Panel, distance_to, render_panels
 
     grid = []
@@ -275,10 +274,10 @@ def render_gallery(path: Path, entries: list[tuple[dict, dict, list[dict]]]) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.real", description=__doc__.splitlines()[0])
     ap.add_argument("run", help="trained run folder (read only)")
-    ap.add_argument("--views", type=int, default=1, help="viewpoints per object (sdfnet.bench.viewpoints)")
-    ap.add_argument("--out", default="tools/results/bench_real", help="writes OUT.md, OUT.csv (+ OUT_gallery.png)")
+    ap.add_argument("--views", type=int, default=1, help="viewpoints per object (sdfnet.bench.sweep.viewpoints)")
+    ap.add_argument("--out", default="tools/results/real/latest", help="writes OUT.md, OUT.csv (+ OUT_gallery.png)")
     ap.add_argument("--gallery", action="store_true", help="also render OUT_gallery.png (first view)")
     ap.add_argument("--objects", type=int, default=0, help="only N objects, spread over the families (0 = all)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -296,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
         if not methods or set(methods) - set(METHODS):
             raise SdfnetError(f"--methods: choose among {', '.join(METHODS)}, got {a.methods!r}")
         infer_cfg, extract_cfg, changes = apply_sets(a.set, InferConfig(), ExtractConfig())
-        from sdfnet.model import TrainedModel
+        from sdfnet.prior.model import TrainedModel
 
         model = TrainedModel.load(a.run, a.device)  # refuse a bad run before any download
         chosen = [{"name": s.name, "family": s.family} for s in real_objects.SPECS]
@@ -321,12 +320,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"IoU {x['iou']:.3f} {x['seconds']:.1f}s" for x in r), flush=True)
             if a.gallery and vi == 0:
                 gallery.append((obj, meshes, r))
-    cmd = " ".join(["python tools/bench_real.py", *(argv if argv is not None else sys.argv[1:])])
+    cmd = " ".join(["python -m tools.bench.real", *(argv if argv is not None else sys.argv[1:])])
     overrides = ", ".join(f"{k}={v}" for d in changes.values() for k, v in d.items()) or "none"
     settings = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(infer_cfg).items())
     if a.family_hint:
         settings += " (family: each object's own, --family-hint)"
-    header = (f"`{cmd}`: {len(objects)} real objects (tools/real_objects.py), {a.views} view(s) "
+    header = (f"`{cmd}`: {len(objects)} real objects (tools/bench/real_objects.py), {a.views} view(s) "
               f"{[np.round(v, 3).tolist() for v in views]}; run `{a.run}` (epoch "
               f"{getattr(model, 'epoch', '?')}); cloud scan {BenchConfig.scan_points} points (seed = view), depth "
               f"capture {ScanConfig.width}x{ScanConfig.height}; --set: {overrides}; extraction "

@@ -1,18 +1,20 @@
 """Reconstruction benchmark: our default against the DeepSDF protocol, and sparse against dense
 extraction, on held-out shapes scanned from one viewpoint.
 
-    python tools/bench_reconstruct.py RUN_DIR DATASET_DIR [--shapes 3]
+    python -m tools.bench.reconstruct RUN_DIR DATASET_DIR [--shapes 3]
 
-Prints, in one run: time and error of (a) our default (InferConfig / ExtractConfig defaults) on
-``--shapes`` held-out shapes (round-robin over the families), with each fitted code's sparse
-256^3 query fraction, (b) the full DeepSDF protocol (800 iterations x 8000 samples,
-lr 5e-3, dense 256^3) on the first, and the speed-up; then sparse vs dense extraction at 256^3
-for the first shape's fitted code: decoder queries, seconds, and the largest vertex difference.
+Prints (markdown on stdout, the provenance line first), in one run: time and error of (a) our
+default (InferConfig / ExtractConfig defaults) on ``--shapes`` held-out shapes (round-robin over
+the families), with each fitted code's sparse 256^3 query fraction, (b) the full DeepSDF protocol
+(800 iterations x 8000 samples, lr 5e-3, dense 256^3) on the first, and the speed-up; then sparse
+vs dense extraction at 256^3 for the first shape's fitted code: decoder queries, seconds, and the
+largest vertex difference.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -20,25 +22,26 @@ import numpy as np
 import torch
 import trimesh
 
-from sdfnet.bench import pick_shapes
+from sdfnet.bench.sweep import pick_shapes
 from sdfnet.config import ExtractConfig, InferConfig, ScanConfig
-from sdfnet.data import read_manifest
-from sdfnet.extract import extract_mesh
-from sdfnet.files import load_mesh
-from sdfnet.metrics import evaluate_meshes
-from sdfnet.model import TrainedModel
-from sdfnet.pipeline import deepsdf_protocol, reconstruct_cloud
-from sdfnet.scan import scan_mesh
-from sdfnet.shapes import FRAME_BOUNDS
+from sdfnet.data.dataset import read_manifest
+from sdfnet.geometry.extract import extract_mesh
+from sdfnet.io import load_mesh
+from sdfnet.eval.metrics import evaluate_meshes
+from sdfnet.prior.model import TrainedModel
+from sdfnet.pipelines.cloud import deepsdf_protocol, reconstruct_cloud
+from sdfnet.sensing.scan import scan_mesh
+from sdfnet.frame import FRAME_BOUNDS
+from tools.bench.provenance import header
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.reconstruct", description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("dataset")
     ap.add_argument("--shapes", type=int, default=3)
     ap.add_argument("--viewpoint", default="1.6,1.2,2.0")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     vp = np.array([float(x) for x in args.viewpoint.split(",")])
     model = TrainedModel.load(args.run, "cpu")
     tests = pick_shapes([s for s in read_manifest(args.dataset)["shapes"] if s["split"] == "test"], args.shapes)
@@ -62,6 +65,7 @@ def main() -> None:
             m = evaluate_meshes(trimesh.Trimesh(res.vertices, res.faces), gt, iou=False)
             rows.append(("DeepSDF protocol", shape["id"], dsec, m["chamfer_l1"], m["fscore@0.01"], res.queries))
         print(f"  {shape['id']} done", flush=True)
+    print(f"\n{header()}")
     print("\n| method | shape | seconds | Chamfer-L1 | F@1% | extraction queries |\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.4f} | {r[4]:.3f} | {r[5]:,} |")
@@ -82,7 +86,8 @@ def main() -> None:
           f"sparse {s.queries:,} queries ({s.queries / d.queries:.2%}) {s.seconds:.2f} s; "
           f"{d.seconds / s.seconds:.1f}x less time; same faces: {same}; max vertex difference {diff:.2e} "
           f"(diagonal {np.linalg.norm(FRAME_BOUNDS[1] - FRAME_BOUNDS[0]):.3f})")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -11,8 +11,8 @@ Every rate is points per wall-clock second, median of ``--repeats`` runs; "CPU Â
 time of forked workers, so it shows the work done even when another process steals a core. The
 slow methods run on a subset and are extrapolated (the table says so).
 
-    python tools/bench_sampling.py            # ~60 s on 2 cores
-    python tools/bench_sampling.py --extras   # also fcpw / warp-lang, if importable
+    python -m tools.bench.sampling            # ~60 s on 2 cores
+    python -m tools.bench.sampling --extras   # also fcpw / warp-lang, if importable
 
 End to end (``--end-to-end``): the user's verb, ``python -m sdfnet sample DIR`` in a fresh process
 (start-up, worker pool, mesh reading, checks, surface points and writes included), on 48 copies
@@ -21,7 +21,9 @@ of the CSG solid (each shape its own seed), against the ``MeshSDF`` calls alone 
 ``--baseline CHECKOUT`` runs another checkout's verb alternated with this one, and a cProfile
 table shows where each serial verb's time goes, stage by stage:
 
-    python tools/bench_sampling.py --end-to-end --baseline /tmp/base   # ~6 min on 2 cores
+    python -m tools.bench.sampling --end-to-end --baseline /tmp/base   # ~6 min on 2 cores
+
+Markdown on stdout, headed by the provenance line (``tools.bench.provenance``).
 """
 
 from __future__ import annotations
@@ -34,19 +36,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
+import igl
 import numpy as np
+import trimesh
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-import igl  # noqa: E402
-import trimesh  # noqa: E402
-
-from sdfnet.config import SampleConfig  # noqa: E402
-from sdfnet.data import read_manifest  # noqa: E402
-from sdfnet.distance import MeshSDF, auto_workers, mesh_field  # noqa: E402
-from sdfnet.meshes import check_and_clean  # noqa: E402
-from sdfnet.sampling import sample_mesh  # noqa: E402
+from sdfnet.config import SampleConfig
+from sdfnet.data.dataset import read_manifest
+from sdfnet.data.sampling import sample_mesh
+from sdfnet.geometry.distance import MeshSDF, auto_workers, mesh_field
+from sdfnet.geometry.meshes import check_and_clean
+from tools.bench.provenance import header
 
 
 def csg_solid(segments: int = 320) -> trimesh.Trimesh:
@@ -182,29 +183,42 @@ def bench_mesh(mesh: trimesh.Trimesh, n: int, repeats: int, n_trimesh: int, n_fw
 # End to end: the `sdfnet sample DIR` verb against its own kernel and raw libigl
 # ---------------------------------------------------------------------------------------------
 
-ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+ROOT = str(Path(__file__).resolve().parents[2])
+"""The repository root: the checkout whose ``sdfnet sample`` verb is "this tree"."""
 
-# Where the serial verb's time goes (cProfile, cumulative): stage -> (file, function) pairs,
-# before and after the end-to-end work (names of either version, so one table fits both).
+# Where the serial verb's time goes (cProfile, cumulative): stage -> (file, function) pairs, a
+# file being the end of the profiled path. Names of every version (before and after the
+# end-to-end work, and the flat package before the stage groups: files.py -> io.py, data.py ->
+# data/dataset.py, meshes.py / distance.py -> geometry/), so one table fits a baseline of any.
 STAGES = {
-    "read mesh file": [("files.py", "load_mesh"), ("data.py", "_read_mesh")],
-    "check + clean": [("sampling.py", "check_and_clean"), ("sampling.py", "_clean"),
-                      ("meshes.py", "check_and_clean"), ("meshes.py", "_clean")],
+    "read mesh file": [("files.py", "load_mesh"), ("data.py", "_read_mesh"),
+                       ("io.py", "load_mesh"), ("dataset.py", "_read_mesh")],
+    "check + clean": [("sampling.py", "check_and_clean"), ("sampling.py", "clean_arrays"),
+                      ("meshes.py", "check_and_clean"), ("meshes.py", "clean_arrays"),
+                      ("geometry/meshes.py", "check_and_clean"), ("geometry/meshes.py", "clean_arrays")],
     "sign choice (parts overlap)": [("sampling.py", "bodies_overlap"), ("sampling.py", "_parts_overlap"),
-                                    ("distance.py", "bodies_overlap"), ("distance.py", "_parts_overlap")],
-    "distance set-up (split, tree, normals)": [("sampling.py", "__init__"), ("distance.py", "__init__")],
-    "surface sampling": [("sample.py", "sample_surface"), ("sampling.py", "_surface_samples")],
-    "distance queries (the kernel)": [("sampling.py", "__call__"), ("distance.py", "__call__")],
-    "write samples": [("sampling.py", "save_samples")],
-    "manifest read/write": [("data.py", "read_manifest"), ("files.py", "write_json")],
+                                    ("distance.py", "bodies_overlap"), ("distance.py", "_parts_overlap"),
+                                    ("geometry/distance.py", "bodies_overlap"),
+                                    ("geometry/distance.py", "_parts_overlap")],
+    "distance set-up (split, tree, normals)": [("sampling.py", "__init__"), ("distance.py", "__init__"),
+                                               ("geometry/distance.py", "__init__")],
+    "surface sampling": [("sample.py", "sample_surface"), ("sampling.py", "_surface_samples"),
+                         ("data/sampling.py", "_surface_samples")],
+    "distance queries (the kernel)": [("sampling.py", "__call__"), ("distance.py", "__call__"),
+                                      ("geometry/distance.py", "__call__")],
+    "write samples": [("sampling.py", "save_samples"), ("data/sampling.py", "save_samples")],
+    "manifest read/write": [("data.py", "read_manifest"), ("files.py", "write_json"),
+                            ("dataset.py", "read_manifest"), ("io.py", "write_json")],
 }
+SAMPLE_DATASET = [("data.py", "sample_dataset"), ("dataset.py", "sample_dataset")]
+"""Where the serial verb's total is: ``sample_dataset`` of either version."""
 
 
 def e2e_dataset(root: str, shapes: int) -> str:
     """A dataset of ``shapes`` copies of ``csg_solid()`` (each its own seed, so its own points)."""
     from sdfnet.config import Recipe
-    from sdfnet.data import MESH_HASH, generate_dataset
-    from sdfnet.files import read_json, write_json, write_mesh
+    from sdfnet.data.dataset import MESH_HASH, generate_dataset
+    from sdfnet.io import read_json, write_json, write_mesh
 
     out = os.path.join(root, "data")
     generate_dataset(Recipe(families={"shelf": shapes}, test_fraction=0.0), out)  # cheap stand-ins
@@ -238,7 +252,7 @@ def kernel_and_raw(data: str) -> tuple[tuple[float, float], tuple[float, float],
     """Over every shape's stored points: (wall, CPU) of the ``MeshSDF`` calls alone (set-up
     excluded) and of raw ``igl.signed_distance`` pseudonormal (set-up included, as it must),
     the point count, and the worst |difference| between them."""
-    from sdfnet.files import load_mesh
+    from sdfnet.io import load_mesh
 
     k, r, n, err = np.zeros(2), np.zeros(2), 0, 0.0
     for s in read_manifest(data)["shapes"]:
@@ -257,7 +271,7 @@ def kernel_and_raw(data: str) -> tuple[tuple[float, float], tuple[float, float],
 
 
 _PROFILE = """import cProfile, sys
-from sdfnet.data import read_manifest, sample_dataset
+from sdfnet.data.dataset import read_manifest, sample_dataset
 data, out = sys.argv[1:]
 sample_dataset(data, workers=1, shard=(0, len(read_manifest(data)["shapes"])))  # imports, warm-up
 cProfile.run("sample_dataset(data, workers=1)", out)
@@ -274,14 +288,15 @@ def stages(data: str, root: str, tmp: str) -> tuple[dict[str, float], float]:
     st = pstats.Stats(out).stats  # (file, line, name) -> (calls, prim calls, tottime, cumtime, callers)
 
     def cum(names):
+        # a profiled function counts once, however many of the (file, name) pairs match it
         return sum(v[3] for (file, _, fn), v in st.items()
-                   if any(file.endswith(os.sep + f) and fn == name for f, name in names))
+                   if any(file.endswith(os.sep + f.replace("/", os.sep)) and fn == name for f, name in names))
 
-    return {stage: cum(names) for stage, names in STAGES.items()}, cum([("data.py", "sample_dataset")])
+    return {stage: cum(names) for stage, names in STAGES.items()}, cum(SAMPLE_DATASET)
 
 
 _STARTUP = """import sys, time
-from sdfnet.data import read_manifest, sample_dataset
+from sdfnet.data.dataset import read_manifest, sample_dataset
 data = sys.argv[1]; n = len(read_manifest(data)["shapes"]); t = []
 for _ in range(2):
     a = time.perf_counter(); sample_dataset(data, workers=1, shard=(0, n)); t.append(time.perf_counter() - a)
@@ -334,7 +349,9 @@ def end_to_end(a) -> None:
         prof = _profiles(data, roots, tmp, a.repeats)
         start = {tag: startup(data, root) for tag, root in roots.items()}
         shapes = len(read_manifest(data)["shapes"])
-    print(f"\n{cores} cores, load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at end; "
+    load1 = os.getloadavg()[0]
+    print(f"\n{header()}")  # after the timings and the load: it imports torch, which the rows never load
+    print(f"\n{cores} cores, load average {load0:.1f} at start, {load1:.1f} at end; "
           f"{m['n']:,} points over {shapes} shapes; median of {a.repeats}, rows alternated\n")
     _print_rates(m, roots, "all cores" if a.workers is None else f"--workers {a.workers}")
     print(f"\nserial verb (`sample_dataset(workers=1)`) under cProfile, ms per shape, median of {a.repeats}:\n")
@@ -368,8 +385,8 @@ def _print_stages(prof: dict, start: dict, shapes: int) -> None:
     print("| fresh-process start-up (s, once per worker) | " + " | ".join(f"{s:.2f}" for s in start.values()) + " |")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.sampling", description=__doc__.split("\n")[0])
     ap.add_argument("--points", type=int, default=200_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--trimesh-points", type=int, default=2000)
@@ -381,10 +398,10 @@ def main() -> None:
     ap.add_argument("--dataset", help="end to end: a generated dataset directory to use instead (it is resampled)")
     ap.add_argument("--workers", type=int, default=None, help="end to end: the verb's --workers (default: all cores)")
     ap.add_argument("--baseline", help="end to end: another checkout of sdfnet whose verb runs alternated with this one")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     if a.end_to_end:
         end_to_end(a)
-        return
+        return 0
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
@@ -394,7 +411,9 @@ def main() -> None:
     for r in res.values():
         names += [k for k in r if k not in names and not k.startswith("_")]
     head = " | ".join(f"{k} ({len(m.faces) / 1000:.1f} k faces) pts/s | CPU Âµs/pt" for k, m in meshes.items())
-    print(f"\n{cores} cores, load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at end; "
+    load1 = os.getloadavg()[0]
+    print(f"\n{header()}")  # after the timings and the load: it imports torch, which the rows never load
+    print(f"\n{cores} cores, load average {load0:.1f} at start, {load1:.1f} at end; "
           f"{a.points // 1000} k sampler points; median of {a.repeats}\n")
     print(f"| method | {head} | note |")
     print("|---" * (2 + 2 * len(meshes)) + "|")
@@ -417,7 +436,8 @@ def main() -> None:
               + (f"{ours / tm:,.0f}x" if np.isfinite(tm) else "n/a")
               + f"; max |MeshSDF - raw libigl| = {r['_err']:.1e}")
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,17 +1,17 @@
 """Training throughput against this machine's matmul roofline, in one run (about 1-2 minutes).
 
-    python tools/bench_train.py                 # markdown tables on stdout
-    python tools/bench_train.py --threads 1 --compile
+    python -m tools.bench.train                 # markdown tables on stdout (provenance line first)
+    python -m tools.bench.train --threads 1 --compile
 
 1. Roofline: median GFLOP/s of torch's 8192x512 @ 512x512 matmul, fp32 and bf16.
-2. The real loop: ``sdfnet.train.train`` on synthetic in-memory samples (16 shapes x 20 000
+2. The real loop: ``sdfnet.prior.train.train`` on synthetic in-memory samples (16 shapes x 20 000
    random points/sdf) with the 'small' and 'deepsdf' presets at TrainConfig's batch, fp32 at
    each thread count, then bf16 autocast at the faster one; samples/s is the median over the
    epochs after the first. Achieved FLOP/s counts 6 x parameters per sample (forward 2,
    backward 4), as a fraction of the matmul roofline of the same precision and thread count.
 3. Data loading: one batch's gather (index draw + row gather of points/sdf, as the trainer does
-   it, and the former advanced indexing in brackets) as a fraction of the loop's step time.
-4. Variants on a harness that runs the trainer's own step (``sdfnet.train.step``: forward,
+   it with ``sdfnet.prior.train.gather_samples``, and the former advanced indexing in brackets) as a fraction of the loop's step time.
+4. Variants on a harness that runs the trainer's own step (``sdfnet.prior.train.step``: forward,
    clamped L1 + code prior, backward, clip, Adam) on batches gathered as the trainer does:
    batch layout and size, fused Adam, bf16 autocast, the cost of dropout and weight norm,
    torch.compile (--compile). Each variant alternates step by step with its baseline (this
@@ -31,13 +31,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from sdfnet.config import ModelConfig, TrainConfig  # noqa: E402
-from sdfnet.data import SampleSet  # noqa: E402
-from sdfnet.config import PRESETS  # noqa: E402
-from sdfnet.model import Decoder, autocast_for  # noqa: E402
-from sdfnet.train import _gather, step, train  # noqa: E402
+from sdfnet.config import PRESETS, ModelConfig, TrainConfig
+from sdfnet.data.dataset import SampleSet
+from sdfnet.prior.model import Decoder, autocast_for
+from sdfnet.prior.train import gather_samples, step, train
+from tools.bench.provenance import header
 
 SHAPES, PER_SHAPE = 16, 20_000
 
@@ -80,7 +78,7 @@ def loop_samples_per_s(samples: SampleSet, model: ModelConfig, cfg: TrainConfig)
 
 
 class Step:
-    """The trainer's own step (``sdfnet.train.step``) on a batch drawn and gathered as the trainer
+    """The trainer's own step (``sdfnet.prior.train.step``) on a batch drawn and gathered as the trainer
     does, for variants the loop has no switch for."""
 
     def __init__(self, samples: SampleSet, model: ModelConfig, B: int, M: int, bf16: bool = False,
@@ -105,7 +103,7 @@ class Step:
     def __call__(self) -> None:
         scene = torch.randperm(len(self.codes.weight), generator=self.gen)[:self.B]
         idx = torch.randint(self.n_per, (self.B, self.M), generator=self.gen)
-        xyz, target = _gather(self.table, scene, idx, self.n_per)
+        xyz, target = gather_samples(self.table, scene, idx, self.n_per)
         step(self.fwd, self.codes, self.opt, scene, xyz, target, self.cfg, autocast=self.autocast)
 
 
@@ -131,7 +129,7 @@ def gather_times(samples: SampleSet, B: int, M: int) -> tuple[float, float]:
     scene = torch.randperm(len(samples.ids), generator=gen)[:B]
 
     def new():
-        _gather(table, scene, torch.randint(n_per, (B, M), generator=gen), n_per)
+        gather_samples(table, scene, torch.randint(n_per, (B, M), generator=gen), n_per)
 
     def old():
         idx = torch.randint(n_per, (B, M), generator=gen)
@@ -145,11 +143,11 @@ def with_precision(cfg: TrainConfig, precision: str) -> TrainConfig:
     return dataclasses.replace(cfg, precision=precision)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.train", description=__doc__.split("\n")[0])
     ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts (default: 1,2)")
     ap.add_argument("--compile", action="store_true", help="also time torch.compile (adds ~20-60 s of compilation)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     threads = [int(t) for t in args.threads.split(",")]
     t_start = time.perf_counter()
     samples = synthetic_samples()
@@ -157,6 +155,7 @@ def main() -> None:
     B, M = base.scenes_per_batch, base.samples_per_scene
     flop = {name: 6 * n_params(cfg) for name, cfg in PRESETS.items()}
 
+    print(f"{header()}\n")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} default threads, "
           f"{SHAPES} synthetic shapes x {PER_SHAPE} samples, TrainConfig batch {B} x {M}\n")
     roof = {}
@@ -220,7 +219,8 @@ def main() -> None:
         print(f"| {name} | {label}{extra} | {sps:,.0f} | {base_sps:,.0f} | {sps / base_sps:.2f}x |")
     print("\nchannels_last: irrelevant here (a memory format for 4-d conv tensors; the decoder is an MLP on (n, c) matrices).")
     print(f"total {time.perf_counter() - t_start:.0f} s")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

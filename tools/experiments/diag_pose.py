@@ -1,23 +1,32 @@
-"""Where `--pose auto` loses accuracy: its own fit against fits that are handed the true pose.
+"""Question: where does `--pose auto` lose accuracy: in its pose search, or in its objective?
+Answer (2026-12-16, commit 0918029): both, about equally. On 18 held-out shapes (the standard
+run with its encoder) the searched pose scores median F@1 % 0.573, against 0.844 for the true pose
+then the unposed fit (oracle-refit) and 0.791 for the joint fit started at the true pose
+(oracle-joint); the search's loss is below the true pose's on 9 of 18 (there the objective is at
+fault), and a perfect search alone would reach a median of 0.712 at most (the search ceiling,
+commit 994bb93: 0.87x of the pose-given row). Results: tools/results/diag_pose/latest.md.
 
-    python tools/diag_pose.py RUN_DIR DATASET [--shapes 18] [--seed 0]
+Where `--pose auto` loses accuracy: its own fit against fits that are handed the true pose.
 
-The same held-out shapes and moves as ``tools/bench_pose.py``'s auto-depth row (room extrinsic,
+    python -m tools.experiments.diag_pose RUN_DIR DATASET [--shapes 18] [--seed 0]
+
+The same held-out shapes and moves as ``tools/bench/pose.py``'s auto-depth row (room extrinsic,
 the floor in view), each reconstructed three ways from the same constraints (up-turned capture
-frame, ``pipeline._posed_frame``):
+frame, ``pipelines.posed.posed_frame``):
 
-  auto          the posed search and joint fit (``pose.pose_starts``, ``pose.fit_pose``), as
-                ``reconstruct --pose auto`` runs them
+  auto          the posed search and joint fit (``pipelines.posed.pose_search_starts``,
+                ``fit.pose.fit_pose``), as ``reconstruct --pose auto`` runs them
   oracle-refit  the true pose, then the unposed default fit in the model's frame
-                (``infer.initial_code`` and ``infer.fit_latent``: what the pose-given row runs)
+                (``fit.latent.initial_code`` and ``fit.latent.fit_latent``: what the pose-given row runs)
   oracle-joint  the true pose, with oracle-refit's code, as the single start of ``fit_pose``
 
-Each row is then adapted and extracted as ``reconstruct_posed`` does (``pipeline.adapted_mesh``).
+Each row is then adapted and extracted as ``reconstruct_posed`` does (``pipelines.cloud.adapted_mesh``).
 Printed per shape: F@1 % (ConvONet's), the pose's scale and yaw errors, its shift error (share
-of the object's diagonal) and its constraint loss in capture units on 16384 shared rows (``pose._shared_losses``). A lower
+of the object's diagonal) and its constraint loss in capture units on 16384 shared rows (``fit.pose.shared_losses``). A lower
 loss at a wrong pose than at the true one is a fault of the objective; a higher one, of the
 search. The last line bounds what a better search alone could reach: auto's F@1 % where its
-loss is lower, the better of auto's and oracle-refit's elsewhere. A developer's probe: it reaches into ``sdfnet.pipeline``'s private helpers on purpose.
+loss is lower, the better of auto's and oracle-refit's elsewhere. A developer's probe: it reaches into
+``sdfnet.pipelines``' inner helpers on purpose. Prints its rows on stdout, the provenance line first.
 """
 
 from __future__ import annotations
@@ -29,8 +38,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 VARIANTS = ("auto", "oracle-refit", "oracle-joint")
 
 
@@ -38,23 +45,27 @@ def _params(code, pose) -> tuple:
     """One start of ``pose.fit_pose``: ``code (d,)`` at ``pose`` (up = identity)."""
     import torch
 
-    as_t = lambda x: torch.as_tensor(np.asarray(x, dtype=np.float32), device=code.device)  # noqa: E731
+    def as_t(x):
+        return torch.as_tensor(np.asarray(x, dtype=np.float32), device=code.device)
+
     return code[None].detach(), as_t([pose.yaw]), as_t([pose.shift[[0, 2]]]), as_t([np.log(pose.scale)])
 
 
 def _fit(model, obs, heights, true, variant: str):
     """``(vertices (capture frame), faces, placed Pose (capture frame), loss)`` of one variant."""
-    from sdfnet import pipeline, pose as po
+    from sdfnet.fit import pose as po
+    from sdfnet.pipelines import cloud, posed
     from sdfnet.config import ENCODER_INITS, ExtractConfig, InferConfig
-    from sdfnet.infer import _tensors, build_constraints, fit_latent, initial_code, prepare_cloud
+    from sdfnet.fit.constraints import constraint_tensors, build_constraints, prepare_cloud
+    from sdfnet.fit.latent import fit_latent, initial_code
 
-    cfg = pipeline.resolve_init(dataclasses.replace(InferConfig(), clamp=model.clamp), model)
+    cfg = cloud.resolve_init(dataclasses.replace(InferConfig(), clamp=model.clamp), model)
     decoder, (codes, families) = model.decoder, model.start_codes(cfg.family)
-    cloud, _ = prepare_cloud(obs.points, cfg, "capture")
-    frame = pipeline._posed_frame(cloud, obs.viewpoint, obs.up, obs.floor, heights, obs.empty, "capture")
+    points, _ = prepare_cloud(obs.points, cfg, "capture")  # not `cloud`: that is the pipelines module
+    frame = posed.posed_frame(points, obs.viewpoint, obs.up, obs.floor, heights, obs.empty, "capture")
     cons = build_constraints(frame.points, frame.viewpoint, cfg, empty=frame.empty)
     if variant == "auto":
-        starts = pipeline._pose_search_starts(model, cons, frame, cfg)
+        starts = posed.pose_search_starts(model, cons, frame, cfg)
         code, pose, _ = po.fit_pose(decoder, cons, frame.floor, starts, 1.0, po.posed_fit_config(cfg))
     else:
         m = true.matrix()  # model -> room; the up-turned frame is turn @ room / unit
@@ -68,50 +79,54 @@ def _fit(model, obs, heights, true, variant: str):
         if variant == "oracle-joint":
             code, pose, _ = po.fit_pose(decoder, cons, frame.floor, _params(code, pose), 1.0,
                                         dataclasses.replace(po.posed_fit_config(cfg), starts=1))
-    loss = float(po._shared_losses(decoder, list(_params(code, pose)), *_tensors(cons, code.device), 16384, frame.floor,
+    loss = float(po.shared_losses(decoder, list(_params(code, pose)), *constraint_tensors(cons, code.device), 16384, frame.floor,
                                    po.capture_cfg(cfg, 1.0), cfg.seed + 5)[0])
-    res, _ = pipeline.adapted_mesh(decoder, code, po.to_model_constraints(cons, pose), cfg, ExtractConfig(), {})
+    res, _ = cloud.adapted_mesh(decoder, code, po.to_model_constraints(cons, pose), cfg, ExtractConfig(), {})
     placed = frame.place(pose)
     return placed.to_capture(res.vertices), res.faces, placed, loss
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.experiments.diag_pose",
+                                 description="Where `--pose auto` loses accuracy: its own fit against fits "
+                                             "that are handed the true pose.")
     ap.add_argument("run")
     ap.add_argument("dataset")
     ap.add_argument("--shapes", type=int, default=18)
-    ap.add_argument("--seed", type=int, default=0, help="seed of the random moves (tools/bench_pose.py's)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random moves (tools.bench.pose's)")
     a = ap.parse_args(argv)
     import trimesh
 
-    from bench_pose import _moved
-    from sdfnet.bench import pick_shapes, viewpoints
+    from sdfnet.bench.sweep import pick_shapes, viewpoints
     from sdfnet.config import BenchConfig, CaptureConfig, ScanConfig
-    from sdfnet.data import read_manifest
-    from sdfnet.files import load_mesh
-    from sdfnet.metrics import evaluate_meshes
-    from sdfnet.model import TrainedModel
-    from sdfnet.pipeline import start_heights
-    from sdfnet.scan import scan_depth
-    from sdfnet.segment import observe_posed
+    from sdfnet.data.dataset import read_manifest
+    from sdfnet.io import load_mesh
+    from sdfnet.eval.metrics import evaluate_meshes
+    from sdfnet.prior.model import TrainedModel
+    from sdfnet.pipelines.posed import start_heights
+    from sdfnet.sensing.scan import scan_depth
+    from sdfnet.sensing.segment import observe_posed
+    from tools.bench.pose import moved
+    from tools.bench.provenance import header
 
     model = TrainedModel.load(a.run, "auto")
     root = Path(a.dataset)
     shapes = pick_shapes([s for s in read_manifest(root)["shapes"] if s["split"] == "test"], a.shapes)
     heights, rng = start_heights(model), np.random.default_rng(a.seed)
     rows = {v: [] for v in VARIANTS}
+    print(header(), flush=True)
     for shape in shapes:
-        true, _ = _moved(rng)  # drawn in bench_pose.py's order, so the moves are its moves
+        true, _ = moved(rng)  # drawn in tools.bench.pose's order, so the moves are its moves
         gt = load_mesh(root / shape["mesh"])
-        moved = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
-        depth, cam = scan_depth(moved, true.to_capture(viewpoints(1)[0][None])[0],
+        moved_gt = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
+        depth, cam = scan_depth(moved_gt, true.to_capture(viewpoints(1)[0][None])[0],
                                 ScanConfig(floor=True, seed=BenchConfig.seed))
         obs = observe_posed(depth, cam, CaptureConfig(), None, shape["id"])
-        diagonal = float(np.linalg.norm(moved.extents))
+        diagonal = float(np.linalg.norm(moved_gt.extents))
         line = [f"{shape['id']:<12}"]
         for variant in VARIANTS:
             v, f, placed, loss = _fit(model, obs, heights, true, variant)
-            score = evaluate_meshes(trimesh.Trimesh(v, f, process=False), moved)["fscore@0.01"]
+            score = evaluate_meshes(trimesh.Trimesh(v, f, process=False), moved_gt)["fscore@0.01"]
             yaw = np.degrees((placed.yaw - true.yaw + np.pi) % (2 * np.pi) - np.pi)
             shift = np.linalg.norm(placed.to_capture(np.zeros((1, 3)))[0] - true.to_capture(np.zeros((1, 3)))[0])
             rows[variant].append((score, abs(placed.scale / true.scale - 1), loss))

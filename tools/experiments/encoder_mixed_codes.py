@@ -1,17 +1,22 @@
-"""Does the encoder generalise better when it also learns the decoder's own shapes between the
-training codes? A copy of a run whose encoder is retrained (``EncoderConfig`` defaults, code loss)
-on the training shapes' views plus views of meshes decoded from in-family code mixtures, whose
-codes are known exactly; then ``tools/bench_encoder.py`` on the copy tells whether its proposal
-alone does better on held-out shapes.
+"""Question: does the encoder generalise better when it also learns the decoder's own shapes between the training codes?
+Answer (2026-12-16, commit 3c7573e): no. Retrained on the standard run's training views plus 600
+decoded in-family code mixtures (13 min), the encoder's proposal alone scored median F@1 % 0.405
+on 24 held-out shapes, against 0.426 without the mixtures
+(tools/results/encoder/archive/2026-12-16_mixed-codes-encoder.md).
 
-    python tools/encoder_mixed_codes.py RUN_DIR DATASET_DIR --out RUN_COPY [--mixtures 600]
-    python tools/bench_encoder.py RUN_COPY DATASET_DIR --shapes 24 \\
-        --rows "proposal+0:init=proposal,iters=0,adapt_iters=0" "default:"
+A copy of a run whose encoder is retrained (``EncoderConfig`` defaults, code loss) on the training
+shapes' views plus views of meshes decoded from in-family code mixtures, whose codes are known
+exactly; then ``python -m tools.bench.encoder`` on the copy tells whether its proposal alone does
+better on held-out shapes.
+
+    python -m tools.experiments.encoder_mixed_codes RUN_DIR DATASET_DIR --out RUN_COPY [--mixtures 600]
+    python -m tools.bench.encoder RUN_COPY DATASET_DIR --shapes 24 \\
+        --rows "proposal+0:init=proposal,iters=0,adapt_iters=0" "default:" \\
+        --out tools/results/encoder_mixed_codes/latest
 
 A mixture is ``(1 - a) z_i + a z_j`` for two training shapes of one family, ``a`` uniform in
-``MIX_RANGE``, meshed at ``MIX_RESOLUTION``. Measured 2026-12-16 on the standard run (600
-mixtures, 13 min): the held-out proposal scored median F@1 % 0.405 against 0.426 without them
-(tools/results/bench_encoder_mixed_codes.md): no gain.
+``MIX_RANGE``, meshed at ``MIX_RESOLUTION``. This tool writes only the run's copy (``--out``); the
+result is the bench's markdown.
 """
 
 from __future__ import annotations
@@ -26,14 +31,14 @@ import numpy as np
 import torch
 import trimesh
 
-from sdfnet import amortised
+from sdfnet.prior import encoder as amortised
 from sdfnet.config import EncoderConfig, ExtractConfig, ScanConfig
-from sdfnet.data import load_samples
+from sdfnet.data.dataset import load_samples
 from sdfnet.errors import SdfnetError
-from sdfnet.extract import extract_mesh
-from sdfnet.model import LatentField, TrainedModel, encoder_inputs, load_checkpoint, save_checkpoint
-from sdfnet.scan import scan_mesh
-from sdfnet.shapes import FRAME_BOUNDS
+from sdfnet.geometry.extract import extract_mesh
+from sdfnet.prior.model import LatentField, TrainedModel, encoder_inputs, load_checkpoint, save_checkpoint
+from sdfnet.sensing.scan import scan_mesh
+from sdfnet.frame import FRAME_BOUNDS
 
 MIX_RANGE = (0.2, 0.8)
 """Mixing weights: away from either end, so a mixture is a shape between two training shapes."""
@@ -76,7 +81,9 @@ def mesh_views(meshes: list[trimesh.Trimesh], cfg: EncoderConfig, rng: np.random
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.experiments.encoder_mixed_codes",
+                                 description="Retrain a run's encoder on its training views plus decoded "
+                                             "in-family code mixtures, in a copy of the run.")
     ap.add_argument("run")
     ap.add_argument("dataset")
     ap.add_argument("--out", required=True, help="the run's copy, with the retrained encoder")
@@ -96,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     mv, me = mesh_views(meshes, cfg, rng)
     print(f"{len(meshes)} mixtures meshed and scanned with the training views in {time.perf_counter() - t0:.0f} s")
     model.codes = torch.cat([model.codes, codes])  # the code loss's targets: training codes, then mixtures
-    encoder, losses = amortised._fit_encoder(model, samples, torch.from_numpy(np.concatenate([views, mv])),
+    encoder, losses = amortised.fit_encoder(model, samples, torch.from_numpy(np.concatenate([views, mv])),
                                              torch.from_numpy(np.concatenate([eyes, me])), cfg, torch.device("cpu"),
                                              progress=False)
     state = {k: v for k, v in load_checkpoint(out).items() if k != "path"}
