@@ -79,3 +79,12 @@ def test_reconstruction_does_not_load_the_trainer_or_the_dataset_builder():
             f"print(sorted(m for m in sys.modules if m in {banned!r}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_the_command_line_builds_without_torch():
+    """``sdfnet --help`` (every verb's flags included) stays instant: the verbs import torch, the
+    stages' heavy libraries and the field's code only when they run."""
+    code = ("import sys; from sdfnet.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('torch', 'trimesh', 'igl', 'pyvista', 'skimage', 'scipy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -35,29 +35,9 @@ FRAME_HELP = ("The dataset frame: right-handed, +y up, the floor at y = -0.75, e
               "inside the cube [-1, 1]^3, units = half the cube's side (what `sdfnet generate` builds).")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from sdfnet.config import (
-        PRESETS,
-        BenchConfig,
-        CaptureConfig,
-        DemoConfig,
-        EncoderConfig,
-        EvalConfig,
-        ExtractConfig,
-        GenerateConfig,
-        ImportConfig,
-        InferConfig,
-        ModelConfig,
-        Recipe,
-        SampleConfig,
-        ScanConfig,
-        SceneConfig,
-        TrainConfig,
-    )
-
-    p = Parser(prog="sdfnet", description="Reconstruct 3D shapes from partial point clouds with a learned SDF prior.")
-    p.add_argument("--version", action="version", version=f"sdfnet {__version__}")
-    sub = p.add_subparsers(dest="verb", required=True, parser_class=Parser)
+def _add_data_verbs(sub) -> None:
+    """families, generate, import, sample: the shape sets and their samples."""
+    from sdfnet.config import GenerateConfig, ImportConfig, Recipe, SampleConfig
 
     s = sub.add_parser("families", help="list the procedural shape families and their parameters")
     s.set_defaults(func=cmd_families)
@@ -87,6 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(s, SampleConfig)
     s.set_defaults(func=cmd_sample)
 
+
+def _add_train_verb(sub) -> None:
+    """train: the prior."""
+    from sdfnet.config import EncoderConfig, ModelConfig, PRESETS, TrainConfig
+
     s = sub.add_parser("train", help="train the auto-decoder on a sampled dataset")
     s.add_argument("dataset", nargs="+", help="sampled dataset directories (sdfnet generate or import, then sample); "
                                                "several are trained on together (e.g. families + your own meshes)")
@@ -105,6 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(s, ModelConfig)
     add_config_args(s, EncoderConfig, group="EncoderConfig (after the decoder; --encoder-*)", prefix="encoder_")
     s.set_defaults(func=cmd_train)
+
+
+def _add_observe_verbs(sub) -> None:
+    """scan and reconstruct: an observation, and a mesh from it."""
+    from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig, ScanConfig, SceneConfig
 
     s = sub.add_parser("scan", help="virtual depth scan of a mesh from one viewpoint", description=FRAME_HELP)
     s.add_argument("mesh", help="mesh to scan (PLY/OBJ/STL/OFF), in its own frame, or a generated scene's scene.json")
@@ -155,6 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(s, CaptureConfig, skip=("seed",))
     s.set_defaults(func=cmd_reconstruct)
 
+
+def _add_result_verbs(sub) -> None:
+    """evaluate, view, demo, bench, plot: scores, pictures and the benchmark."""
+    from sdfnet.config import BenchConfig, DemoConfig, EvalConfig
+
     s = sub.add_parser("evaluate", help="Chamfer, F-score and normal consistency of a mesh against ground truth")
     s.add_argument("pred", help="predicted mesh (with --scene: a reconstruct --scene folder)")
     s.add_argument("gt", help="ground-truth mesh (with --scene: a generated scene's scene.json)")
@@ -189,6 +184,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("run", help="training run directory (reads RUN/log.csv)")
     s.add_argument("--out", help="PNG path (default: RUN/loss.png)")
     s.set_defaults(func=cmd_plot)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sdfnet`` parser: one sub-command a verb, its flags generated from the configs."""
+    p = Parser(prog="sdfnet", description="Reconstruct 3D shapes from partial point clouds with a learned SDF prior.")
+    p.add_argument("--version", action="version", version=f"sdfnet {__version__}")
+    sub = p.add_subparsers(dest="verb", required=True, parser_class=Parser)
+
+    _add_data_verbs(sub)
+    _add_train_verb(sub)
+    _add_observe_verbs(sub)
+    _add_result_verbs(sub)
     return p
 
 

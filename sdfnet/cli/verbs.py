@@ -16,26 +16,35 @@ from sdfnet.io import check_writable
 from sdfnet.runtime import progress_bar
 
 
+class _LazyBar:
+    """A progress bar opened when its total is known (the first callback) and closable early."""
+
+    def __init__(self, **kw):
+        self.kw, self.bar = kw, None
+
+    def open(self, total: int) -> None:
+        self.close()
+        self.bar = progress_bar(total=total, **self.kw)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
 def _item_bar(desc: str, unit: str = "shape", leave: bool = True):
     """``progress(k, n, name)`` for the per-item callbacks (generate, sample, import, objects): a
     bar opened at the first item and closed at the last; ``.close()`` ends it early (a refusal)."""
-    bar = None
+    lazy = _LazyBar(desc=desc, unit=unit, leave=leave)
 
     def update(k: int, n: int, name: str) -> None:
-        nonlocal bar
-        if bar is None:
-            bar = progress_bar(desc=desc, unit=unit, total=n, leave=leave)
-        bar.set_postfix_str(name, refresh=False)
-        bar.update(1)
+        if lazy.bar is None:
+            lazy.open(n)
+        lazy.bar.set_postfix_str(name, refresh=False)
+        lazy.bar.update(1)
         if k == n:
-            close()
-
-    def close() -> None:
-        nonlocal bar
-        if bar is not None:
-            bar.close()
-            bar = None
-    update.close = close
+            lazy.close()
+    update.close = lazy.close
     return update
 
 
@@ -208,23 +217,15 @@ def cmd_scan(args) -> int:
 
 
 def _fit_bar():
-    """A tqdm bar over the latent fit's iterations (on stderr; sparse updates when redirected)."""
-    bar = None
+    """``progress(it, iters, loss)`` over the latent fit's iterations (a refit starts a new bar)."""
+    lazy = _LazyBar(desc="fit", unit="it", leave=False)
 
     def update(it: int, iters: int, loss: float) -> None:
-        nonlocal bar
-        if bar is None or it == 1:  # a refit starts a new bar
-            update.close()
-            bar = progress_bar(desc="fit", unit="it", total=iters, leave=False)
-        bar.update(1)
-        bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
-
-    def close() -> None:
-        nonlocal bar
-        if bar is not None:
-            bar.close()
-            bar = None
-    update.close = close
+        if lazy.bar is None or it == 1:
+            lazy.open(iters)
+        lazy.bar.update(1)
+        lazy.bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+    update.close = lazy.close
     return update
 
 
