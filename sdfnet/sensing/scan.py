@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +161,44 @@ def sidecar_path(cloud_path: str | Path) -> Path:
     return Path(cloud_path).with_suffix(".json")
 
 
+def sidecar_owner(side: str | Path) -> str | None:
+    """The file name whose side-car ``side`` is, as sdfnet recorded it (``sidecar_of``), or None:
+    not a side-car sdfnet wrote (a scene's truth, a user's JSON, another program's camera file).
+    Side-cars written before ``sidecar_of`` existed count as their sibling output's."""
+    from sdfnet.io import WRITE_CLOUD_SUFFIXES
+
+    side = Path(side)
+    try:
+        doc = json.loads(side.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(doc, dict):
+        return None
+    ours = doc.get("sdfnet") if isinstance(doc.get("sdfnet"), dict) else doc  # captures keep it under "sdfnet"
+    if isinstance(ours.get("sidecar_of"), str):
+        return ours["sidecar_of"]
+    if ours is doc and {"viewpoint", "mesh", "points"} <= doc.keys():  # an older cloud's
+        return next((side.with_suffix(s).name for s in WRITE_CLOUD_SUFFIXES if side.with_suffix(s).is_file()), None)
+    if ours is not doc and "pixels_hit" in ours:  # an older capture's
+        return side.with_suffix(".png").name
+    return None
+
+
+def check_sidecar(out: str | Path) -> None:
+    """Refuse (one line) when ``out``'s side-car (``sidecar_path``) exists and is not the one
+    sdfnet wrote for ``out`` itself: a scan never replaces a file it did not write (a scene's
+    ``scene.json``, the camera file of a capture with the same stem, a user's JSON)."""
+    out = Path(out)
+    side = sidecar_path(out)
+    if not side.exists():
+        return
+    owner = sidecar_owner(side) if side.is_file() else None
+    if owner != out.name:
+        what = f"the side-car of {owner}" if owner else "not a side-car sdfnet wrote"
+        raise SdfnetError(f"{side}: exists and is {what}; {out.name}'s side-car would replace it: "
+                          f"choose another --out name")
+
+
 def scan_file(mesh_path: str | Path, viewpoint, out: str | Path, cfg: ScanConfig = ScanConfig()) -> np.ndarray:
     """Scan a mesh file into a point cloud file (``.ply``, ``.xyz``, ``.txt`` or ``.npy``), writing
     the viewpoint, mesh path, config and point count beside it (``sidecar_path``), or, for a
@@ -170,9 +209,13 @@ def scan_file(mesh_path: str | Path, viewpoint, out: str | Path, cfg: ScanConfig
 
     check_outputs([out, sidecar_path(out)], [mesh_path])
     check_suffix(out, WRITE_CLOUD_SUFFIXES + (".png",), "point-cloud or depth-image")
+    check_sidecar(out)
     mesh = load_mesh(mesh_path)
     meta = {"viewpoint": [float(x) for x in np.asarray(viewpoint, dtype=np.float64).ravel()],
-            "mesh": str(mesh_path), "config": dataclasses.asdict(cfg), "versions": versions()}
+            "mesh": str(mesh_path), "config": dataclasses.asdict(cfg), "versions": versions(),
+            "sidecar_of": Path(out).name}
+    # The side-car is part of the output and written last: a refusal while writing the scan
+    # (a depth past 16 bits) leaves an old side-car as it was, never beside another image.
     if Path(out).suffix.lower() != ".png":
         pts = scan_mesh(mesh, viewpoint, cfg)
         write_cloud(out, pts)
@@ -183,9 +226,9 @@ def scan_file(mesh_path: str | Path, viewpoint, out: str | Path, cfg: ScanConfig
     depth, cam = scan_depth(mesh, viewpoint, cfg)
     hit = np.isfinite(depth)
     pts = cam.back_project(depth, hit)
+    write_depth(out, depth, cfg.depth_scale)
     write_json(sidecar_path(out), {**camera_json(cam), "sdfnet": {**meta, "depth_scale": cfg.depth_scale,
                                                                   "pixels_hit": int(hit.sum())}})
-    write_depth(out, depth, cfg.depth_scale)
     return pts
 
 
