@@ -312,7 +312,7 @@ ENCODER_INITS = ("encoder", "proposal")
 @dataclasses.dataclass
 class EncoderConfig(Checked):
     """The point encoder that proposes a code from one view (amortised inference), trained after
-    the decoder on synthetic scans of the training shapes (``sdfnet/amortised.py``)."""
+    the decoder on synthetic scans of the training shapes (``sdfnet/prior/encoder.py``)."""
     width: int = bounded(128, lo=8, hi=2048)
     """Per-point features of the first PointNet stage; the second stage has twice as many."""
     points: int = bounded(512, lo=8, hi=65_536)

@@ -204,7 +204,7 @@ def _median(values) -> float:
 
 
 def scene_targets(scenes: list[dict]) -> dict:
-    """Issue 15's figures over ``scenes`` (``bench.bench_scene``'s dicts): recall, invented,
+    """Issue 15's figures over ``scenes`` (``bench.sweep.bench_scene``'s dicts): recall, invented,
     per-object F@1 % in the scene and alone (the same objects), time per scene against
     (1 + 1.2 K) single-object posed reconstructions, queries against the dense scene grid."""
     objs = [o for s in scenes for o in s["objects"]]
@@ -266,7 +266,7 @@ def scene_markdown(scenes: list[dict], command: str) -> str:
 
 
 def render_scene_gallery(path: Path, scene: dict) -> None:
-    """One scene (``bench.bench_scene``'s dict): its capture above the floor, the map with its
+    """One scene (``bench.sweep.bench_scene``'s dict): its capture above the floor, the map with its
     objects coloured apart, and the truth, from behind the capture's camera."""
     from sdfnet.io import load_mesh
     from sdfnet.data.scenes import OBJECTS_FILE, read_scene

@@ -277,7 +277,7 @@ def single_object(model: TrainedModel, mesh, viewpoint, scan_cfg: ScanConfig) ->
 
 def bench_scene(model: TrainedModel, scene_json: Path, work: Path, singles: int) -> dict:
     """One scene of the scene section: its capture from its own viewpoint (``SCENE_CAPTURE``,
-    floor in view, extrinsic into the scene's frame), the map (``objectmap.reconstruct_scene``,
+    floor in view, extrinsic into the scene's frame), the map (``pipelines.scene.reconstruct_scene``,
     defaults), its evaluation, and the ``singles`` largest visible objects captured alone.
     Returns the scene's figures, ``objects`` (one row per true object), and its capture."""
     from sdfnet.config import CaptureConfig, EvalConfig, SceneConfig  # EvalConfig: ConvONet's 100 000 samples

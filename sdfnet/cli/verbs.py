@@ -263,7 +263,7 @@ def cmd_reconstruct(args) -> int:
 
 
 def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
-    """``reconstruct --scene``: ``objectmap.reconstruct_scene_file`` into the folder ``--out``."""
+    """``reconstruct --scene``: ``pipelines.scene.reconstruct_scene_file`` into the folder ``--out``."""
     from sdfnet.config import SceneConfig
     from sdfnet.pipelines.scene import OBJECTS_FILE, reconstruct_scene_file
 
@@ -309,7 +309,7 @@ def cmd_evaluate(args) -> int:
 
 
 def _evaluate_scene(args, cfg) -> int:
-    """``evaluate --scene PRED_DIR GT_SCENE.json``: ``objectmap.evaluate_scene``."""
+    """``evaluate --scene PRED_DIR GT_SCENE.json``: ``pipelines.scene.evaluate_scene``."""
     from sdfnet.pipelines.scene import evaluate_scene
 
     rep = evaluate_scene(args.pred, args.gt, cfg)

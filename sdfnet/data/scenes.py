@@ -33,7 +33,7 @@ from sdfnet.shapes import family, make_shape, shape_seed
 SCENES_MANIFEST = "scenes.json"
 SCENE_FILE, SCENE_MESH, OBJECTS_DIR = "scene.json", "scene.ply", "objects"
 OBJECTS_FILE = "objects.json"
-"""A reconstructed scene map's file (``objectmap.write_scene_map``), read like ``scene.json``."""
+"""A reconstructed scene map's file (``pipelines.scene.write_scene_map``), read like ``scene.json``."""
 
 
 def scene_file(path: str | Path) -> Path | None:

@@ -1,6 +1,6 @@
 """Adaptation: leave the prior where the observation disagrees with it.
 
-After the code fit (``infer.fit_latent``) the field can only be something the decoder was
+After the code fit (``fit.latent.fit_latent``) the field can only be something the decoder was
 trained to draw; a real object outside that span (square legs where the prior knows round
 ones, an apron, a bin) keeps a residual on its own observation. ``adapt_decoder`` fine-tunes a
 *copy* of the decoder's weights, the code fixed, on the same constraints, with a functional

@@ -1,6 +1,6 @@
 """Pose: the similarity transform from the model's frame into a capture's, fitted with the code.
 
-What ``--pose auto`` runs (``pipeline.reconstruct_posed``).
+What ``--pose auto`` runs (``pipelines.posed.reconstruct_posed``).
 
 A capture's points are first turned so that its up direction is +y (``up_rotation``; the
 support plane's normal, an extrinsic's world +y, or the user's ``--up``). What is left is a yaw
@@ -11,7 +11,7 @@ about +y, a shift and a scale: a point ``m`` of the model's frame lands at
 with ``shift[1]`` tied to the floor, so the model's floor (y = ``FLOOR_Y``) lands on the capture's
 floor height. ``fit_pose`` optimises yaw, the shift on the floor, log scale and the code together
 (DSP-SLAM fits the same 7-DoF pose with Gauss-Newton; here Adam, several starts batched through the
-decoder as one tensor as ``infer.fit_latent`` does: many hypotheses aligned pose-only, the best
+decoder as one tensor as ``fit.latent.fit_latent`` does: many hypotheses aligned pose-only, the best
 few fitted with their codes). Constraints stay in capture units; the decoder sees their points
 mapped into its frame and its sdf, times the scale, is compared with the targets in capture
 units at a fixed clamp (``_pose_rows`` says why neither unit alone works).
@@ -281,7 +281,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     rows) go on with their codes free; keep the one with the lowest loss on ``SELECT_ROWS``
     shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
     capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. ``progress(iteration,
-    iters, loss)`` is called after every step with the best start's loss, as ``infer.fit_latent``
+    iters, loss)`` is called after every step with the best start's loss, as ``fit.latent.fit_latent``
     does. Returns ``(code (d,), Pose (up = identity: the caller composes its up rotation), stats)``."""
     device = starts[0].device
     freeze(decoder)

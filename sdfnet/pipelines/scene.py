@@ -3,7 +3,7 @@ space between (``sdfnet reconstruct --scene``), and its evaluation against a gen
 (``sdfnet evaluate --scene``).
 
 A scene-sized dense field spends its queries on empty air; here work grows with the objects and
-their surfaces: ``segment.observe_scene`` finds the objects, ``pipeline.reconstruct_posed`` fits
+their surfaces: ``segment.observe_scene`` finds the objects, ``pipelines.posed.reconstruct_posed`` fits
 each (pose and code, its own evidence), and each mesh is extracted on a grid over its own frame
 only. Output layout (``write_scene_map``), in the capture's frame::
 

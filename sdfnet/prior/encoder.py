@@ -1,6 +1,6 @@
 """Amortised inference: train the point encoder (``model.PointEncoder``) of a trained run, after
 its decoder, on synthetic single-view scans of the training shapes. The encoder proposes a code
-in one forward pass; the auto-decoder's fit refines it (``infer.initial_code``).
+in one forward pass; the auto-decoder's fit refines it (``fit.latent.initial_code``).
 
 The views are scanned once per training (``scan_views``: our scanner, random directions above
 the floor) and held in memory; each step draws a view of several shapes, a random number of its

@@ -282,7 +282,7 @@ class TrainedModel:
     """Each training shape's height above the floor (frame units, ``data.sample_heights``), or
     None for a checkpoint written before it was stored."""
     encoder: PointEncoder | None = None
-    """The code proposer trained after the decoder (``sdfnet/amortised.py``), or None for a run
+    """The code proposer trained after the decoder (``sdfnet/prior/encoder.py``), or None for a run
     trained with ``--no-encoder`` or before encoders existed."""
 
     @property

@@ -2,7 +2,7 @@
 it stands on, and every stretch of camera ray that a pixel proves empty.
 
 A pixel whose ray hit the object gives a surface point (and, in front of it, the free space that
-``infer`` samples as the cloud path does). A pixel that saw nothing (depth 0) or something beyond
+``fit.constraints`` samples as the cloud path does). A pixel that saw nothing (depth 0) or something beyond
 the object (the floor, a wall) proves its whole ray empty across the frame cube up to that depth:
 the evidence DeepSDF's completion recipe leaves out and depth-rendering methods (NodeSLAM,
 DSP-SLAM) use. Pixels at depth discontinuities mix foreground and background ("flying pixels")

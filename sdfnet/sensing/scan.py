@@ -24,7 +24,7 @@ not cut at the image edge. Not measured."""
 MAX_HALF_ANGLE = np.deg2rad(60)
 """Largest half field of view (radians), also used when the eye is inside the bounding sphere
 (no angle contains it). Even the image corners' rays, at arctan(sqrt(2) tan 60) ~ 68 degrees,
-then lie well inside the half-space in front of the camera that ``infer.check_viewpoint``
+then lie well inside the half-space in front of the camera that ``fit.constraints.check_viewpoint``
 expects of a depth view. Not measured."""
 
 MIN_GRID = 32

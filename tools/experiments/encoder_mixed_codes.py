@@ -70,7 +70,7 @@ def mixtures(model: TrainedModel, count: int, rng: np.random.Generator) -> tuple
 
 def mesh_views(meshes: list[trimesh.Trimesh], cfg: EncoderConfig, rng: np.random.Generator
                ) -> tuple[np.ndarray, np.ndarray]:
-    """``amortised.scan_views`` for meshes in memory: ``(points (s, v, p, 3), eyes (s, v, 3))``."""
+    """``prior.encoder.scan_views`` for meshes in memory: ``(points (s, v, p, 3), eyes (s, v, 3))``."""
     pts = np.zeros((len(meshes), cfg.views, cfg.points, 3), np.float32)
     eyes = np.zeros((len(meshes), cfg.views, 3), np.float32)
     for k, mesh in enumerate(meshes):
