@@ -1,4 +1,4 @@
-"""Test-time adaptation of the decoder (sdfnet/adapt.py): it fits the observation better, moves
+"""Test-time adaptation of the decoder (sdfnet/fit/adapt.py): it fits the observation better, moves
 the field where the evidence is and hardly where there is none, and leaves the run untouched."""
 
 import dataclasses

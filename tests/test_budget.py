@@ -1,4 +1,4 @@
-"""The --budget planner of sdfnet/pipeline.py: plan_cost, choose_plan, measure_speeds, plan_budget."""
+"""The --budget planner of sdfnet/pipelines/budget.py: plan_cost, choose_plan, measure_speeds, plan_budget."""
 
 import itertools
 import math

@@ -1,4 +1,4 @@
-"""Pose groundwork (sdfnet/pose.py): the up turn, the similarity transform, and a joint fit of
+"""Pose groundwork (sdfnet/fit/pose.py): the up turn, the similarity transform, and a joint fit of
 pose and code that recovers a known yaw, shift and scale of the decoder's own field."""
 
 import numpy as np

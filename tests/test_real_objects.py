@@ -1,4 +1,4 @@
-"""tools/real_objects.py: the hand-written chair (watertight, its product's proportions), the
+"""tools/bench/real_objects.py: the hand-written chair (watertight, its product's proportions), the
 dataset-frame placement (sdfnet import's), the orientation turns, the download's failure line and
 the cache's checks. No network: package-sourced objects are tested only when the cache has them."""
 
@@ -157,7 +157,7 @@ def test_package_objects_from_the_cache():
     specs = [_spec("pybullet_mug"), _spec("libero_office_book_shelf")]
     have = [s for s in specs if ro.cached(s)]
     if not have:
-        pytest.skip(f"no real-object cache at {ro.DEFAULT_CACHE} (python tools/real_objects.py --out DIR makes one)")
+        pytest.skip(f"no real-object cache at {ro.DEFAULT_CACHE} (python -m tools.bench.real_objects --out DIR makes one)")
     for s in have:
         o = ro.make_object(s, ro.DEFAULT_CACHE, log=lambda s: None)
         _in_frame(o["mesh"], s.family)

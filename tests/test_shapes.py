@@ -171,7 +171,7 @@ def test_a_weighted_choice_draws_its_options_at_their_weights():
 
 
 def test_nearly_every_generated_mug_has_a_handle():
-    """Real mugs and cups have handles (tools/real_objects.py: all five): the family draws one
+    """Real mugs and cups have handles (tools/bench/real_objects.py: all five): the family draws one
     on 90 % of them, within 5 binomial standard deviations (about 0.12 over the ~150 cups and
     mugs among 200 draws)."""
     shapes = [make_shape("mug", shape_seed(1, "mug", i), 12).params for i in range(200)]

@@ -318,7 +318,7 @@ def test_bad_requests_fail_before_anything_is_written(tiny_dataset, tmp_path, wh
 
 
 def test_step_is_one_adam_step_on_the_clamped_l1_loss():
-    """``step`` alone, as tools/bench_train.py calls it: the returned error is the batch's clamped
+    """``step`` alone, as tools/bench/train.py calls it: the returned error is the batch's clamped
     L1 sum, and exactly the decoder and the batch's codes moved."""
     from sdfnet.prior.train import step
 

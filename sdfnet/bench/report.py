@@ -91,7 +91,7 @@ def markdown_report(rows: list[dict], summ: list[dict], cfg: BenchConfig, run: P
     held_out = len({r["shape"] for r in rows if r["method"] != "oracle"})
     lines = ["# sdfnet bench", "",
              f"Run `{run}`, {held_out} held-out shapes x {cfg.viewpoints} view(s), {cfg.scan_points} scan points "
-             "each. Median (IQR) over shapes x views, ConvONet's protocol (sdfnet/metrics.py): Chamfer-L1 and H90 in "
+             "each. Median (IQR) over shapes x views, ConvONet's protocol (sdfnet/eval/metrics.py): Chamfer-L1 and H90 in "
              "the ground truth's longest edge, F@1%/2% of it, IoU in its 1.1x cube; Chamfer-L2 (DeepSDF's sum) in "
              "frame units² (the frame cube is 2 wide). Oracle "
              "rows are training shapes meshed from their own code (the prior's error alone).", "",

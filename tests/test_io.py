@@ -1,4 +1,4 @@
-"""sdfnet/files.py: clouds written and read back, file modes under a umask, output checks."""
+"""sdfnet/io.py: clouds written and read back, file modes under a umask, output checks."""
 
 import os
 import stat
