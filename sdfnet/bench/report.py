@@ -91,7 +91,7 @@ def markdown_report(rows: list[dict], summ: list[dict], cfg: BenchConfig, run: P
     held_out = len({r["shape"] for r in rows if r["method"] != "oracle"})
     lines = ["# sdfnet bench", "",
              f"Run `{run}`, {held_out} held-out shapes x {cfg.viewpoints} view(s), {cfg.scan_points} scan points "
-             "each. Median (IQR) over shapes x views, ConvONet's protocol (sdfnet/metrics.py): Chamfer-L1 and H90 in "
+             "each. Median (IQR) over shapes x views, ConvONet's protocol (sdfnet/eval/metrics.py): Chamfer-L1 and H90 in "
              "the ground truth's longest edge, F@1%/2% of it, IoU in its 1.1x cube; Chamfer-L2 (DeepSDF's sum) in "
              "frame units² (the frame cube is 2 wide). Oracle "
              "rows are training shapes meshed from their own code (the prior's error alone).", "",
@@ -204,7 +204,7 @@ def _median(values) -> float:
 
 
 def scene_targets(scenes: list[dict]) -> dict:
-    """Issue 15's figures over ``scenes`` (``bench.bench_scene``'s dicts): recall, invented,
+    """Issue 15's figures over ``scenes`` (``bench.sweep.bench_scene``'s dicts): recall, invented,
     per-object F@1 % in the scene and alone (the same objects), time per scene against
     (1 + 1.2 K) single-object posed reconstructions, queries against the dense scene grid."""
     objs = [o for s in scenes for o in s["objects"]]
@@ -266,7 +266,7 @@ def scene_markdown(scenes: list[dict], command: str) -> str:
 
 
 def render_scene_gallery(path: Path, scene: dict) -> None:
-    """One scene (``bench.bench_scene``'s dict): its capture above the floor, the map with its
+    """One scene (``bench.sweep.bench_scene``'s dict): its capture above the floor, the map with its
     objects coloured apart, and the truth, from behind the capture's camera."""
     from sdfnet.io import load_mesh
     from sdfnet.data.scenes import OBJECTS_FILE, read_scene
