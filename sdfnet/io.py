@@ -55,6 +55,15 @@ def current_umask() -> int:
     return mask
 
 
+def resolved(path: str | os.PathLike) -> Path:
+    """``path`` made absolute through links and ``..`` (existing or not); a one-line error for a
+    loop of symbolic links, which ``Path.resolve`` reports as a ``RuntimeError``."""
+    try:
+        return Path(path).resolve()
+    except (RuntimeError, OSError):
+        raise SdfnetError(f"{path}: a loop of symbolic links; give a path that leads to a file or folder") from None
+
+
 def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
     """Whether two paths name one file (through links and ``..``), existing or not."""
     a, b = Path(a), Path(b)
@@ -63,7 +72,7 @@ def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
             return os.path.samefile(a, b)
     except OSError:
         pass
-    return a.resolve() == b.resolve()
+    return resolved(a) == resolved(b)
 
 
 def check_outputs(outputs, inputs) -> None:

@@ -10,6 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# The suite must not depend on what else the machine runs: beside other work the auto thread policy
+# (sdfnet.runtime) would train the fixtures on fewer threads, which sum in another order and fit
+# other codes. test_runtime drives the policy itself on a scripted run queue.
+os.environ.setdefault("SDFNET_THREADS", "torch")
+
 if not os.environ.get("DISPLAY"):  # headless: VTK's EGL window, no X server needed
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 

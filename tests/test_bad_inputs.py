@@ -7,7 +7,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import struct
 import subprocess
+import zlib
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -29,6 +31,23 @@ def w(tiny_dataset, tiny_run, tmp_path_factory) -> SimpleNamespace:
     from sdfnet.sensing.scan import scan_file
 
     scan_file(mesh, (1.5, 1.0, 2.0), cloud)
+    from sdfnet.config import ScanConfig
+
+    capture = root / "cap.png"
+    scan_file(mesh, (1.5, 1.0, 2.0), capture, ScanConfig(width=32, height=24))
+    (root / "user.json").write_text('{"mine": "a file sdfnet did not write"}\n')
+    (root / "loop").symlink_to(root / "loop2")  # a loop of symbolic links
+    (root / "loop2").symlink_to(root / "loop")
+    bomb = root / "bomb.png"  # a header that claims 100000 x 100000 16-bit pixels
+    ihdr = struct.pack(">IIBBBBB", 100_000, 100_000, 16, 0, 0, 0, 0)
+    chunk = lambda kind, data: struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    bomb.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64))
+                     + chunk(b"IEND", b""))
+    shutil.copy(root / "cap.json", root / "bomb.json")
+    from PIL import Image
+
+    Image.new("L", (32, 24), 128).save(root / "photo.png", format="JPEG")  # a JPEG named .png
+    shutil.copy(root / "cap.json", root / "photo.json")
     run = root / "run"
     shutil.copytree(tiny_run, run)
     state = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
@@ -54,7 +73,9 @@ def w(tiny_dataset, tiny_run, tmp_path_factory) -> SimpleNamespace:
     (garbage / "log.csv").write_bytes(b"\x00\xff\x13garbage\nnot,a,log\n")
     a_file = root / "a_file"
     a_file.write_text("not a folder")
-    return SimpleNamespace(root=root, data=tiny_dataset, run=run, mesh=mesh, cloud=cloud, wrong=wrong,
+    return SimpleNamespace(root=root, data=tiny_dataset, run=run, mesh=mesh, cloud=cloud, capture=capture,
+                           loop=root / "loop",
+                           wrong=wrong,
                            no_decoder=no_decoder, bad_vp=bad_vp, nan=nan, binary=binary, two=two,
                            modell=modell, top=top, garbage=garbage, a_file=a_file, new=root / "new")
 
@@ -95,6 +116,16 @@ CASES = [
     ("scan-two-numbers", lambda w: ["scan", w.mesh, "--viewpoint", "1,2", "--out", w.new / "s.ply"], "X,Y,Z"),
     ("scan-out-under-file", lambda w: ["scan", w.mesh, "--viewpoint", "1,1,2", "--out", w.a_file / "s.ply"],
      "a_file"),
+    # a side-car never replaces a file the scan did not write, and a refused scan writes none
+    ("scan-sidecar-of-another-cloud", lambda w: ["scan", w.mesh, "--viewpoint", "1,1,2", "--out", w.root / "cloud.png"],
+     "side-car of cloud.ply"),
+    ("scan-sidecar-of-a-capture", lambda w: ["scan", w.mesh, "--viewpoint", "1,1,2", "--out", w.root / "cap.xyz"],
+     "side-car of cap.png"),
+    ("scan-sidecar-is-a-users-json", lambda w: ["scan", w.mesh, "--viewpoint", "1,1,2", "--out", w.root / "user.ply"],
+     "not a side-car sdfnet wrote"),
+    ("scan-depth-past-16-bits", lambda w: ["scan", w.mesh, "--viewpoint", "1.5,1,2", "--out", w.capture,
+                                           "--width", "32", "--height", "24", "--depth-scale", "100000"],
+     "--depth-scale"),
     ("reconstruct-normals-k-0", lambda w: ["reconstruct", w.run, w.cloud, "--out", w.new / "r.ply", "--normals-k", "0"],
      "--normals-k"),
     ("reconstruct-normals-k-neg", lambda w: ["reconstruct", w.run, w.cloud, "--out", w.new / "r.ply",
@@ -124,6 +155,22 @@ CASES = [
      "nosuch"),
     ("reconstruct-nan-cloud", lambda w: ["reconstruct", w.run, w.nan, "--out", w.new / "r.ply"], "NaN"),
     ("reconstruct-bad-suffix", lambda w: ["reconstruct", w.run, w.cloud, "--out", w.new / "r.xyz"], "r.xyz"),
+    ("reconstruct-png-header-of-10-gigapixels", lambda w: ["reconstruct", w.run, w.root / "bomb.png", "--out",
+                                                            w.new / "r.ply"], "bomb.png"),
+    ("reconstruct-jpeg-named-png", lambda w: ["reconstruct", w.run, w.root / "photo.png", "--out", w.new / "r.ply"],
+     "JPEG"),
+    ("reconstruct-pose-auto-floor-far-below", lambda w: ["reconstruct", w.run, w.cloud, "--out", w.new / "r.ply",
+                                                         "--pose", "auto", "--up", "0,1,0", "--floor", "-100"],
+     "--floor"),
+    ("reconstruct-run-symlink-loop", lambda w: ["reconstruct", w.loop, w.cloud, "--out", w.new / "r.ply"],
+     "loop of symbolic links"),
+    ("reconstruct-out-symlink-loop", lambda w: ["reconstruct", w.run, w.cloud, "--out", w.loop],
+     "loop of symbolic links"),
+    ("reconstruct-scene-out-symlink-loop", lambda w: ["reconstruct", w.run, w.capture, "--scene", "--out", w.loop],
+     "loop of symbolic links"),
+    ("scan-out-symlink-loop", lambda w: ["scan", w.mesh, "--viewpoint", "1,1,2", "--out", w.loop],
+     "loop of symbolic links"),
+    ("view-symlink-loop", lambda w: ["view", w.loop, "--screenshot", w.new / "v.png"], "loop of symbolic links"),
     ("evaluate-samples-0", lambda w: ["evaluate", w.mesh, w.mesh, "--samples", "0"], "--samples"),
     ("evaluate-samples-huge", lambda w: ["evaluate", w.mesh, w.mesh, "--samples", "100000000000"], "--samples"),
     ("view-screenshot-is-input", lambda w: ["view", w.mesh, "--screenshot", w.mesh], "overwrite"),

@@ -272,6 +272,11 @@ def test_reconstruct_scene_cli_writes_the_map_and_evaluate_scene_scores_it(tiny_
     proc = run_cli("scan", tmp_path / "truth" / "test" / "scene.json", "--out", cap, "--floor", "--width", "160",
                    "--height", "120")  # the scene's own viewpoint
     assert proc.returncode == 0 and "0.6,1.3,2.3" in proc.stdout, proc.stdout + proc.stderr
+    truth = (tmp_path / "truth" / "test" / "scene.json").read_bytes()  # its side-car would be the scene's truth
+    assert_user_error(run_cli("scan", tmp_path / "truth" / "test" / "scene.json", "--out",
+                              tmp_path / "truth" / "test" / "scene.png"), "not a side-car sdfnet wrote")
+    assert (tmp_path / "truth" / "test" / "scene.json").read_bytes() == truth
+    assert not (tmp_path / "truth" / "test" / "scene.png").exists()
     assert_user_error(run_cli("scan", tmp_path / "truth" / "test" / "objects" / "0.ply", "--out", tmp_path / "x.png"),
                       "--viewpoint")
     out = tmp_path / "map"
@@ -296,10 +301,16 @@ def test_reconstruct_scene_cli_writes_the_map_and_evaluate_scene_scores_it(tiny_
     chair_match = [m for m in ev["matches"] if m["true"] == 0][0]
     assert chair_match["centre_error"] < 0.5 * chair_match["longest_edge"]
     assert 0.0 < ev["scene"]["fscore@0.01"] <= 1.0
-    # again into the same folder: replaced whole; into a folder of other files: refused
-    (out / "stale.txt").write_text("from the first map")
+    # again into the same folder: a file of the user's there is never deleted with the old map
+    # (refused, kept); without it the map is replaced whole
+    (out / "notes.txt").write_text("mine, beside the map")
+    before = (out / "objects.json").read_bytes()
+    assert_user_error(run_cli("reconstruct", tiny_run, cap, "--scene", "--out", out, *fast), "notes.txt")
+    assert (out / "notes.txt").read_text() == "mine, beside the map" and (out / "objects.json").read_bytes() == before
+    (out / "notes.txt").unlink()
+    (out / "objects" / "9.ply").write_bytes((out / "objects" / "0.ply").read_bytes())  # a part of an older map
     assert run_cli("reconstruct", tiny_run, cap, "--scene", "--out", out, *fast).returncode == 0
-    assert not (out / "stale.txt").exists() and (out / "objects.json").is_file()
+    assert not (out / "objects" / "9.ply").exists() and (out / "objects.json").is_file()
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".map.")]
     other = tmp_path / "other"
     other.mkdir()

@@ -12,7 +12,7 @@ from typing import Any
 
 from sdfnet.cli.flags import config_from_args, given_flags, prefixed_config
 from sdfnet.errors import SdfnetError
-from sdfnet.io import check_writable
+from sdfnet.io import check_writable, resolved
 from sdfnet.runtime import progress_bar
 
 
@@ -174,21 +174,30 @@ def cmd_train(args) -> int:
     model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
     enc_cfg = prefixed_config(EncoderConfig, args, "encoder_", _recorded_encoder(ckpt) if args.resume else None)
     check_writable(Path(args.out) / "config.json")
+    if args.resume and not ckpt.is_file():
+        print(f"note: {args.out}: no run there to continue (no checkpoints/latest.pt): starting a new one",
+              file=sys.stderr)
     from sdfnet.data.dataset import load_samples, merge_samples
     from sdfnet.prior.train import train
 
     samples = merge_samples([load_samples(d, "train") for d in args.dataset], [Path(d).name for d in args.dataset])
-    datasets = [str(Path(d).resolve()) for d in args.dataset]
+    datasets = [str(resolved(d)) for d in args.dataset]
     r = train(samples, args.out, model_cfg, train_cfg, resume=args.resume, force=args.force,
               extra={"dataset": datasets[0] if len(datasets) == 1 else datasets,
                      "preset": args.preset or ("as recorded" if base else "small")})
     if r.get("rank", 0) != 0:
         return 0
-    print(f"trained {r['epochs']} epochs, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
+    start = r.get("start", 0)
+    done = (f"{r['epochs']} epochs" if not start else f"epochs {start + 1}-{r['epochs']} (resumed)"
+            if start < r["epochs"] else f"no epoch (the run already has {start})")
+    print(f"trained {done}, final loss {r['final_loss']:.5f}, {r['seconds']:.1f} s -> {r['checkpoint']}")
     if not args.no_encoder:
         from sdfnet.prior.encoder import train_encoder
 
         train_encoder(args.out, samples, enc_cfg, log=print)
+    elif args.resume and r.get("start", 0) < r["epochs"] and _recorded_encoder(ckpt) is not None:
+        print(f"warning: {args.out}: kept the run's encoder, trained before these epochs (its proposals lag the "
+              f"codes that moved since); leave out --no-encoder to retrain it", file=sys.stderr)
     return 0
 
 

@@ -34,7 +34,7 @@ from sdfnet.config import BYTES_PER_MESH_FILE_BYTE, ImportConfig, check_memory
 from sdfnet.data.dataset import (MANIFEST, MESH_HASH, SIGN_MODE, disown_samples, previous_manifest, SAMPLED_FIELDS, sha256_hex,
                          split_names)
 from sdfnet.errors import SdfnetError
-from sdfnet.io import MESH_SUFFIXES, check_outputs, versions, write_json, write_mesh
+from sdfnet.io import MESH_SUFFIXES, check_outputs, resolved, versions, write_json, write_mesh
 from sdfnet.geometry.meshes import check_and_clean
 from sdfnet.shapes.build import SHAPE_FIT
 from sdfnet.frame import FLOOR_Y, FRAME_BOUNDS
@@ -269,7 +269,7 @@ def _check_places(src: Path, out: Path) -> None:
         raise SdfnetError(f"{src}: no such folder")
     if not src.is_dir():
         raise SdfnetError(f"{src}: not a folder (sdfnet import takes a folder of meshes)")
-    s, o = src.resolve(), out.resolve()
+    s, o = resolved(src), resolved(out)
     if o == s or s in o.parents:
         raise SdfnetError(f"{out}: output inside the input folder {src}; a second import would read it back")
     meshes = o / "meshes"
@@ -316,7 +316,7 @@ def _manifest(src: Path, cfg: ImportConfig, shapes: list[dict], rejected: list[d
                                    f"[-{FIT}, {FIT}]^3; scale {norm}"},
         "scale_mode": cfg.scale,
         "scale_mode_reason": SCALE_CHOICE,
-        "recipe": {"name": src.resolve().name, "source": str(src.resolve()), "families": families,
+        "recipe": {"name": resolved(src).name, "source": str(resolved(src)), "families": families,
                    "seed": cfg.seed, "test_fraction": cfg.test_fraction},
         "import": {"config": dataclasses.asdict(cfg), "summary": _summary(*counts, shapes, rejected),
                    "rejected": rejected},

@@ -59,6 +59,12 @@ class PosedFrame:
         return Pose(pose.yaw, pose.shift * self.unit, pose.scale * self.unit, self.turn)
 
 
+FLOOR_GAP_MAX = 2.0
+"""A given floor may lie below the lowest observed point (a table seen from above shows its top,
+not its feet) by at most this many times the cloud's bounding-box diagonal: farther, nothing the
+view shows stands on it."""
+
+
 def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray, floor: float | None,
                  heights: np.ndarray, empty: EmptyRays | None, name: str) -> PosedFrame:
     """The ``PosedFrame`` of ``cloud (n, 3)`` standing on a floor normal to ``up`` at height
@@ -70,6 +76,11 @@ def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
     tall = float(pts[:, 1].max()) - floor_y
     if not tall > 0:
         raise SdfnetError(f"{name}: no point lies above the floor (y = {floor_y:g} along up {np.round(up, 3).tolist()})")
+    gap, extent = float(pts[:, 1].min()) - floor_y, float(np.linalg.norm(np.ptp(pts, axis=0)))
+    if gap > FLOOR_GAP_MAX * extent:
+        raise SdfnetError(f"{name}: the floor (y = {floor_y:g} along up) lies {gap:g} below the lowest point, "
+                          f"{gap / extent:.3g}x the cloud's own size: nothing it shows could stand on it; give "
+                          f"--floor of the floor it stands on (default: its lowest point)")
     scales = tall / heights
     unit = float(np.median(scales))
     if empty is not None:

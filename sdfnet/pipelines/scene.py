@@ -32,7 +32,7 @@ from sdfnet.data.scenes import OBJECTS_DIR, OBJECTS_FILE, SCENE_MESH, read_scene
 from sdfnet.errors import SdfnetError
 from sdfnet.eval.metrics import evaluate_meshes
 from sdfnet.geometry.meshes import concatenate_meshes
-from sdfnet.io import check_outputs, current_umask, load_mesh, versions, write_json, write_mesh
+from sdfnet.io import check_outputs, current_umask, load_mesh, resolved, versions, write_json, write_mesh
 from sdfnet.pipelines.capture import load_input
 from sdfnet.pipelines.cloud import resolve_init
 from sdfnet.pipelines.posed import reconstruct_posed, start_heights
@@ -133,6 +133,19 @@ def reconstruct_scene(model: TrainedModel, depth: np.ndarray, camera: Camera, ca
 MAP_FORMAT = "sdfnet-objects/1"
 
 
+def not_map_parts(out: Path) -> list[str]:
+    """What the map folder ``out`` holds besides a map's own parts (``objects.json``,
+    ``scene.ply``, ``objects/<k>.ply``): files a new map must not delete with the old one."""
+    strays = sorted(p.name for p in out.iterdir() if p.name not in (OBJECTS_FILE, SCENE_MESH, OBJECTS_DIR))
+    objects = out / OBJECTS_DIR
+    if objects.is_dir() and not objects.is_symlink():
+        strays += sorted(f"{OBJECTS_DIR}/{p.name}" for p in objects.iterdir()
+                         if not (p.suffix == ".ply" and p.stem.isdigit() and p.is_file()))
+    elif objects.exists() or objects.is_symlink():
+        strays.append(OBJECTS_DIR)
+    return strays
+
+
 def check_map_folder(out: Path, inputs=()) -> None:
     """Refuse (one line) a map folder ``out`` that holds something other than a map (a map
     replaces the folder whole), or that holds one of ``inputs`` (it would go with it)."""
@@ -148,9 +161,14 @@ def check_map_folder(out: Path, inputs=()) -> None:
     if not (mine or (out.is_dir() and not any(out.iterdir()))):
         raise SdfnetError(f"{out}: exists and is not a scene map (no {OBJECTS_FILE} of format {MAP_FORMAT}); "
                           f"pick a new folder")
-    here = out.resolve()
+    strays = not_map_parts(out) if mine else []
+    if strays:
+        more = f" (and {len(strays) - 1} more)" if len(strays) > 1 else ""
+        raise SdfnetError(f"{out}: holds {strays[0]}{more}, which is not part of a scene map: replacing the map "
+                          f"would delete it; move it out or pick another folder")
+    here = resolved(out)
     for p in inputs:
-        if p is not None and here in (Path(p).resolve(), *Path(p).resolve().parents):
+        if p is not None and here in (resolved(p), *resolved(p).parents):
             raise SdfnetError(f"{out}: holds the input {p}, which replacing the map would delete; pick another folder")
 
 

@@ -25,7 +25,7 @@ from torch import nn
 from sdfnet.config import ModelConfig, TrainConfig
 from sdfnet.data.dataset import SampleSet
 from sdfnet.errors import SdfnetError
-from sdfnet.io import atomic_path, versions, write_json
+from sdfnet.io import atomic_path, read_json, versions, write_json
 from sdfnet.prior.model import (
     CKPT_FORMAT,
     Decoder,
@@ -49,6 +49,10 @@ class _Run:
     opt: torch.optim.Optimizer
     gen: torch.Generator
     """Draws the batches; checkpointed, so a resumed run draws what the uninterrupted one would."""
+    kept: dict = dataclasses.field(default_factory=dict)
+    """A resumed checkpoint's encoder (weights and config), saved on in every new checkpoint: a run
+    resumed with ``--no-encoder`` keeps it. Its report is not kept, so asking for the encoder again
+    retrains it on the moved codes."""
 
 
 THREAD_CHECK_S = 0.5
@@ -104,10 +108,11 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
             torch.manual_seed(cfg.seed + 1 + rank)  # distinct dropout masks per rank
         n_per = samples.sdf.shape[1]
         if rank == 0:
+            kept = read_json(out / "config.json").get("encoder") if run.kept and (out / "config.json").is_file() else None
             write_json(out / "config.json", {
                 "model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg), "shapes": samples.ids,
                 "samples_per_shape": n_per, "device": str(device), "world_size": world, "versions": versions(),
-                **(extra or {})})
+                **(extra or {}), **({"encoder": kept} if kept else {})})
         rows = _log_rows(out / "log.csv", start)
         table = sample_table(samples, device)
         bar = progress_bar(range(start, cfg.epochs), progress, initial=start, total=cfg.epochs)
@@ -125,7 +130,7 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
         ckpt = out / "checkpoints" / "latest.pt"
         if rank == 0 and start >= cfg.epochs and not ckpt.is_file():  # nothing to train: still a run
             _save(out, start, rows, model_cfg, cfg, samples, run)
-    return {"epochs": cfg.epochs, "final_loss": float(rows[-1]["loss"]) if rows else math.nan,
+    return {"epochs": cfg.epochs, "start": start, "final_loss": float(rows[-1]["loss"]) if rows else math.nan,
             "seconds": sum(float(r["seconds"]) for r in rows), "checkpoint": str(ckpt), "rank": rank,
             "world_size": world}
 
@@ -305,6 +310,7 @@ def _restore(ckpt: Path, samples: SampleSet, model_cfg: ModelConfig, run: _Run) 
         except (RuntimeError, ValueError, KeyError, TypeError) as e:
             raise SdfnetError(f"{ckpt}: {what} ({_first_detail(e)})") from None
     run.codes.weight.data.copy_(codes)
+    run.kept = {k: state[k] for k in ("encoder", "encoder_config") if k in state}
     return int(state["epoch"])
 
 
@@ -372,7 +378,7 @@ def _save(out: Path, epoch: int, rows: list[dict], model_cfg: ModelConfig, cfg: 
         "shape_families": json.dumps(samples.families), "dataset_id": samples.dataset_id,
         "decoder": run.decoder.state_dict(), "codes": run.codes.weight.detach().cpu(),
         "heights": torch.as_tensor(samples.heights),
-        "optimizer": run.opt.state_dict(), "rng": run.gen.get_state()})
+        "optimizer": run.opt.state_dict(), "rng": run.gen.get_state(), **run.kept})
 
 
 def gather_samples(table: torch.Tensor, scene: torch.Tensor, idx: torch.Tensor, n_per: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sdfnet.config import check_memory
 from sdfnet.errors import SdfnetError
 from sdfnet.io import atomic_path, read_json
 
@@ -32,6 +33,10 @@ DEPTH_SUFFIXES = (".png", ".npy")
 MAX_IMAGE_SIDE = 16384
 """Largest image side accepted in a camera file (a 268-megapixel image); real depth sensors
 stop near 1 k, renderers near 8 k: anything larger is a malformed file."""
+
+BYTES_PER_CAPTURE_PIXEL = 300
+"""Peak memory of a reconstruction per pixel of its depth capture: a 2560 x 1920 capture peaked
+at 1.3 GB (about 270 bytes a pixel: float64 depth, back-projected points, rays and masks)."""
 
 RIGID_TOLERANCE = 1e-4
 """An extrinsic's rotation block counts as a rotation when ``|R^T R - I|`` and ``|det R - 1|``
@@ -226,7 +231,14 @@ def _read_png16(path: Path) -> np.ndarray:
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with Image.open(path) as im:
+        with Image.open(path) as im:  # reads the header only: sizes are checked before any pixel
+            if im.format != "PNG":
+                raise SdfnetError(f"{path}: a {im.format or 'non-PNG'} image named .png; a depth image is a "
+                                  f"single-channel 16-bit PNG")
+            w, h = im.size
+            if max(w, h) > MAX_IMAGE_SIDE:
+                raise SdfnetError(f"{path}: a {w} x {h} image; a depth image's sides are at most {MAX_IMAGE_SIDE}")
+            check_memory(f"{path}: reconstructing a {w} x {h} depth capture", w * h * BYTES_PER_CAPTURE_PIXEL)
             mode = im.mode
             if mode not in ("I;16", "I;16B", "I;16L", "I"):
                 kind = {"L": "an 8-bit grayscale", "P": "a palette", "1": "a 1-bit"}.get(mode, f"a colour ({mode})")
@@ -234,6 +246,8 @@ def _read_png16(path: Path) -> np.ndarray:
             raw = np.asarray(im).astype(np.float64)
     except (UnidentifiedImageError, OSError) as e:
         raise SdfnetError(f"{path}: not a readable PNG ({e})") from None
+    except Image.DecompressionBombError as e:  # a header claiming more pixels than PIL will decode
+        raise SdfnetError(f"{path}: more pixels than any depth sensor's ({e})") from None
     if raw.ndim != 2 or raw.min() < 0 or raw.max() > PNG_MAX:
         raise SdfnetError(f"{path}: a depth PNG holds 16-bit values in one channel")
     return raw
