@@ -36,6 +36,8 @@ def w(tiny_dataset, tiny_run, tmp_path_factory) -> SimpleNamespace:
     capture = root / "cap.png"
     scan_file(mesh, (1.5, 1.0, 2.0), capture, ScanConfig(width=32, height=24))
     (root / "user.json").write_text('{"mine": "a file sdfnet did not write"}\n')
+    (root / "src").mkdir()  # a folder of meshes to import
+    shutil.copy(mesh, root / "src" / "ball.ply")
     (root / "loop").symlink_to(root / "loop2")  # a loop of symbolic links
     (root / "loop2").symlink_to(root / "loop")
     bomb = root / "bomb.png"  # a header that claims 100000 x 100000 16-bit pixels
@@ -90,6 +92,9 @@ CASES = [
     ("generate-unknown-family", lambda w: ["generate", "--families", "sofa", "--out", w.new], "sofa"),
     ("generate-binary-recipe", lambda w: ["generate", w.binary, "--out", w.new], "binary.toml"),
     ("generate-unknown-table", lambda w: ["generate", w.top, "--out", w.new], "samplin"),
+    ("generate-over-another-dataset", lambda w: ["generate", "--families", "chair", "--count", "1", "--out", w.data],
+     "--force"),
+    ("import-over-a-generated-dataset", lambda w: ["import", w.root / "src", "--out", w.data], "--force"),
     ("generate-out-under-file", lambda w: ["generate", "--families", "chair", "--count", "1", "--out",
                                            w.a_file / "d"], "a_file"),
     ("sample-points-negative", lambda w: ["sample", w.data, "--points", "-1"], "--points"),

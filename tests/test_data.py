@@ -48,7 +48,10 @@ def test_regenerating_with_another_seed_refuses_stale_samples_until_resampled(tm
     sample_dataset(tmp_path, workers=1)
     first = load_samples(tmp_path, "all")
 
-    m = generate_dataset(_recipe(seed=2), tmp_path)
+    with pytest.raises(SdfnetError, match="already holds another dataset .* pass --force"):
+        generate_dataset(_recipe(seed=2), tmp_path)  # another recipe: the meshes it would overwrite
+    assert load_samples(tmp_path, "all").dataset_id == first.dataset_id
+    m = generate_dataset(_recipe(seed=2), tmp_path, force=True)
     # the manifest holds each new mesh's hash and claims no samples: every mesh changed
     for s in m["shapes"]:
         assert s[MESH_HASH] == hashlib.sha256((tmp_path / s["mesh"]).read_bytes()).hexdigest()

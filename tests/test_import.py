@@ -205,9 +205,29 @@ def test_reimport_keeps_samples_of_identical_meshes_and_disowns_changed_ones(w):
     sample_dataset(out, SampleConfig(points=500, surface_points=100), workers=1)
     import_meshes(d, out, ImportConfig(test_fraction=0.0))
     assert len(load_samples(out).ids) == 2  # byte-identical meshes: the samples still hold
-    import_meshes(d, out, ImportConfig(test_fraction=0.0, up="z"))
+    with pytest.raises(SdfnetError, match="already holds another dataset .* pass --force"):
+        import_meshes(d, out, ImportConfig(test_fraction=0.0, up="z"))  # other settings: other meshes
+    assert len(load_samples(out).ids) == 2
+    import_meshes(d, out, ImportConfig(test_fraction=0.0, up="z"), force=True)
     with pytest.raises(SdfnetError, match="stale"):
         load_samples(out)
+
+
+def test_a_dataset_replaced_with_force_leaves_no_orphan_meshes(w):
+    """Replacing a dataset by one with fewer shapes deletes the meshes (and samples) only the old
+    manifest named: files sdfnet wrote; a file of the user's in the folder stays."""
+    d = _one_mesh_dir(w, "orphans_src", "cube.obj")
+    shutil.copy(_sample_meshes() / "bone.ply", d / "bone.ply")
+    out = w.root / "orphans"
+    first = import_meshes(d, out, ImportConfig(test_fraction=0.0))
+    (out / "notes.txt").write_text("mine")
+    (d / "bone.ply").unlink()
+    with pytest.raises(SdfnetError, match="--force"):  # another folder: refused ...
+        import_meshes(_one_mesh_dir(w, "orphans_other", "cube.obj"), out, ImportConfig(test_fraction=0.0))
+    second = import_meshes(d, out, ImportConfig(test_fraction=0.0))  # ... the same folder again: refreshed
+    gone = {s["mesh"] for s in first["shapes"]} - {s["mesh"] for s in second["shapes"]}
+    assert len(gone) == 1 and not any((out / g).exists() for g in gone)
+    assert (out / "notes.txt").read_text() == "mine"
 
 
 def test_size_limits_reject_big_meshes_without_stopping_the_import(w):

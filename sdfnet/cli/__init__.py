@@ -46,6 +46,9 @@ def _add_data_verbs(sub) -> None:
                        description=FRAME_HELP)
     s.add_argument("recipe", nargs="?", help="a recipe TOML (datasets/*.toml; one with scenes = N builds a scene set, scenes.json); or use --families/--count")
     s.add_argument("--out", required=True, help="output dataset directory")
+    s.add_argument("--force", action="store_true",
+                   help="replace another dataset already in --out (its meshes and samples are deleted); the same "
+                        "recipe again needs no --force")
     add_config_args(s, GenerateConfig)
     add_config_args(s, Recipe, skip=RECIPE_FILE_ONLY)
     s.set_defaults(func=cmd_generate)
@@ -54,6 +57,9 @@ def _add_data_verbs(sub) -> None:
                        description=FRAME_HELP)
     s.add_argument("dir", help="folder of mesh files, searched recursively (families from sub-folders or names)")
     s.add_argument("--out", required=True, help="output dataset directory (meshes/ + dataset.json)")
+    s.add_argument("--force", action="store_true",
+                   help="replace another dataset already in --out (its meshes and samples are deleted); the same "
+                        "folder and settings again need no --force")
     add_config_args(s, ImportConfig)
     s.set_defaults(func=cmd_import)
 

@@ -88,7 +88,7 @@ def cmd_generate(args) -> int:
             family(n)
         recipe = config_from_args(Recipe, args, Recipe(families={n: gen.count for n in names}), skip=RECIPE_FILE_ONLY)
     check_writable(Path(args.out) / MANIFEST)
-    m = generate_dataset(recipe, args.out, progress=_item_bar("generate"))
+    m = generate_dataset(recipe, args.out, progress=_item_bar("generate"), force=args.force)
     print(f"wrote {len(m['shapes'])} meshes and {Path(args.out) / 'dataset.json'}")
     return 0
 
@@ -118,7 +118,7 @@ def cmd_import(args) -> int:
     cfg = config_from_args(ImportConfig, args)
     progress = _item_bar("import", "file", leave=False)  # cleared when closed: a refusal after some files stays one line
     try:
-        m = import_meshes(args.dir, args.out, cfg, progress=progress)
+        m = import_meshes(args.dir, args.out, cfg, progress=progress, force=args.force)
     finally:
         progress.close()
     for r in m["import"]["rejected"]:

@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import functools
 import hashlib
+import json
 import os
 import re
 from concurrent.futures import ProcessPoolExecutor
@@ -24,7 +25,7 @@ import numpy as np
 
 from sdfnet.config import Recipe, SampleConfig, config_from_dict, read_toml
 from sdfnet.errors import SdfnetError
-from sdfnet.io import read_json, versions, write_json, write_mesh
+from sdfnet.io import read_json, resolved, versions, write_json, write_mesh
 from sdfnet.geometry.meshes import Mesh
 from sdfnet.runtime import cpu_cores
 from sdfnet.data.sampling import sample_mesh, save_samples
@@ -97,17 +98,60 @@ def disown_samples(out: Path, old: dict) -> None:
     write_json(out / MANIFEST, stripped)
 
 
-def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None = None) -> dict:
+def made_by(manifest: dict) -> tuple:
+    """What made a dataset, as comparable data: ``("generate", recipe)`` or ``("import", source
+    folder, import config)``; JSON-normalised so a recorded manifest and a new one compare."""
+    recipe = manifest.get("recipe") or {}
+    key = (("import", recipe.get("source"), manifest["import"].get("config")) if isinstance(manifest.get("import"), dict)
+           else ("generate", recipe))
+    return json.loads(json.dumps(key, default=str))
+
+
+def check_replace(out: Path, new: tuple, force: bool) -> dict:
+    """The manifest already in ``out`` (empty when none), after refusing (one line) to replace a
+    dataset that another recipe, another source folder or the other verb made, unless ``force``:
+    its meshes would be overwritten and its samples disowned. Running the same recipe (or
+    importing the same folder with the same settings) again may: it writes the same files and
+    keeps the samples that still hold."""
+    old = previous_manifest(out)
+    if old and not force and made_by(old) != json.loads(json.dumps(new, default=str)):
+        what = (f"imported from {old['recipe'].get('source')}" if isinstance(old.get("import"), dict)
+                else f"generated from recipe '{(old.get('recipe') or {}).get('name', '?')}'")
+        raise SdfnetError(f"{out}: already holds another dataset ({what}); pass --force to replace it, or "
+                          f"choose another --out")
+    return old
+
+
+def remove_orphans(out: Path, old: dict, manifest: dict) -> None:
+    """Delete the mesh and sample files of the shapes that the replaced manifest ``old`` listed
+    and the new ``manifest`` does not: files sdfnet wrote, which nothing would name any more."""
+    ids = {s.get("id") for s in manifest["shapes"]}
+    keep = {s.get(k) for s in manifest["shapes"] for k in ("mesh", "samples")}
+    root = resolved(out)
+    for s in old.get("shapes", []):
+        if s.get("id") in ids:
+            continue
+        for k in ("mesh", "samples"):
+            rel = s.get(k)
+            if isinstance(rel, str) and rel not in keep:
+                path = resolved(out / rel)
+                if root in path.parents and path.is_file():
+                    path.unlink()
+
+
+def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None = None, force: bool = False) -> dict:
     """Build every shape of ``recipe`` as a manifold3d solid and write meshes + manifest.
 
-    Each shape entry records its mesh file's SHA-256 (``mesh_sha256``). Generating into an
-    existing dataset keeps a shape's sampling fields only where its mesh came out byte-identical
-    (its samples still hold); the others are dropped and ``load_samples`` refuses their samples.
+    Each shape entry records its mesh file's SHA-256 (``mesh_sha256``). Generating the same
+    recipe into its dataset again keeps a shape's sampling fields only where its mesh came out
+    byte-identical (its samples still hold); the others are dropped and ``load_samples`` refuses
+    their samples. Another dataset in ``out`` is refused unless ``force`` (``check_replace``);
+    replaced, the meshes it listed and the new one does not are deleted.
     Returns the manifest dict (also written to ``out/dataset.json``).
     """
     out = Path(out)
+    old = check_replace(out, ("generate", dataclasses.asdict(recipe)), force)
     (out / "meshes").mkdir(parents=True, exist_ok=True)
-    old = previous_manifest(out)
     before = {s.get("id"): s for s in old.get("shapes", [])}
     disown_samples(out, old)
     shapes = []
@@ -139,6 +183,7 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
     if "sampling" in old and any("samples" in s for s in shapes):
         manifest["sampling"] = old["sampling"]
     write_json(out / MANIFEST, manifest)
+    remove_orphans(out, old, manifest)
     return manifest
 
 

@@ -31,7 +31,8 @@ from typing import Callable
 import numpy as np
 
 from sdfnet.config import BYTES_PER_MESH_FILE_BYTE, ImportConfig, check_memory
-from sdfnet.data.dataset import (MANIFEST, MESH_HASH, SIGN_MODE, disown_samples, previous_manifest, SAMPLED_FIELDS, sha256_hex,
+from sdfnet.data.dataset import (MANIFEST, MESH_HASH, SIGN_MODE, check_replace, disown_samples, previous_manifest,
+                         remove_orphans, SAMPLED_FIELDS, sha256_hex,
                          split_names)
 from sdfnet.errors import SdfnetError
 from sdfnet.io import MESH_SUFFIXES, check_outputs, resolved, versions, write_json, write_mesh
@@ -419,18 +420,21 @@ def _import_as_set(src: Path, rels: list, writer: _Writer, tick: Callable, rejec
 
 
 def import_meshes(src_dir: str | Path, out: str | Path, cfg: ImportConfig = ImportConfig(),
-                  progress: Callable | None = None) -> dict:
+                  progress: Callable | None = None, force: bool = False) -> dict:
     """Import every mesh file under ``src_dir`` into the dataset folder ``out``; returns the
     manifest (also written to ``out/dataset.json``).
 
     Rejected files are skipped and listed in ``manifest["import"]["rejected"]`` (source, reason,
     message); DIR missing, not a folder, without mesh files or without a usable one is a
-    one-line SdfnetError, with nothing written. As in ``generate_dataset``, a shape keeps its
-    sampling fields only where its mesh came out byte-identical. ``progress(k, n, name)``
-    follows the files (twice over with ``scale = set``: one pass to size the set, one to write).
+    one-line SdfnetError, with nothing written. As in ``generate_dataset``, importing the same
+    folder with the same settings again keeps a shape's sampling fields only where its mesh came
+    out byte-identical, and another dataset in ``out`` is refused unless ``force`` (replaced, the
+    meshes it listed and the new one does not are deleted). ``progress(k, n, name)`` follows the
+    files (twice over with ``scale = set``: one pass to size the set, one to write).
     """
     src, out = Path(src_dir), Path(out)
     _check_places(src, out)
+    old = check_replace(out, ("import", str(resolved(src)), dataclasses.asdict(cfg)), force)
     rels, ignored = find_meshes(src)
     if not rels:
         raise SdfnetError(f"{src}: no mesh files ({', '.join(MESH_SUFFIXES)}) in this folder or below")
@@ -446,4 +450,5 @@ def import_meshes(src_dir: str | Path, out: str | Path, cfg: ImportConfig = Impo
     if "sampling" in writer.old and any("samples" in s for s in writer.shapes):
         manifest["sampling"] = writer.old["sampling"]
     write_json(out / MANIFEST, manifest)
+    remove_orphans(out, old, manifest)
     return manifest
