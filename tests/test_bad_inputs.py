@@ -111,8 +111,12 @@ CASES = [
     ("train-toml-string-epochs", lambda w: ["train", w.data, "--out", w.new, "--config", w.two], "epochs"),
     ("train-toml-unknown-table", lambda w: ["train", w.data, "--out", w.new, "--config", w.modell], "modell"),
     ("train-binary-toml", lambda w: ["train", w.data, "--out", w.new, "--config", w.binary], "binary.toml"),
+    ("train-same-dataset-twice", lambda w: ["train", w.data, w.data, "--out", w.new, "--epochs", "1"],
+     "give each dataset once"),
     ("train-unknown-preset", lambda w: ["train", w.data, "--out", w.new, "--preset", "huge"], "huge"),
     ("train-over-a-trained-run", lambda w: ["train", w.data, "--out", w.run, "--epochs", "1"], "--resume"),
+    ("train-resume-fewer-epochs", lambda w: ["train", w.data, "--out", w.run, "--resume", "--epochs", "1"],
+     "has trained 40 epochs"),
     ("train-resume-other-width", lambda w: ["train", w.data, "--out", w.run, "--resume", "--hidden", "48"],
      "hidden=64, given hidden=48"),
     ("scan-points-0", lambda w: ["scan", w.mesh, "--viewpoint", "1,1,2", "--out", w.new / "s.ply", "--points", "0"],
@@ -190,10 +194,13 @@ CASES = [
 
 def _snapshot(*roots: Path) -> dict:
     """Every file and folder under ``roots`` with its size and mtime (folders: existence only,
-    since probing a folder for writability touches its mtime; a run's ``.lock``: existence only,
-    since whoever takes the lock, even to be refused, records its pid there)."""
-    return {p: (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() and p.name != ".lock" else "exists"
-            for r in roots for p in Path(r).rglob("*")}
+    since probing a folder for writability touches its mtime; a run's ``.lock``: its content, as
+    whoever takes the lock records its pid there and a refused command must put back what it found)."""
+    def state(p: Path):
+        if p.name == ".lock" and p.is_file():
+            return p.read_bytes()
+        return (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() else "exists"
+    return {p: state(p) for r in roots for p in Path(r).rglob("*")}
 
 
 def _main(argv: list, capsys) -> tuple[int, str]:

@@ -162,3 +162,6 @@ def test_merged_sample_sets_keep_every_shape_and_prefix_clashing_ids():
     assert merge_samples([a], ["x"]) is a
     c = SampleSet(["lamp_000"], np.zeros((1, 5, 3), np.float32), np.zeros((1, 5), np.float32))
     assert merge_samples([a, c], ["s", "t"]).ids == ["chair_000", "mug_000", "lamp_000"]  # no clash, no prefix
+    twin = SampleSet(list(a.ids), a.points.copy(), a.sdf.copy())  # the same samples from another folder
+    with pytest.raises(SdfnetError, match="same samples as standard; give each dataset once"):
+        merge_samples([a, c, twin], ["standard", "t", "copy"])

@@ -216,7 +216,10 @@ def test_a_second_training_into_a_busy_folder_is_refused_and_a_killed_one_leaves
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     # the OS dropped the dead process's lock: resuming needs no clean-up
-    train(load_samples(tiny_dataset), run, TINY, dataclasses.replace(QUICK, epochs=1), resume=True, progress=False)
+    ckpt = run / "checkpoints" / "latest.pt"
+    done = torch.load(ckpt, weights_only=True)["epoch"] if ckpt.is_file() else 0
+    train(load_samples(tiny_dataset), run, TINY, dataclasses.replace(QUICK, epochs=max(1, done)), resume=True,
+          progress=False)
     assert f'"pid": {os.getpid()},' in (run / ".lock").read_text()
 
 

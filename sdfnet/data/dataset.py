@@ -406,6 +406,11 @@ def merge_samples(sets: list[SampleSet], names: list[str]) -> SampleSet:
     ``load_samples``. One set is returned unchanged."""
     if len(sets) == 1:
         return sets[0]
+    seen: dict[str, str] = {}
+    for s, name in zip(sets, names):  # the same samples twice would train every shape twice
+        if s.dataset_id in seen:
+            raise SdfnetError(f"{name}: the same samples as {seen[s.dataset_id]}; give each dataset once")
+        seen[s.dataset_id] = name
     all_ids = [i for s in sets for i in s.ids]
     clash = len(set(all_ids)) != len(all_ids)
     if len(set(names)) != len(names):  # two folders of one name: number them

@@ -103,6 +103,9 @@ def _train(samples: SampleSet, out: Path, model_cfg: ModelConfig, cfg: TrainConf
     run = _build(model_cfg, cfg, len(samples.ids), device)  # before the folder: a bad model config fails first
     with contextlib.ExitStack() as held:  # rank 0 holds the folder's lock to the end of the run
         start = _agreed(world, _open_run, held, out, samples, model_cfg, resume, force, rank, run)
+        if start > cfg.epochs:  # it would record epochs it never trained to
+            raise SdfnetError(f"{out}: the run has trained {start} epochs; --epochs {cfg.epochs} would not continue "
+                              f"it: give more (or --force to start over)")
         _dist_broadcast([*run.decoder.parameters(), run.codes.weight], world)
         if world > 1:
             torch.manual_seed(cfg.seed + 1 + rank)  # distinct dropout masks per rank
@@ -340,9 +343,15 @@ def folder_lock(out: Path) -> Iterator[None]:
                               f"wait for it or choose another --out") from None
         except OSError as e:  # e.g. a file system without locks
             raise SdfnetError(f"{out / LOCK_FILE}: cannot lock ({e.strerror})") from None
+        before = os.pread(fd, 4096, 0)
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode() + b"\n", 0)
-        yield
+        try:
+            yield
+        except BaseException:  # a refused or failed command leaves the file as it found it
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, before, 0)
+            raise
     finally:
         os.close(fd)  # releases the lock
 
