@@ -468,9 +468,9 @@ class InferConfig(ComputeConfig, AdaptConfig, PoseConfig, StartConfig, FitConfig
 @dataclasses.dataclass
 class CaptureConfig(Checked):
     """Reading a depth capture: scale, which pixels count as evidence, the support plane."""
-    depth_scale: float = bounded(1000.0, gt=0.0, hi=1e6)
-    """PNG depth value per unit (Open3D's default 1000: millimetres; TUM RGB-D 5000). A .npy
-    holds depth in units."""
+    depth_scale: float = bounded(0.0, lo=0.0, hi=1e6)
+    """PNG depth value per unit; 0 = the scale the camera file records (``sdfnet scan`` writes
+    it), else Open3D's default 1000 (millimetres; TUM RGB-D: 5000). A .npy holds depth in units."""
     misses: str = bounded("free", choices=("free", "ignore"))
     """Pixels without a return: free (the ray saw nothing, so it is empty) | ignore (real sensors
     also return 0 on dark, shiny or too-near surfaces)."""

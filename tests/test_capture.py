@@ -332,3 +332,22 @@ def test_nan_in_a_float_depth_is_no_return(tmp_path):
     np.save(tmp_path / "d.npy", d)
     back = read_depth(tmp_path / "d.npy")
     assert np.isnan(back).sum() == 2 and np.nanmin(back) == 2.0
+
+
+def test_a_capture_is_read_at_the_depth_scale_its_sdfnet_camera_file_records(tmp_path):
+    """``sdfnet scan --depth-scale 5000`` records the scale in its camera file; ``reconstruct``
+    reads it when no --depth-scale is given (the flag still wins), so the same scene at two scales
+    gives the same depths, to half a PNG step."""
+    from sdfnet.pipelines.capture import load_input
+    from sdfnet.sensing.scan import scan_file
+
+    mesh = tmp_path / "ball.ply"
+    trimesh.creation.icosphere(2, radius=0.5).export(mesh)
+    scan_file(mesh, (1.5, 1.0, 2.0), tmp_path / "a.png", ScanConfig(width=32, height=24))
+    scan_file(mesh, (1.5, 1.0, 2.0), tmp_path / "b.png", ScanConfig(width=32, height=24, depth_scale=5000))
+    _, da, _ = load_input(tmp_path / "a.png", None, CaptureConfig(), False, [])
+    _, db, _ = load_input(tmp_path / "b.png", None, CaptureConfig(), False, [])
+    assert np.isfinite(da).sum() > 100 and np.array_equal(np.isfinite(da), np.isfinite(db))
+    assert np.allclose(np.nan_to_num(da), np.nan_to_num(db), rtol=0, atol=0.5 / 1000 + 0.5 / 5000)
+    _, dc, _ = load_input(tmp_path / "b.png", None, CaptureConfig(depth_scale=1000), False, [])
+    assert np.allclose(np.nan_to_num(dc), 5 * np.nan_to_num(db), rtol=1e-9, atol=0)

@@ -17,7 +17,7 @@ from sdfnet.io import load_cloud
 from sdfnet.pipelines.cloud import reconstruct_cloud
 from sdfnet.pipelines.posed import check_pose, reconstruct_posed
 from sdfnet.prior.model import TrainedModel
-from sdfnet.sensing.capture import Camera, read_camera, read_depth
+from sdfnet.sensing.capture import DEFAULT_DEPTH_SCALE, Camera, read_camera, read_depth, recorded_depth_scale
 from sdfnet.sensing.evidence import observe
 from sdfnet.sensing.scan import sidecar_path
 from sdfnet.sensing.segment import observe_posed
@@ -85,4 +85,5 @@ def load_input(input_path: Path, camera_path: Path | None, capture_cfg: CaptureC
         raise SdfnetError(f"{input_path}: no camera file: pass --camera CAM.json (Open3D's PinholeCameraParameters) "
                           f"or put {Path(cam_path).name} beside the image")
     camera = read_camera(cam_path)
-    return "capture", read_depth(input_path, capture_cfg.depth_scale), camera
+    scale = capture_cfg.depth_scale or recorded_depth_scale(cam_path) or DEFAULT_DEPTH_SCALE
+    return "capture", read_depth(input_path, scale), camera

@@ -183,6 +183,21 @@ def read_camera(path: str | Path) -> Camera:
     return Camera(w, h, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), extrinsic)
 
 
+DEFAULT_DEPTH_SCALE = 1000.0
+"""PNG depth values per unit when neither the flag nor the camera file says: Open3D's default."""
+
+
+def recorded_depth_scale(path: str | Path) -> float | None:
+    """The depth scale a camera file written by ``sdfnet scan`` records (its ``"sdfnet"`` key), or
+    None: another program's file, or none recorded."""
+    try:
+        rec = read_json(path).get("sdfnet", {}).get("depth_scale")
+    except (SdfnetError, AttributeError):
+        return None
+    ok = isinstance(rec, (int, float)) and not isinstance(rec, bool) and np.isfinite(rec) and 0 < rec <= 1e6
+    return float(rec) if ok else None
+
+
 def camera_json(cam: Camera) -> dict:
     """The camera as Open3D writes it: ``PinholeCameraParameters`` when it has an extrinsic, the
     bare intrinsic object otherwise (matrices column-major)."""

@@ -471,9 +471,11 @@ def posed_pixels(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Capture
         raise SdfnetError(f"{name}: no pixel has a depth: nothing in view")
     median_depth = float(np.median(depth[hit]))
     if median_depth > DEPTH_UNITS_MAX:
+        fix = ("a .npy holds depth in units (metres): divide its values by 1000 (--depth-scale applies to PNGs only)"
+               if str(name).lower().endswith(".npy") else "give the PNG's --depth-scale (values per unit: 1000 for "
+               "millimetres)")
         raise SdfnetError(f"{name}: the median depth is {median_depth:g} units, too far for an object in view: are the "
-                          f"depths millimetres? A PNG's --depth-scale (now {cfg.depth_scale:g}) divides its values; "
-                          f"store a .npy in metres")
+                          f"depths millimetres? {fix}")
     world = cam.back_project(depth, hit)
     up_dir, plane, on_plane = _find_up(world, has_extrinsic, up, cfg, name)
     turn = up_rotation(up_dir)
