@@ -159,6 +159,8 @@ def load_mesh(path: str | os.PathLike):
     import trimesh
 
     path = Path(path)
+    if path.is_dir():
+        raise SdfnetError(f"{path}: a folder, not a mesh file")
     if not path.is_file():
         raise SdfnetError(f"{path}: no such file")
     check_suffix(path, MESH_SUFFIXES, "mesh")

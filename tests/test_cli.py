@@ -140,20 +140,26 @@ def test_view_distance_is_exact_for_spheres():
 
 
 def test_train_mixes_several_datasets_into_one_run(tiny_dataset, tmp_path):
-    """Generated families plus a user's own meshes: one code per shape of every dataset."""
-    from sdfnet.data.dataset import read_manifest
+    """Generated families plus a user's own meshes: one code per shape of every dataset, ids
+    prefixed by their folder's name where they clash (numbered when the names clash too)."""
+    from sdfnet.config import Recipe, SampleConfig
+    from sdfnet.data.dataset import generate_dataset, read_manifest, sample_dataset
 
+    other = tmp_path / "mine" / tiny_dataset.name  # another dataset in a folder of the same name
+    generate_dataset(Recipe(families={"chair": 2}, seed=9, test_fraction=0.0, segments=16,
+                            sampling=SampleConfig(points=2000, surface_points=500)), other)
+    sample_dataset(other, workers=1)
     run = tmp_path / "run"
     cfg = tmp_path / "train.toml"
     cfg.write_text("[model]\nlatent_dim = 8\nhidden = 32\nlayers = 3\nskip = [2]\n[train]\nscenes_per_batch = 4\n")
-    p = run_cli("train", tiny_dataset, tiny_dataset, "--out", run, "--config", cfg, "--epochs", "2",
+    p = run_cli("train", tiny_dataset, other, "--out", run, "--config", cfg, "--epochs", "2",
                 "--samples-per-scene", "64", "--device", "cpu", "--no-encoder")
     assert p.returncode == 0, p.stderr
     conf = json.loads((run / "config.json").read_text())
     n = sum(s["split"] == "train" for s in read_manifest(tiny_dataset)["shapes"])
-    name = tiny_dataset.name
-    assert len(conf["shapes"]) == 2 * n and conf["shapes"][0].startswith(f"{name}0/") and len(set(conf["shapes"])) == 2 * n
-    assert conf["dataset"] == [str(tiny_dataset.resolve())] * 2
+    name, ids = tiny_dataset.name, conf["shapes"]
+    assert len(ids) == len(set(ids)) == n + 2 and ids[0].startswith(f"{name}0/") and ids[-1] == f"{name}1/chair_001"
+    assert conf["dataset"] == [str(tiny_dataset.resolve()), str(other.resolve())]
 
 
 def test_recipe_names_resolve_from_any_folder(tmp_path, monkeypatch):
@@ -165,3 +171,15 @@ def test_recipe_names_resolve_from_any_folder(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     assert recipe_path("demo") == Path(__file__).resolve().parents[1] / "datasets" / "demo.toml"
+
+
+def test_reconstruct_warnings_go_to_stderr_and_the_result_to_stdout(tiny_run, tmp_path):
+    """Every verb sends its warnings to stderr, as ``import`` does: a cloud without a viewpoint
+    warns there, while stdout keeps the stage times and the line saying what was written."""
+    cloud = tmp_path / "bare.xyz"  # no side-car: no viewpoint
+    np.savetxt(cloud, np.random.default_rng(0).normal(scale=0.3, size=(400, 3)))
+    p = run_cli("reconstruct", tiny_run, cloud, "--out", tmp_path / "r.ply", "--iters", "5", "--adapt-iters", "0",
+                "--resolution", "16")
+    assert p.returncode == 0, p.stderr
+    assert "warning: no viewpoint" in p.stderr and "warning:" not in p.stdout, (p.stdout, p.stderr)
+    assert "wrote" in p.stdout and "total" in p.stdout

@@ -384,6 +384,6 @@ def test_an_empty_floor_maps_to_no_objects_through_the_cli(tiny_run, tmp_path):
     cap.with_suffix(".json").write_text(json.dumps(camera_json(cam)))
     proc = run_cli("reconstruct", tiny_run, cap, "--scene", "--out", tmp_path / "map")
     assert proc.returncode == 0, proc.stderr
-    assert "nothing stands on the floor" in proc.stdout
+    assert "nothing stands on the floor" in proc.stderr
     doc = json.loads((tmp_path / "map" / "objects.json").read_text())
     assert doc["objects"] == [] and doc["mesh"] is None and not (tmp_path / "map" / "scene.ply").exists()

@@ -255,14 +255,17 @@ def cmd_reconstruct(args) -> int:
         raise SdfnetError("--max-objects only applies with --scene")
     log = None if args.json else (lambda s: print(s))
     bar = None if args.json else _fit_bar()
+    warnings: list[str] = []  # printed once the bar is gone, on stderr
     try:
         rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
                           device=args.device, log=log, budget=args.budget, column_normals=args.column_normals,
                           progress=bar, camera=args.camera, capture_cfg=capture_cfg, pose=args.pose or "given", up=args.up,
-                          floor=args.floor)
+                          floor=args.floor, warn=None if args.json else warnings.append)
     finally:
         if bar is not None:
             bar.close()
+    for w in warnings:
+        print(w, file=sys.stderr)
     if args.json:
         _print_json(rep)
     else:
@@ -290,7 +293,7 @@ def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
         _print_json(doc)
         return 0
     for w in doc["warnings"]:
-        print(f"warning: {w}")
+        print(f"warning: {w}", file=sys.stderr)
     for o in doc["objects"]:
         print(f"object {o['id']}: {o['family']:<8} {o['points']:>6} points  scale {o['scale']:.3g}  "
               f"loss {o['loss']:.2e}  {o['seconds']['total']:.1f} s  -> {Path(args.out) / o['mesh']}")
@@ -308,6 +311,11 @@ def cmd_evaluate(args) -> int:
     cfg = config_from_args(EvalConfig, args)
     if args.scene:
         return _evaluate_scene(args, cfg)
+    from sdfnet.data.scenes import scene_file
+
+    for path in (args.pred, args.gt):
+        if scene_file(path) is not None:
+            raise SdfnetError(f"{path}: a scene, not a mesh: evaluate --scene PRED_MAP TRUE_SCENE.json scores scenes")
     scores = evaluate_files(args.pred, args.gt, n=cfg.samples, seed=cfg.seed)
     if args.json:
         _print_json(scores)

@@ -30,7 +30,8 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
                 log: Callable[[str], None] | None = None, budget: float | None = None,
                 column_normals: bool = False, progress: Callable[[int, int, float], None] | None = None,
                 camera: str | Path | None = None, capture_cfg: CaptureConfig = CaptureConfig(),
-                pose: str = "given", up: np.ndarray | None = None, floor: float | None = None) -> dict:
+                pose: str = "given", up: np.ndarray | None = None, floor: float | None = None,
+                warn: Callable[[str], None] | None = None) -> dict:
     """Fit a fresh latent code with the frozen decoder of ``run_dir`` to the observation at
     ``cloud_path`` and write the extracted mesh to ``out`` (format from the extension).
 
@@ -45,7 +46,8 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     capture with ``pose = "auto"``, or whose camera file has no extrinsic, is reconstructed in
     its own world (or camera) frame, up and floor from its support plane (``up``: the guess).
     With ``budget`` (seconds) iterations and resolution are chosen by ``plan_budget``.
-    ``column_normals``: columns 4-6 of a text/NPY cloud are normals. Returns a report: settings,
+    ``column_normals``: columns 4-6 of a text/NPY cloud are normals. ``log(line)`` gets the
+    budget and per-stage lines, ``warn(line)`` the warnings (default: ``log``). Returns a report: settings,
     per-stage seconds, decoder queries, iterations, loss and warnings (and, for a capture, the
     support plane and the pixel counts).
     """
@@ -102,9 +104,9 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     if kind == "capture":
         report.update(camera=str(camera or sidecar_path(cloud_path)), capture=dataclasses.asdict(capture_cfg),
                       plane=info["plane"], pixels=info["pixels"], empty_rays=info["empty_rays"])
+    for w in report["warnings"] if (warn or log) else ():
+        (warn or log)(f"warning: {w}")
     if log:
-        for w in report["warnings"]:
-            log(f"warning: {w}")
         log("  ".join(f"{k} {v:.2f}s" for k, v in seconds.items()))
     return report
 

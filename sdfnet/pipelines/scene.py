@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from sdfnet.config import CaptureConfig, EvalConfig, ExtractConfig, InferConfig, SceneConfig
-from sdfnet.data.scenes import OBJECTS_DIR, OBJECTS_FILE, SCENE_MESH, read_scene
+from sdfnet.data.scenes import OBJECTS_DIR, OBJECTS_FILE, SCENE_MESH, read_scene, scene_file
 from sdfnet.errors import SdfnetError
 from sdfnet.eval.metrics import evaluate_meshes
 from sdfnet.geometry.meshes import concatenate_meshes
@@ -269,11 +269,18 @@ def evaluate_scene(pred: str | Path, truth: str | Path, cfg: EvalConfig = EvalCo
     scene's Chamfer-L1 and F-scores (lengths in the true scene's longest edge)."""
     from scipy.optimize import linear_sum_assignment
 
-    pred = Path(pred)
-    pred_file = pred / OBJECTS_FILE if pred.is_dir() else pred
-    p_doc, t_doc = read_scene(pred_file), read_scene(truth)
+    pred, truth = Path(pred), Path(truth)
+    pred_file, truth_file = (scene_file(p) or (p if p.suffix.lower() == ".json" and p.is_file() else None)
+                             for p in (pred, truth))
+    if pred_file is None:
+        raise SdfnetError(f"{pred}: not a scene map (a `reconstruct --scene` folder or its {OBJECTS_FILE}); "
+                          f"without --scene, evaluate compares two meshes")
+    if truth_file is None:
+        raise SdfnetError(f"{truth}: not a scene (a generated scene's scene.json, or a scene map); without "
+                          f"--scene, evaluate compares two meshes")
+    p_doc, t_doc = read_scene(pred_file), read_scene(truth_file)
     p_meshes = [load_mesh(pred_file.parent / o["mesh"]) for o in p_doc["objects"]]
-    t_meshes = [load_mesh(Path(truth).parent / o["mesh"]) for o in t_doc["objects"]]
+    t_meshes = [load_mesh(truth_file.parent / o["mesh"]) for o in t_doc["objects"]]
     p_c = np.array([_centre(m.vertices) for m in p_meshes]).reshape(-1, 3)
     t_c = np.array([_centre(m.vertices) for m in t_meshes]).reshape(-1, 3)
     t_size = np.array([float((m.vertices.max(0) - m.vertices.min(0)).max()) for m in t_meshes])
