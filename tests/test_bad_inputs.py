@@ -36,6 +36,11 @@ def w(tiny_dataset, tiny_run, tmp_path_factory) -> SimpleNamespace:
     capture = root / "cap.png"
     scan_file(mesh, (1.5, 1.0, 2.0), capture, ScanConfig(width=32, height=24))
     (root / "user.json").write_text('{"mine": "a file sdfnet did not write"}\n')
+    (root / "map").mkdir()  # what a scene map looks like to evaluate
+    (root / "map" / "objects.json").write_text('{"format": "sdfnet-scene-map/1", "objects": []}\n')
+    (root / "flat").mkdir()  # a single triangle and a quad: planes, no inside
+    (root / "flat" / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (root / "flat" / "quad.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nf 1 2 3\nf 1 3 4\n")
     (root / "src").mkdir()  # a folder of meshes to import
     shutil.copy(mesh, root / "src" / "ball.ply")
     (root / "loop").symlink_to(root / "loop2")  # a loop of symbolic links
@@ -94,6 +99,7 @@ CASES = [
     ("generate-unknown-table", lambda w: ["generate", w.top, "--out", w.new], "samplin"),
     ("generate-over-another-dataset", lambda w: ["generate", "--families", "chair", "--count", "1", "--out", w.data],
      "--force"),
+    ("import-only-flat-meshes", lambda w: ["import", w.root / "flat", "--out", w.new], "flat"),
     ("import-over-a-generated-dataset", lambda w: ["import", w.root / "src", "--out", w.data], "--force"),
     ("generate-out-under-file", lambda w: ["generate", "--families", "chair", "--count", "1", "--out",
                                            w.a_file / "d"], "a_file"),
@@ -182,6 +188,9 @@ CASES = [
     ("view-symlink-loop", lambda w: ["view", w.loop, "--screenshot", w.new / "v.png"], "loop of symbolic links"),
     ("evaluate-samples-0", lambda w: ["evaluate", w.mesh, w.mesh, "--samples", "0"], "--samples"),
     ("evaluate-samples-huge", lambda w: ["evaluate", w.mesh, w.mesh, "--samples", "100000000000"], "--samples"),
+    ("evaluate-folder-as-mesh", lambda w: ["evaluate", w.root / "src", w.mesh], "a folder, not a mesh file"),
+    ("evaluate-scene-without-flag", lambda w: ["evaluate", w.root / "map", w.mesh], "evaluate --scene"),
+    ("evaluate-scene-given-a-mesh", lambda w: ["evaluate", "--scene", w.mesh, w.mesh], "not a scene map"),
     ("view-screenshot-is-input", lambda w: ["view", w.mesh, "--screenshot", w.mesh], "overwrite"),
     ("demo-viewpoint-two", lambda w: ["demo", "--out", w.new, "--viewpoint", "1,2"], "--viewpoint"),
     ("demo-epochs-0", lambda w: ["demo", "--out", w.new, "--epochs", "0"], "--epochs"),
@@ -218,7 +227,8 @@ def test_bad_input_is_refused_in_one_line_leaving_nothing(w, argv, needle, capsy
     monkeypatch.chdir(w.root)
     before = _snapshot(w.root, w.data)
     rc, err = _main(argv(w), capsys)
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    # what a terminal shows: a progress bar cleared with \r leaves only what follows it
+    lines = [seen for ln in err.split("\n") if (seen := ln.rsplit("\r", 1)[-1]).strip()]
     assert rc == 2, err
     assert len(lines) == 1 and lines[0].startswith("sdfnet: error:"), err
     assert needle in lines[0], (needle, lines[0])

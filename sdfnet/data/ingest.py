@@ -56,7 +56,7 @@ SCALE_CHOICE = ("default shape, measured: 6 pymeshlab sample meshes spanning 25x
                 "Under set the small meshes shrink below the sampler's Gaussian scales and a few grid cells. "
                 "DeepSDF also normalises each shape.")
 """Why the default scale mode is ``shape`` (recorded in dataset.json as ``scale_mode_reason``)."""
-REASONS = ("too_large", "unreadable", "no_faces", "non_finite", "too_many_faces", "degenerate", "invalid")
+REASONS = ("too_large", "unreadable", "no_faces", "non_finite", "too_many_faces", "degenerate", "invalid", "flat")
 """Why a mesh file can be rejected (``import.rejected[].reason`` in dataset.json)."""
 
 
@@ -184,6 +184,12 @@ def _cleaned_what(r) -> list[str]:
     return done
 
 
+FLAT_TOLERANCE = 1e-6
+"""A mesh whose thinnest principal extent is at most this fraction of its widest is a plane (a
+triangle, a quad): float32 coordinates of unit size are rounded to ~6e-8, so nothing modelled
+with a thickness is that thin, and a plane has no inside (every sdf >= 0)."""
+
+
 def load_source(path: Path, rel: PurePosixPath, cfg: ImportConfig, test_intersections: bool = True) -> Loaded:
     """Read, check and clean one mesh file; ``Rejected`` when it is unusable."""
     mesh, sha = _read(path, cfg)
@@ -193,6 +199,9 @@ def load_source(path: Path, rel: PurePosixPath, cfg: ImportConfig, test_intersec
         msg = str(e).removeprefix(f"{rel}: ")
         raise Rejected("degenerate" if "degenerate" in msg else "invalid", msg) from None
     v, f = np.asarray(clean.vertices, np.float64), np.asarray(clean.faces, np.int64)
+    spread = np.linalg.svd(v - v.mean(axis=0), compute_uv=False)  # the extents along the principal axes
+    if spread[-1] <= FLAT_TOLERANCE * spread[0]:
+        raise Rejected("flat", "every vertex lies in one plane: no inside to learn a signed distance from")
     closed = bool(clean.is_watertight and clean.is_winding_consistent)
     crossing = self_intersecting_faces(v, f) if test_intersections else None
     info = {"source": str(rel), "source_sha256": sha,
