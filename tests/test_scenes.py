@@ -387,3 +387,23 @@ def test_an_empty_floor_maps_to_no_objects_through_the_cli(tiny_run, tmp_path):
     assert "nothing stands on the floor" in proc.stderr
     doc = json.loads((tmp_path / "map" / "objects.json").read_text())
     assert doc["objects"] == [] and doc["mesh"] is None and not (tmp_path / "map" / "scene.ply").exists()
+
+
+def test_objects_too_small_for_the_capture_are_said_to_be_missing():
+    """Sixteen 10 cm balls beside a box, captured at 160 x 120 from 3 m: each ball is too few
+    pixels to be an object, so the map finds only the box, and a warning says that small objects
+    may be missing (the pixels in no object are counted) instead of passing over them in silence."""
+    from sdfnet.config import ScanConfig
+    from sdfnet.frame import FLOOR_Y
+    from sdfnet.sensing.evidence import MIN_OBJECT_POINTS
+    from sdfnet.sensing.scan import scan_depth
+    from sdfnet.sensing.segment import observe_scene
+
+    balls = [trimesh.creation.icosphere(2, radius=0.05).apply_translation([x, FLOOR_Y + 0.05, z])
+             for x in (-0.8, -0.4, 0.0, 0.4) for z in (-0.6, -0.2, 0.2, 0.6)]
+    box = trimesh.creation.box((0.5, 0.6, 0.5)).apply_translation([1.2, FLOOR_Y + 0.3, 0.0])
+    depth, cam = scan_depth(trimesh.util.concatenate(balls + [box]), [0.3, 1.8, 3.0],
+                            ScanConfig(floor=True, width=160, height=120, fov=60.0))
+    obs = observe_scene(depth, cam)
+    assert len(obs.objects) == 1 and obs.counts["strays"] >= MIN_OBJECT_POINTS, obs.counts
+    assert any("may be missing" in w and f"{obs.counts['strays']} pixels" in w for w in obs.warnings), obs.warnings

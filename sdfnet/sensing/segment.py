@@ -367,6 +367,11 @@ def observe_scene(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Captur
     lowest point as the floor (with a warning); one with nothing above the floor has no objects."""
     px = posed_pixels(depth, camera, cfg, up, name)
     found, above, floor, band, strays, warnings = _objects_above_floor(px, cfg, name)
+    if strays >= MIN_OBJECT_POINTS:  # as many pixels in no object as the least an object needs: some may be missing
+        h, w = depth.shape
+        warnings.append(f"{name}: {strays} pixels above the floor are in no object (pieces under "
+                        f"{SCENE_OBJECT_POINTS} pixels are dropped): objects too small or too far for a {w} x {h} "
+                        f"capture may be missing; a finer capture, or one from nearer, finds them")
     objects = []
     for mask, base in found:
         is_object = np.zeros(len(px.world), bool)
