@@ -65,6 +65,22 @@ not its feet) by at most this many times the cloud's bounding-box diagonal: fart
 view shows stands on it."""
 
 
+FLOOR_BELOW_FRACTION, FLOOR_BELOW_SLACK = 0.05, 0.02
+"""A given floor with more than 5 % of the cloud more than 2 % of its height below it is refused:
+depth noise puts a few points a little under a true floor, never a twentieth of the object."""
+
+
+def check_given_floor(cloud: np.ndarray, up: np.ndarray, floor: float, name: str) -> None:
+    """Refuse (one line) a ``--floor`` that the cloud ``(n, 3)`` sinks through along ``up``."""
+    heights = cloud @ (np.asarray(up, dtype=np.float64) / np.linalg.norm(up))
+    tall = float(heights.max()) - floor
+    below = float(np.mean(heights < floor - FLOOR_BELOW_SLACK * max(tall, 0.0)))
+    if below > FLOOR_BELOW_FRACTION:
+        raise SdfnetError(f"{name}: {below:.0%} of the points lie below --floor {floor:g} (along --up): the object "
+                          f"would stand in the floor; give the floor it stands on (default: its lowest point), or "
+                          f"check --up")
+
+
 def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray, floor: float | None,
                  heights: np.ndarray, empty: EmptyRays | None, name: str) -> PosedFrame:
     """The ``PosedFrame`` of ``cloud (n, 3)`` standing on a floor normal to ``up`` at height
