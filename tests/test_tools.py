@@ -13,7 +13,7 @@ import pytest
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 MODULES = sorted(f"tools.{path.parent.name}.{path.stem}"
                  for folder in ("bench", "experiments")
-                 for path in (TOOLS / folder).glob("*.py") if path.stem != "__init__")
+                 for path in (TOOLS / folder).glob("*.py") if not path.stem.startswith("_"))  # _x: a helper
 
 
 def test_the_glob_finds_the_tools():

@@ -15,7 +15,6 @@ Writes OUT.md (per-family medians, times, ratios) and OUT.csv (default OUT
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import sys
@@ -35,6 +34,7 @@ from sdfnet.pipelines.capture import reconstruct_capture
 from sdfnet.pipelines.cloud import reconstruct_cloud
 from sdfnet.sensing.scan import scan_depth
 from tools.bench.provenance import titled
+from tools.bench._args import heldout_parser
 
 KEYS = ("fscore@0.01", "fscore@0.02", "chamfer_l1", "iou")
 
@@ -116,10 +116,7 @@ def summarise(rows: list[dict], round_tops: set[str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    ap = argparse.ArgumentParser(prog="python -m tools.bench.capture", description=__doc__.splitlines()[0])
-    ap.add_argument("run")
-    ap.add_argument("dataset")
-    ap.add_argument("--shapes", type=int, default=18)
+    ap = heldout_parser("python -m tools.bench.capture", __doc__.splitlines()[0], 18)
     ap.add_argument("--out", default="tools/results/capture/latest", help="writes OUT.md, OUT.csv (+ OUT_gallery.png)")
     ap.add_argument("--gallery", default="table_024", help="shape id of the gallery row ('' for none)")
     ap.add_argument("--device", default="auto")

@@ -34,6 +34,7 @@ from sdfnet.pipelines.reconstruct import reconstruct
 from sdfnet.sensing.scan import scan_file
 from tools.bench.provenance import titled
 from tools.bench.real import apply_sets
+from tools.bench._args import heldout_parser
 
 DEFAULT_ROWS = (
     "before:init=best,iters=300,batch=4096,lr=0.01,extract.resolution=128",  # the defaults until 2026-12-15
@@ -92,10 +93,7 @@ def summarise(rows: list[dict], names: list[str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    ap = argparse.ArgumentParser(prog="python -m tools.bench.encoder", description=__doc__.splitlines()[0])
-    ap.add_argument("run")
-    ap.add_argument("dataset")
-    ap.add_argument("--shapes", type=_shape_count, default=18)
+    ap = heldout_parser("python -m tools.bench.encoder", __doc__.splitlines()[0], 18, _shape_count)
     ap.add_argument("--rows", nargs="+", default=list(DEFAULT_ROWS), help="NAME:k=v,k=v (first = baseline)")
     ap.add_argument("--out", default="tools/results/encoder/latest", help="writes OUT.md and OUT.csv")
     ap.add_argument("--device", default="auto")

@@ -29,7 +29,6 @@ size, since the training shapes' sizes vary 2x within a family). Writes OUT.md /
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import sys
@@ -47,6 +46,7 @@ from sdfnet.io import load_mesh
 from sdfnet.sensing.scan import scan_depth, scan_mesh
 from tools.bench.provenance import titled
 from tools.bench.real import apply_sets
+from tools.bench._args import heldout_parser
 
 SHIFT_MAX, SCALE_RANGE, FLOOR_RANGE = 2.0, (0.5, 2.0), (-1.0, 1.0)
 """The issue's moves: a shift of up to 2 units, a scale in [0.5, 2]; the floor anywhere near the origin."""
@@ -202,10 +202,7 @@ def _line(shape_id: str, rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.bench.pose", description=__doc__.splitlines()[0])
-    ap.add_argument("run")
-    ap.add_argument("dataset")
-    ap.add_argument("--shapes", type=int, default=18)
+    ap = heldout_parser("python -m tools.bench.pose", __doc__.splitlines()[0], 18)
     ap.add_argument("--out", default="tools/results/pose/latest", help="writes OUT.md and OUT.csv (+ OUT_gallery.png)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random moves")
     ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, of {', '.join(METHODS)}")

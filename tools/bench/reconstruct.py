@@ -13,7 +13,6 @@ largest vertex difference.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -33,13 +32,11 @@ from sdfnet.pipelines.cloud import deepsdf_protocol, reconstruct_cloud
 from sdfnet.sensing.scan import scan_mesh
 from sdfnet.frame import FRAME_BOUNDS
 from tools.bench.provenance import header
+from tools.bench._args import heldout_parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.bench.reconstruct", description=__doc__.splitlines()[0])
-    ap.add_argument("run")
-    ap.add_argument("dataset")
-    ap.add_argument("--shapes", type=int, default=3)
+    ap = heldout_parser("python -m tools.bench.reconstruct", __doc__.splitlines()[0], 3)
     ap.add_argument("--viewpoint", default="1.6,1.2,2.0")
     args = ap.parse_args(argv)
     vp = np.array([float(x) for x in args.viewpoint.split(",")])

@@ -31,12 +31,12 @@ loss is lower, the better of auto's and oracle-refit's elsewhere. A developer's 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 from pathlib import Path
 
 import numpy as np
+from tools.bench._args import heldout_parser
 
 VARIANTS = ("auto", "oracle-refit", "oracle-joint")
 
@@ -87,12 +87,8 @@ def _fit(model, obs, heights, true, variant: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.experiments.diag_pose",
-                                 description="Where `--pose auto` loses accuracy: its own fit against fits "
-                                             "that are handed the true pose.")
-    ap.add_argument("run")
-    ap.add_argument("dataset")
-    ap.add_argument("--shapes", type=int, default=18)
+    ap = heldout_parser("python -m tools.experiments.diag_pose", "Where `--pose auto` loses accuracy: its own fit "
+                        "against fits that are handed the true pose.")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random moves (tools.bench.pose's)")
     a = ap.parse_args(argv)
     import trimesh

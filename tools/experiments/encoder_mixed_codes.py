@@ -21,7 +21,6 @@ result is the bench's markdown.
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import sys
 import time
@@ -39,6 +38,7 @@ from sdfnet.geometry.extract import extract_mesh
 from sdfnet.prior.model import LatentField, TrainedModel, encoder_inputs, load_checkpoint, save_checkpoint
 from sdfnet.sensing.scan import scan_mesh
 from sdfnet.frame import FRAME_BOUNDS
+from tools.bench._args import heldout_parser
 
 MIX_RANGE = (0.2, 0.8)
 """Mixing weights: away from either end, so a mixture is a shape between two training shapes."""
@@ -81,11 +81,8 @@ def mesh_views(meshes: list[trimesh.Trimesh], cfg: EncoderConfig, rng: np.random
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.experiments.encoder_mixed_codes",
-                                 description="Retrain a run's encoder on its training views plus decoded "
-                                             "in-family code mixtures, in a copy of the run.")
-    ap.add_argument("run")
-    ap.add_argument("dataset")
+    ap = heldout_parser("python -m tools.experiments.encoder_mixed_codes", "Retrain a run's encoder on its training "
+                        "views plus decoded in-family code mixtures, in a copy of the run.", shapes=None)
     ap.add_argument("--out", required=True, help="the run's copy, with the retrained encoder")
     ap.add_argument("--mixtures", type=int, default=600, choices=range(1, 10_001), metavar="[1, 10000]")
     ap.add_argument("--seed", type=int, default=7)
