@@ -180,6 +180,8 @@ CASES = [
     ("reconstruct-pose-auto-floor-through-the-object", lambda w: ["reconstruct", w.run, w.cloud, "--out",
                                                                    w.new / "r.ply", "--pose", "auto", "--up", "0,1,0",
                                                                    "--floor", "0"], "lie below --floor"),
+    ("reconstruct-pose-auto-up-upside-down", lambda w: ["reconstruct", w.run, w.cloud, "--out", w.new / "r.ply",
+                                                        "--pose", "auto", "--up", "0,-1,0"], "upside down"),
     ("reconstruct-run-symlink-loop", lambda w: ["reconstruct", w.loop, w.cloud, "--out", w.new / "r.ply"],
      "loop of symbolic links"),
     ("reconstruct-out-symlink-loop", lambda w: ["reconstruct", w.run, w.cloud, "--out", w.loop],

@@ -70,6 +70,11 @@ FLOOR_BELOW_FRACTION, FLOOR_BELOW_SLACK = 0.05, 0.02
 depth noise puts a few points a little under a true floor, never a twentieth of the object."""
 
 
+VIEWPOINT_BELOW_FLOOR = 0.05
+"""A viewpoint more than this fraction of the cloud's size below its floor is refused: a camera
+sees an object standing on a floor from above the floor, so the up direction is upside down."""
+
+
 def check_given_floor(cloud: np.ndarray, up: np.ndarray, floor: float, name: str) -> None:
     """Refuse (one line) a ``--floor`` that the cloud ``(n, 3)`` sinks through along ``up``."""
     heights = cloud @ (np.asarray(up, dtype=np.float64) / np.linalg.norm(up))
@@ -97,6 +102,10 @@ def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
         raise SdfnetError(f"{name}: the floor (y = {floor_y:g} along up) lies {gap:g} below the lowest point, "
                           f"{gap / extent:.3g}x the cloud's own size: nothing it shows could stand on it; give "
                           f"--floor of the floor it stands on (default: its lowest point)")
+    if vp is not None and vp[1] < floor_y - VIEWPOINT_BELOW_FLOOR * extent:
+        raise SdfnetError(f"{name}: the viewpoint lies {floor_y - vp[1]:g} below the floor along up "
+                          f"{np.round(up, 3).tolist()}: no camera sees an object through the floor it stands on; is "
+                          f"the up direction upside down?")
     scales = tall / heights
     unit = float(np.median(scales))
     if empty is not None:
