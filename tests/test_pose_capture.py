@@ -190,3 +190,14 @@ def test_room_capture_with_pose_auto_through_the_cli(tiny_run, tiny_dataset, tmp
     lo, hi = gt.bounds
     centre = load_mesh(out).vertices.mean(0)
     assert ((centre > lo - 0.5 * (hi - lo)) & (centre < hi + 0.5 * (hi - lo))).all(), (centre, lo, hi)
+
+
+def test_an_up_a_quarter_turn_off_is_warned_about_when_the_floor_is_in_view():
+    """``--up`` 90 degrees off on a capture whose floor is in view: no plane lies near it, but the
+    floor the capture finds without ``--up`` does, and a warning says so (it names the plane's
+    normal); the right ``--up`` gives no such warning."""
+    _, depth, cam = _room_capture([_sphere(0.5, 0.0, 0.0)])
+    wrong = observe_posed(depth, cam, up=[1.0, 0.0, 0.0])
+    assert any("is --up the floor's normal" in w and "90 degrees" in w for w in wrong.warnings), wrong.warnings
+    right = observe_posed(depth, cam, up=[0.0, 1.0, 0.0])
+    assert not any("is --up the floor's normal" in w for w in right.warnings), right.warnings

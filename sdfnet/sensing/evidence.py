@@ -478,9 +478,30 @@ def posed_pixels(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Capture
                           f"depths millimetres? {fix}")
     world = cam.back_project(depth, hit)
     up_dir, plane, on_plane = _find_up(world, has_extrinsic, up, cfg, name)
+    if up is not None and plane is None:
+        notes += _floor_far_from_up(world, has_extrinsic, up_dir, cfg, name)
     turn = up_rotation(up_dir)
     floor = plane["offset"] if plane is not None else None
     return PosedPixels(depth, cam, hit, fly, world, world @ turn.T, turn, up_dir, plane, on_plane, floor, notes)
+
+
+def _floor_far_from_up(world: np.ndarray, has_extrinsic: bool, up: np.ndarray, cfg: CaptureConfig,
+                       name: str) -> list[str]:
+    """A warning when no floor lies near the ``up`` the user gave but the one the capture would
+    find without it (near the extrinsic's world +y, or the image's up) does: ``--up`` is likely
+    wrong (a quarter turn off). A warning, not a refusal: a room's wall may be what is far."""
+    guess = np.array([0.0, 1.0, 0.0]) if has_extrinsic else np.array([0.0, -1.0, 0.0])
+    tilt = PLANE_MAX_TILT_DEG if has_extrinsic else CAMERA_UP_TILT_DEG
+    plane, mask = support_plane(world, guess, cfg.plane_threshold, cfg.seed, tilt)
+    if plane is None or not _wider_than_the_rest(world, mask, np.asarray(plane["normal"])):
+        return []
+    normal = np.asarray(plane["normal"], np.float64)
+    angle = float(np.degrees(np.arccos(np.clip(abs(normal @ up) / np.linalg.norm(up), 0.0, 1.0))))
+    if angle <= PLANE_MAX_TILT_DEG:
+        return []
+    return [f"{name}: no floor within {PLANE_MAX_TILT_DEG:g} degrees of --up {np.round(up, 3).tolist()}, but a "
+            f"floor-like plane of {int(mask.sum())} pixels lies {angle:.0f} degrees from it (normal "
+            f"{np.round(normal, 3).tolist()}): is --up the floor's normal? Without --up, that plane is the floor"]
 
 
 def _object_box(points: np.ndarray, floor: float | None) -> np.ndarray:
