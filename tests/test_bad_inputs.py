@@ -138,6 +138,8 @@ CASES = [
      "side-car of cap.png"),
     ("scan-sidecar-is-a-users-json", lambda w: ["scan", w.mesh, "--viewpoint", "1,1,2", "--out", w.root / "user.ply"],
      "not a side-car sdfnet wrote"),
+    ("scan-viewpoint-a-million-away", lambda w: ["scan", w.mesh, "--viewpoint", "1e6,0,0", "--out", w.capture,
+                                                 "--width", "32", "--height", "24"], "16-bit"),
     ("scan-depth-past-16-bits", lambda w: ["scan", w.mesh, "--viewpoint", "1.5,1,2", "--out", w.capture,
                                            "--width", "32", "--height", "24", "--depth-scale", "100000"],
      "--depth-scale"),
