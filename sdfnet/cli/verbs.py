@@ -172,7 +172,8 @@ def cmd_train(args) -> int:
 
         base = recorded_configs(load_checkpoint(ckpt))
     model_cfg, train_cfg = train_configs(args.preset, args.config, overrides, base)
-    enc_cfg = prefixed_config(EncoderConfig, args, "encoder_", _recorded_encoder(ckpt) if args.resume else None)
+    recorded = _recorded_encoder(ckpt) if args.resume else None  # before training replaces the checkpoint
+    enc_cfg = prefixed_config(EncoderConfig, args, "encoder_", recorded)
     check_writable(Path(args.out) / "config.json")
     if args.resume and not ckpt.is_file():
         print(f"note: {args.out}: no run there to continue (no checkpoints/latest.pt): starting a new one",
@@ -195,7 +196,7 @@ def cmd_train(args) -> int:
         from sdfnet.prior.encoder import train_encoder
 
         train_encoder(args.out, samples, enc_cfg, log=print)
-    elif args.resume and r.get("start", 0) < r["epochs"] and _recorded_encoder(ckpt) is not None:
+    elif recorded is not None and r.get("start", 0) < r["epochs"]:
         print(f"warning: {args.out}: kept the run's encoder, trained before these epochs (its proposals lag the "
               f"codes that moved since); leave out --no-encoder to retrain it", file=sys.stderr)
     return 0

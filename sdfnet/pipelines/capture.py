@@ -13,11 +13,11 @@ import numpy as np
 
 from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig
 from sdfnet.errors import SdfnetError
-from sdfnet.io import load_cloud
+from sdfnet.io import load_cloud, read_json
 from sdfnet.pipelines.cloud import reconstruct_cloud
 from sdfnet.pipelines.posed import check_pose, reconstruct_posed
 from sdfnet.prior.model import TrainedModel
-from sdfnet.sensing.capture import DEFAULT_DEPTH_SCALE, Camera, read_camera, read_depth, recorded_depth_scale
+from sdfnet.sensing.capture import DEFAULT_DEPTH_SCALE, Camera, camera_from_json, read_depth, recorded_depth_scale
 from sdfnet.sensing.evidence import observe
 from sdfnet.sensing.scan import sidecar_path
 from sdfnet.sensing.segment import observe_posed
@@ -84,6 +84,7 @@ def load_input(input_path: Path, camera_path: Path | None, capture_cfg: CaptureC
     if not Path(cam_path).is_file():
         raise SdfnetError(f"{input_path}: no camera file: pass --camera CAM.json (Open3D's PinholeCameraParameters) "
                           f"or put {Path(cam_path).name} beside the image")
-    camera = read_camera(cam_path)
-    scale = capture_cfg.depth_scale or recorded_depth_scale(cam_path) or DEFAULT_DEPTH_SCALE
+    doc = read_json(cam_path)  # read once: the camera, and the depth scale sdfnet recorded in it
+    camera = camera_from_json(doc, cam_path)
+    scale = capture_cfg.depth_scale or recorded_depth_scale(doc) or DEFAULT_DEPTH_SCALE
     return "capture", read_depth(input_path, scale), camera

@@ -66,24 +66,13 @@ view shows stands on it."""
 
 
 FLOOR_BELOW_FRACTION, FLOOR_BELOW_SLACK = 0.05, 0.02
-"""A given floor with more than 5 % of the cloud more than 2 % of its height below it is refused:
+"""A floor (given, or a capture's plane) with more than 5 % of the cloud more than 2 % of its height below it is refused:
 depth noise puts a few points a little under a true floor, never a twentieth of the object."""
 
 
 VIEWPOINT_BELOW_FLOOR = 0.05
 """A viewpoint more than this fraction of the cloud's size below its floor is refused: a camera
 sees an object standing on a floor from above the floor, so the up direction is upside down."""
-
-
-def check_given_floor(cloud: np.ndarray, up: np.ndarray, floor: float, name: str) -> None:
-    """Refuse (one line) a ``--floor`` that the cloud ``(n, 3)`` sinks through along ``up``."""
-    heights = cloud @ (np.asarray(up, dtype=np.float64) / np.linalg.norm(up))
-    tall = float(heights.max()) - floor
-    below = float(np.mean(heights < floor - FLOOR_BELOW_SLACK * max(tall, 0.0)))
-    if below > FLOOR_BELOW_FRACTION:
-        raise SdfnetError(f"{name}: {below:.0%} of the points lie below --floor {floor:g} (along --up): the object "
-                          f"would stand in the floor; give the floor it stands on (default: its lowest point), or "
-                          f"check --up")
 
 
 def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray, floor: float | None,
@@ -102,6 +91,11 @@ def posed_frame(cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
         raise SdfnetError(f"{name}: the floor (y = {floor_y:g} along up) lies {gap:g} below the lowest point, "
                           f"{gap / extent:.3g}x the cloud's own size: nothing it shows could stand on it; give "
                           f"--floor of the floor it stands on (default: its lowest point)")
+    below = float(np.mean(pts[:, 1] < floor_y - FLOOR_BELOW_SLACK * tall))
+    if below > FLOOR_BELOW_FRACTION:
+        raise SdfnetError(f"{name}: {below:.0%} of the points lie below --floor {floor_y:g} (along --up): the object "
+                          f"would stand in the floor; give the floor it stands on (default: its lowest point), or "
+                          f"check --up")
     if vp is not None and vp[1] < floor_y - VIEWPOINT_BELOW_FLOOR * extent:
         raise SdfnetError(f"{name}: the viewpoint lies {floor_y - vp[1]:g} below the floor along up "
                           f"{np.round(up, 3).tolist()}: no camera sees an object through the floor it stands on; is "

@@ -18,7 +18,7 @@ from sdfnet.io import MESH_SUFFIXES, check_outputs, check_suffix, versions, writ
 from sdfnet.pipelines.budget import check_budget, plan_budget
 from sdfnet.pipelines.capture import load_input, reconstruct_capture
 from sdfnet.pipelines.cloud import reconstruct_cloud
-from sdfnet.pipelines.posed import check_given_floor, check_pose, reconstruct_posed
+from sdfnet.pipelines.posed import check_pose, reconstruct_posed
 from sdfnet.prior.model import TrainedModel
 from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.sensing.scan import read_viewpoint, sidecar_path
@@ -86,8 +86,6 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
                                         "auto" if posed else "given", up)
         viewpoint = extra.centre() if extra.extrinsic is not None else np.zeros(3)
     elif posed:
-        if floor is not None:
-            check_given_floor(obs, up, floor, str(cloud_path))
         res, info = reconstruct_posed(model, obs, viewpoint, np.asarray(up, dtype=np.float64), infer_cfg, extract_cfg,
                                       floor, str(cloud_path), progress=progress)
     else:

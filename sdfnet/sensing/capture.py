@@ -172,8 +172,11 @@ def read_camera(path: str | Path) -> Camera:
     """A camera from an Open3D JSON file: ``PinholeCameraParameters`` (intrinsic + world->camera
     extrinsic) or a bare ``PinholeCameraIntrinsic`` (extrinsic None). One-line errors for a
     missing or malformed file."""
-    path = Path(path)
-    data = read_json(path)
+    return camera_from_json(read_json(path), path)
+
+
+def camera_from_json(data, path: str | Path) -> Camera:
+    """``read_camera`` of the camera file ``path`` already read into ``data``."""
     extrinsic = None
     if isinstance(data, dict) and "intrinsic" in data:
         if "extrinsic" in data:
@@ -187,13 +190,11 @@ DEFAULT_DEPTH_SCALE = 1000.0
 """PNG depth values per unit when neither the flag nor the camera file says: Open3D's default."""
 
 
-def recorded_depth_scale(path: str | Path) -> float | None:
-    """The depth scale a camera file written by ``sdfnet scan`` records (its ``"sdfnet"`` key), or
-    None: another program's file, or none recorded."""
-    try:
-        rec = read_json(path).get("sdfnet", {}).get("depth_scale")
-    except (SdfnetError, AttributeError):
-        return None
+def recorded_depth_scale(data) -> float | None:
+    """The depth scale a camera file written by ``sdfnet scan`` records (its ``"sdfnet"`` key),
+    from the file's JSON ``data``, or None: another program's file, or none recorded."""
+    ours = data.get("sdfnet") if isinstance(data, dict) else None
+    rec = ours.get("depth_scale") if isinstance(ours, dict) else None
     ok = isinstance(rec, (int, float)) and not isinstance(rec, bool) and np.isfinite(rec) and 0 < rec <= 1e6
     return float(rec) if ok else None
 
@@ -224,12 +225,13 @@ def read_depth(path: str | Path, depth_scale: float = 1000.0) -> np.ndarray:
         depth = raw / depth_scale
     elif path.suffix.lower() == ".npy":
         try:
-            raw = np.load(path, allow_pickle=False)
+            raw = np.load(path, mmap_mode="r", allow_pickle=False)  # the header now, the pixels once checked
         except (ValueError, OSError) as e:
             raise SdfnetError(f"{path}: not a readable .npy array ({e})") from None
         if raw.ndim != 2 or not np.issubdtype(raw.dtype, np.number) or np.iscomplexobj(raw):
             raise SdfnetError(f"{path}: a depth .npy must be a 2-D real array, got {raw.dtype} {raw.shape}")
-        depth = raw.astype(np.float64)
+        check_capture_size(path, raw.shape[1], raw.shape[0])
+        depth = np.array(raw, dtype=np.float64)
         bad = np.isinf(depth) | (depth < 0)
         if bad.any():
             raise SdfnetError(f"{path}: {int(bad.sum())} pixels hold Inf or a negative depth (use 0 or NaN "
@@ -242,6 +244,14 @@ def read_depth(path: str | Path, depth_scale: float = 1000.0) -> np.ndarray:
     return depth
 
 
+def check_capture_size(path: Path, width: int, height: int) -> None:
+    """Refuse (one line) a depth image larger than any sensor's, or one whose reconstruction
+    would not fit in memory, before a pixel of it is read."""
+    if max(width, height) > MAX_IMAGE_SIDE:
+        raise SdfnetError(f"{path}: a {width} x {height} image; a depth image's sides are at most {MAX_IMAGE_SIDE}")
+    check_memory(f"{path}: reconstructing a {width} x {height} depth capture", width * height * BYTES_PER_CAPTURE_PIXEL)
+
+
 def _read_png16(path: Path) -> np.ndarray:
     from PIL import Image, UnidentifiedImageError
 
@@ -250,10 +260,7 @@ def _read_png16(path: Path) -> np.ndarray:
             if im.format != "PNG":
                 raise SdfnetError(f"{path}: a {im.format or 'non-PNG'} image named .png; a depth image is a "
                                   f"single-channel 16-bit PNG")
-            w, h = im.size
-            if max(w, h) > MAX_IMAGE_SIDE:
-                raise SdfnetError(f"{path}: a {w} x {h} image; a depth image's sides are at most {MAX_IMAGE_SIDE}")
-            check_memory(f"{path}: reconstructing a {w} x {h} depth capture", w * h * BYTES_PER_CAPTURE_PIXEL)
+            check_capture_size(path, *im.size)
             mode = im.mode
             if mode not in ("I;16", "I;16B", "I;16L", "I"):
                 kind = {"L": "an 8-bit grayscale", "P": "a palette", "1": "a 1-bit"}.get(mode, f"a colour ({mode})")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -169,8 +168,8 @@ def sidecar_owner(side: str | Path) -> str | None:
 
     side = Path(side)
     try:
-        doc = json.loads(side.read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
+        doc = read_json(side)
+    except SdfnetError:
         return None
     if not isinstance(doc, dict):
         return None
