@@ -425,6 +425,16 @@ class PoseConfig(Checked):
     """A second round of this many iterations after the joint fit: every training code scored
     again at the fitted place and yaw, at its own height-matched scale, and the best ``starts``
     fitted beside the first round's winner (``fit.pose.second_round``); 0 = off."""
+    size_prior: float = bounded(1e-6, lo=0.0, hi=1.0)
+    """Weight of the family size prior on each start's log scale (DSP-SLAM damps its Sim(3)
+    scale alike): weight x ((log size - mu) / sigma)^2 is added to the start's mean constraint
+    loss, the log-normal (mu, sigma) of the run's training shapes of the start's family; 0 = off.
+    A tie-breaker: at 3 sigma a hundredth of a good fit's loss (about 1e-3), so it decides
+    between scales the view leaves open, never against what it shows (at 1e-4 it pulled a 20 cm
+    chair to its 1.5x bound)."""
+    units: str = bounded("m", choices=("m", "cm", "mm"))
+    """The input's length unit (a cloud's own; a capture's after --depth-scale): what the run's
+    size prior, in metres, is read in."""
 
 
 @dataclasses.dataclass
@@ -605,8 +615,11 @@ class ImportConfig(Checked):
     """folder: the top-level folder under DIR (files directly in DIR: the stem's leading letters,
     else 'mesh') | name: the file stem's leading letters (chair_012.obj -> chair)."""
     scale: str = bounded("shape", choices=("set", "shape"))
-    """shape: each mesh scaled to fit the frame box | set: one scale for all (the largest mesh
-    fits; relative sizes kept)."""
+    """shape: each mesh scaled into the canonical frame (its height; its footprint where wider) |
+    set: one scale for all (the largest mesh fits; relative sizes kept)."""
+    units: str = bounded("unknown", choices=("m", "cm", "mm", "unknown"))
+    """The meshes' length unit: m | cm | mm (each shape's real size is recorded, and a model trained
+    on the set keeps a size prior per family) | unknown (no size prior for the set's families)."""
     seed: int = bounded(0, lo=0, hi=SEED_MAX)
     """Seeds the train/test split and each shape's sampling seed."""
     test_fraction: float = bounded(0.2, lo=0.0, lt=1.0)
@@ -659,12 +672,6 @@ class SceneConfig(Checked):
     are named in a warning."""
 
 
-SCENE_METRES = {"chair": 0.62, "table": 0.7, "mug": 0.14, "lamp": 0.45, "bottle": 0.25, "shelf": 0.8,
-                "stool": 0.5, "cabinet": 0.6}
-"""Metres per frame unit of each family in a scene: every family is built to fill the frame cube,
-so a mug is as tall as a chair there; these put a chair's seat near 0.45 m, a table near 0.3-0.75 m
-(coffee to dining), a mug at 5-12 cm, a bottle at 20-35 cm, a desk lamp at 40-60 cm."""
-
 ON_TOP_FAMILIES = ("mug", "bottle", "lamp")
 """Families a scene may stand on another object's flat top."""
 
@@ -676,7 +683,7 @@ SUPPORT_FAMILIES = ("table", "cabinet", "stool", "shelf")
 class SceneRecipe(Checked):
     """Which scenes a scene set holds (``sdfnet generate`` of a recipe with ``scenes = N``): each of
     ``min_objects``-``max_objects`` objects drawn from ``families`` (name = relative weight), built
-    as a dataset's shape, sized in metres (``SCENE_METRES``, or the recipe's ``[metres]``), turned
+    as a dataset's shape at its real size in metres (or the recipe's ``[metres]``), turned
     by a random yaw and placed on one floor (y = 0, +y up) without touching, or on a flat top. Same
     recipe -> byte-identical scenes."""
     families: dict = dataclasses.field(default_factory=dict)
@@ -697,7 +704,7 @@ class SceneRecipe(Checked):
     on_top: float = bounded(0.5, lo=0.0, hi=1.0)
     """Chance that an object of ``ON_TOP_FAMILIES`` goes on a free flat top when the scene has one."""
     metres: dict = dataclasses.field(default_factory=dict)
-    """Overrides of ``SCENE_METRES`` (family = metres per frame unit)."""
+    """Overrides of the shapes' real sizes (family = metres per canonical unit, every object of it)."""
     name: str = "scenes"
 
     def __post_init__(self) -> None:
@@ -711,9 +718,10 @@ class SceneRecipe(Checked):
         if self.min_objects > self.max_objects:
             raise SdfnetError(f"min_objects ({self.min_objects}) is more than max_objects ({self.max_objects})")
 
-    def family_metres(self, family: str) -> float:
-        """Metres per frame unit of ``family``'s objects."""
-        return float(self.metres.get(family, SCENE_METRES[family]))
+    def object_metres(self, family: str, real: float) -> float:
+        """Metres per canonical unit of an object of ``family`` whose real size is ``real``: the
+        recipe's ``[metres]`` for the family where it gives one."""
+        return float(self.metres.get(family, real))
 
 
 # Presets: measured on datasets/standard.toml, 2 CPU cores, 18 held-out shapes from one view

@@ -17,6 +17,7 @@ from sdfnet.config import ExtractConfig, ImportConfig, InferConfig, ModelConfig,
 from sdfnet.data.dataset import MANIFEST, MESH_HASH, SIGN_MODE, load_samples, read_manifest, sample_dataset
 from sdfnet.errors import SdfnetError
 from sdfnet.io import read_json
+from sdfnet.frame import CANONICAL_HEIGHT
 from sdfnet.data.ingest import FIT, ROOM, import_meshes, load_source, to_source
 
 TOL = 1e-6  # written meshes are float32 PLY (trimesh's export): 2^-24 relative, well below this
@@ -101,7 +102,10 @@ def test_every_mesh_sits_in_the_frame_and_fills_it_per_shape(w):
         assert lo[1] == pytest.approx(FLOOR_Y, abs=TOL)
         assert (np.abs(lo) <= FIT + TOL).all() and (np.abs(hi) <= FIT + TOL).all()
         assert (lo + hi)[[0, 2]] == pytest.approx([0, 0], abs=TOL)
-        assert ((hi - lo) / ROOM).max() == pytest.approx(1.0, abs=TOL)  # per shape: it touches the box
+        # per shape, canonical: as tall as CANONICAL_HEIGHT, or its footprint touches the box
+        assert (hi[1] - lo[1] == pytest.approx(CANONICAL_HEIGHT, abs=TOL)
+                or max(hi[0], hi[2]) == pytest.approx(FIT, abs=1e-6))
+        assert s["metres_per_unit"] is None  # --units unknown (the default): no real size
 
 
 def test_transform_maps_the_source_onto_the_written_mesh_and_back(w):

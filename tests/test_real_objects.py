@@ -13,8 +13,7 @@ import pytest
 import trimesh
 
 from sdfnet.data import ingest
-from sdfnet.frame import FLOOR_Y
-from sdfnet.shapes.build import SHAPE_FIT
+from sdfnet.frame import CANONICAL_HEIGHT, FLOOR_Y, SHAPE_FIT
 from tools.bench import real_objects as ro
 
 TOL = 1e-9
@@ -30,9 +29,9 @@ def _in_frame(mesh: trimesh.Trimesh, family: str) -> None:
     assert abs(lo[0] + hi[0]) < 1e-6 and abs(lo[2] + hi[2]) < 1e-6  # centred on the y axis
     assert np.abs(mesh.vertices).max() <= SHAPE_FIT + 1e-6
     ext = hi - lo
-    # at the family's typical size, unless that would not fit the room (then scaled to fit)
+    # at the family's typical size, unless that would not fit the canonical frame (then canonical)
     assert (np.isclose(np.linalg.norm(ext), ro.family_diagonal(family), rtol=1e-6)
-            or np.isclose(ext / ingest.ROOM, 1.0, atol=1e-6).any())
+            or np.isclose(ext[1], CANONICAL_HEIGHT, atol=1e-6) or np.isclose(hi[[0, 2]].max(), SHAPE_FIT, atol=1e-6))
 
 
 def test_every_family_has_two_objects_and_names_are_unique():
@@ -84,11 +83,11 @@ def test_place_is_sdfnet_imports_placement():
     assert np.allclose(transform, ingest.frame_transform(bounds, scale, "z"), atol=TOL)
     assert np.allclose(placed, ingest.apply_transform(transform, v), atol=TOL)
     lo, hi = placed.min(0), placed.max(0)
-    assert np.isclose(lo[1], FLOOR_Y) and np.isclose(hi[1], FLOOR_Y + ingest.ROOM[1])  # the height fills the room
+    assert np.isclose(lo[1], FLOOR_Y) and np.isclose(hi[1], FLOOR_Y + CANONICAL_HEIGHT)  # canonical: the height
     assert np.isclose(lo[0], -hi[0]) and np.isclose(lo[2], -hi[2])
     assert np.abs(placed).max() <= SHAPE_FIT + TOL
-    small, _, s_small = ro.place(v, ro.orientation("z"), diagonal=1.2)  # a family's typical size
-    assert np.isclose(np.linalg.norm(np.ptp(small, axis=0)), 1.2) and s_small < scale
+    small, _, s_small = ro.place(v, ro.orientation("z"), diagonal=1.0)  # a family's typical size
+    assert np.isclose(np.linalg.norm(np.ptp(small, axis=0)), 1.0) and s_small < scale
     assert np.isclose(small.min(0)[1], FLOOR_Y)
     big, _, s_big = ro.place(v, ro.orientation("z"), diagonal=10.0)  # too big for the room: fitted
     assert np.isclose(s_big, scale)

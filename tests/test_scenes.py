@@ -15,7 +15,7 @@ from sdfnet.geometry.distance import MeshSDF
 from sdfnet.sensing.scan import scan_depth
 from sdfnet.data.scenes import TOP_LIFT, Scene, generate_scenes, make_scene, pose_shape, yaw_matrix
 from sdfnet.sensing.segment import observe_scene
-from sdfnet.shapes import make_shape, shape_seed
+from sdfnet.shapes import family, make_shape, shape_seed
 
 SEGMENTS = 16
 """Coarse tessellation: these tests are about placement and segmentation, not detail."""
@@ -28,8 +28,8 @@ def _recipe(**kw) -> SceneRecipe:
 
 
 def _place(family: str, seed: int, at, base: float = 0.0, yaw: float = 0.0, scale: float | None = None):
-    scale = SceneRecipe(families={family: 1}).family_metres(family) if scale is None else scale
-    return pose_shape(make_shape(family, shape_seed(seed, family, 0), SEGMENTS), scale, yaw, np.asarray(at, float), base)
+    shape = make_shape(family, shape_seed(seed, family, 0), SEGMENTS)
+    return pose_shape(shape, shape.metres_per_unit if scale is None else scale, yaw, np.asarray(at, float), base)
 
 
 def _scene(objects, eye) -> Scene:
@@ -78,7 +78,8 @@ def test_scene_recipe_is_reproducible_and_objects_never_interpenetrate(tmp_path)
             shape = make_shape(o.family, o.seed, SEGMENTS)
             moved = shape.vertices @ o.transform()[:3, :3].T + o.transform()[:3, 3]
             np.testing.assert_allclose(moved, o.vertices, atol=1e-9)
-            assert o.scale == pytest.approx(recipe.family_metres(o.family))
+            assert o.scale == pytest.approx(shape.metres_per_unit)  # its real size
+            assert family(o.family).height_m.lo - 1e-9 <= o.scale * np.ptp(shape.vertices[:, 1]) <= family(o.family).height_m.hi + 1e-9
             if o.on is None:
                 assert o.vertices[:, 1].min() == pytest.approx(0.0, abs=1e-9)
             else:

@@ -8,7 +8,7 @@ from sdfnet.config import Recipe
 from sdfnet.data.dataset import generate_dataset
 from sdfnet.errors import SdfnetError
 from sdfnet.shapes import FAMILIES, make_shape, shape_seed
-from sdfnet.frame import FLOOR_Y
+from sdfnet.frame import CANONICAL_HEIGHT, FLOOR_Y
 
 
 @pytest.mark.parametrize("name", sorted(FAMILIES))
@@ -21,6 +21,11 @@ def test_family_shapes_are_watertight_connected_solids_in_frame(name):
         assert len(m.split(only_watertight=False)) == 1
         assert np.abs(m.vertices).max() <= 0.92
         assert m.vertices[:, 1].min() == pytest.approx(FLOOR_Y, abs=1e-6)
+        lo, hi = m.bounds  # canonical: the box centred, as tall as CANONICAL_HEIGHT unless its footprint fills the frame
+        assert (lo + hi)[[0, 2]] == pytest.approx([0, 0], abs=1e-6)
+        assert hi[1] - lo[1] == pytest.approx(CANONICAL_HEIGHT, abs=1e-6) or max(hi[[0, 2]]) == pytest.approx(0.92, abs=1e-6)
+        assert hi[1] - lo[1] <= CANONICAL_HEIGHT + 1e-6
+        assert 0.08 < s.metres_per_unit * (hi[1] - lo[1]) < 2.0  # the real height, metres: a mug to a bookcase
 
 
 # Every family at the test resolution, plus a few at the dataset default, over enough seeds to
@@ -119,9 +124,11 @@ def test_stretch_scales_the_draw_it_follows(name):
     if s.draws == 1 and plain.draws == 1:
         assert params == plain.params
     m = FAMILIES[name].build(params, 24).rotate((-90.0, 0.0, 0.0)).to_mesh()  # the unstretched draw, y up
-    extent = np.ptp(np.asarray(m.vert_properties)[:, :3], axis=0)
-    # float32 rounding and the debris simplify move vertices by < 1e-6
-    np.testing.assert_allclose(np.ptp(s.vertices, axis=0), extent * factors, rtol=0, atol=1e-5)
+    extent = np.ptp(np.asarray(m.vert_properties)[:, :3], axis=0) * factors
+    # the canonical frame then scales all three alike; float32 rounding and the debris simplify
+    # move vertices by < 1e-6
+    got = np.ptp(s.vertices, axis=0)
+    np.testing.assert_allclose(got / got[1], extent / extent[1], rtol=0, atol=1e-5)
     with pytest.raises(SdfnetError, match="stretch"):
         make_shape(name, seed, stretch=-0.1)
 

@@ -31,8 +31,9 @@ from sdfnet.cli.verbs import (
 from sdfnet.errors import SdfnetError
 
 
-FRAME_HELP = ("The dataset frame: right-handed, +y up, the floor at y = -0.75, every training shape "
-              "inside the cube [-1, 1]^3, units = half the cube's side (what `sdfnet generate` builds).")
+FRAME_HELP = ("The canonical frame: right-handed, +y up, the floor at y = -0.75, each shape centred and 1 tall "
+              "(its footprint inside [-0.92, 0.92] where wider): proportions only. Each shape's real size is data "
+              "(metres_per_unit in dataset.json); generate also writes it in metres, on the floor y = 0, to metric/.")
 
 
 def _add_data_verbs(sub) -> None:

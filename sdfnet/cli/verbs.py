@@ -62,6 +62,7 @@ def cmd_families(args) -> int:
         for name, spec in fam.params.items():
             kind = "choice" if isinstance(spec, Choice) else "range"
             print(f"    {name:<18} {kind:<6} {spec.describe():<34} {spec.doc}".rstrip())
+        print(f"    {'real height':<18} {'metres':<6} {fam.height_m.describe():<34} {fam.height_m.doc}".rstrip())
     return 0
 
 

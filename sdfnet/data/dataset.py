@@ -3,8 +3,10 @@ training set the trainer streams from.
 
 Layout of a dataset directory::
 
-    DIR/dataset.json          manifest: frame, recipe, and one entry per shape
-    DIR/meshes/<id>.ply       watertight CSG meshes in the dataset frame
+    DIR/dataset.json          manifest: frame, recipe, and one entry per shape (its real size
+                              ``metres_per_unit`` among them: None where the units are unknown)
+    DIR/meshes/<id>.ply       watertight CSG meshes in the canonical frame (``sdfnet.frame``)
+    DIR/metric/<id>.ply       generated shapes at their real size: metres, +y up, on the floor y = 0
     DIR/samples/<id>.npz      points (n,3) f32, sdf (n,) f32, surface_points, surface_normals
 """
 
@@ -29,10 +31,23 @@ from sdfnet.io import read_json, resolved, versions, write_json, write_mesh
 from sdfnet.geometry.meshes import Mesh
 from sdfnet.runtime import cpu_cores
 from sdfnet.data.sampling import sample_mesh, save_samples
-from sdfnet.frame import FLOOR_Y, FRAME_BOUNDS
+from sdfnet.frame import CANONICAL_HEIGHT, FLOOR_Y, FRAME_BOUNDS, metric_transform
 from sdfnet.shapes import family, make_shape, shape_seed
 
 MANIFEST = "dataset.json"
+FORMAT = "sdfnet-dataset/2"
+"""Version 2: meshes in the canonical frame, each shape's real size in ``metres_per_unit``."""
+SIZE = "metres_per_unit"
+"""Key of a shape's real size in its manifest entry: metres per canonical unit (None: unknown)."""
+
+
+def frame_record() -> dict:
+    """The manifest's ``frame``: what the meshes' and samples' coordinates mean."""
+    return {"up": "+y", "floor_y": FLOOR_Y, "bounds": FRAME_BOUNDS.tolist(), "height": CANONICAL_HEIGHT,
+            "units": f"canonical units: each shape {CANONICAL_HEIGHT:g} tall unless its footprint would leave the "
+                     f"frame; its real size is its entry's {SIZE}",
+            "normalisation": "per shape (sdfnet.frame.canonical_transform): box centred in x/z, floor at floor_y, "
+                             "scaled to the height"}
 
 
 def load_recipe(path: str | Path) -> Recipe:
@@ -98,13 +113,18 @@ def disown_samples(out: Path, old: dict) -> None:
     write_json(out / MANIFEST, stripped)
 
 
-def made_by(manifest: dict) -> tuple:
-    """What made a dataset, as comparable data: ``("generate", recipe)`` or ``("import", source
-    folder, import config)``; JSON-normalised so a recorded manifest and a new one compare."""
+def comparable(key) -> list:
+    """``key`` as it reads back from JSON (tuples as lists), so a recorded and a new one compare."""
+    return json.loads(json.dumps(key, default=str))
+
+
+def made_by(manifest: dict) -> list:
+    """What made a dataset: ``("generate", recipe)`` or ``("import", source folder, import
+    config)``, ``comparable``."""
     recipe = manifest.get("recipe") or {}
     key = (("import", recipe.get("source"), manifest["import"].get("config")) if isinstance(manifest.get("import"), dict)
            else ("generate", recipe))
-    return json.loads(json.dumps(key, default=str))
+    return comparable(key)
 
 
 def check_replace(out: Path, new: tuple, force: bool) -> dict:
@@ -114,7 +134,7 @@ def check_replace(out: Path, new: tuple, force: bool) -> dict:
     importing the same folder with the same settings) again may: it writes the same files and
     keeps the samples that still hold."""
     old = previous_manifest(out)
-    if old and not force and made_by(old) != json.loads(json.dumps(new, default=str)):
+    if old and not force and made_by(old) != comparable(new):
         what = (f"imported from {old['recipe'].get('source')}" if isinstance(old.get("import"), dict)
                 else f"generated from recipe '{(old.get('recipe') or {}).get('name', '?')}'")
         raise SdfnetError(f"{out}: already holds another dataset ({what}); pass --force to replace it, or "
@@ -126,12 +146,12 @@ def remove_orphans(out: Path, old: dict, manifest: dict) -> None:
     """Delete the mesh and sample files of the shapes that the replaced manifest ``old`` listed
     and the new ``manifest`` does not: files sdfnet wrote, which nothing would name any more."""
     ids = {s.get("id") for s in manifest["shapes"]}
-    keep = {s.get(k) for s in manifest["shapes"] for k in ("mesh", "samples")}
+    keep = {s.get(k) for s in manifest["shapes"] for k in ("mesh", "samples", "metric_mesh")}
     root = resolved(out)
     for s in old.get("shapes", []):
         if s.get("id") in ids:
             continue
-        for k in ("mesh", "samples"):
+        for k in ("mesh", "samples", "metric_mesh"):
             rel = s.get(k)
             if isinstance(rel, str) and rel not in keep:
                 path = resolved(out / rel)
@@ -152,6 +172,7 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
     out = Path(out)
     old = check_replace(out, ("generate", dataclasses.asdict(recipe)), force)
     (out / "meshes").mkdir(parents=True, exist_ok=True)
+    (out / "metric").mkdir(exist_ok=True)
     before = {s.get("id"): s for s in old.get("shapes", [])}
     disown_samples(out, old)
     shapes = []
@@ -162,9 +183,13 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
         sid = f"{fam}_{i:03d}"
         path = out / "meshes" / f"{sid}.ply"
         write_mesh(path, s.vertices, s.faces)
+        m = metric_transform(s.metres_per_unit)
+        write_mesh(out / "metric" / f"{sid}.ply", s.vertices @ m[:3, :3].T + m[:3, 3], s.faces)
         entry = {"id": sid, "family": fam, "index": i, "seed": s.seed, "draws": s.draws,
                  "split": split, "params": s.params, "faces": int(len(s.faces)),
-                 "mesh": f"meshes/{sid}.ply", MESH_HASH: sha256_hex(path.read_bytes())}
+                 "mesh": f"meshes/{sid}.ply", MESH_HASH: sha256_hex(path.read_bytes()),
+                 SIZE: s.metres_per_unit, "height_m": s.metres_per_unit * float(np.ptp(s.vertices[:, 1])),
+                 "metric_mesh": f"metric/{sid}.ply"}
         prev = before.get(sid, {})
         if prev.get(MESH_HASH) == entry[MESH_HASH] and prev.get("seed") == entry["seed"]:
             entry.update({f: prev[f] for f in SAMPLED_FIELDS if f in prev})
@@ -172,10 +197,8 @@ def generate_dataset(recipe: Recipe, out: str | Path, progress: Callable | None 
         if progress:
             progress(k + 1, len(jobs), sid)
     manifest = {
-        "format": "sdfnet-dataset/1",
-        "frame": {"up": "+y", "floor_y": FLOOR_Y, "bounds": FRAME_BOUNDS.tolist(),
-                  "units": "frame units (1 = half the side of the [-1,1]^3 frame cube)",
-                  "normalisation": "none: every family is built in this frame; no per-shape scaling"},
+        "format": FORMAT,
+        "frame": frame_record(),
         "recipe": dataclasses.asdict(recipe),
         "versions": versions(),
         "shapes": shapes,
@@ -193,7 +216,10 @@ def read_manifest(dataset_dir: str | Path) -> dict:
     if not path.is_file():
         raise SdfnetError(f"{dataset_dir}: not a dataset directory (no {MANIFEST}); run `sdfnet generate` first")
     m = read_json(path)
-    if m.get("format") != "sdfnet-dataset/1" or "shapes" not in m:
+    if m.get("format") == "sdfnet-dataset/1":
+        raise SdfnetError(f"{path}: made by an older sdfnet, whose frame keeps each family's own sizes; generate "
+                          f"or import it again (the canonical frame holds proportions only)")
+    if m.get("format") != FORMAT or "shapes" not in m:
         raise SdfnetError(f"{path}: not an sdfnet dataset manifest")
     return m
 
@@ -327,10 +353,15 @@ class SampleSet:
     meshes: list[Path] = dataclasses.field(default_factory=list)
     """Each shape's mesh file (same order as ``ids``; empty when unknown): what the encoder's
     training views are scanned from."""
+    sizes: np.ndarray | None = None
+    """``(s,)`` each shape's real size, metres per canonical unit (its manifest entry's
+    ``metres_per_unit``; NaN where its units are unknown). None: all unknown."""
 
     def __post_init__(self):
         if not self.families:
             self.families = [i.rsplit("_", 1)[0] for i in self.ids]
+        self.sizes = (np.full(len(self.ids), np.nan) if self.sizes is None
+                      else np.asarray(self.sizes, dtype=np.float64).reshape(len(self.ids)))
         if not self.dataset_id:
             h = hashlib.sha256("\n".join(self.ids).encode())
             h.update(np.ascontiguousarray(self.points, np.float32).tobytes())
@@ -396,7 +427,19 @@ def load_samples(dataset_dir: str | Path, split: str = "train") -> SampleSet:
         sdf.append(d)
     n = min(len(p) for p in pts)
     return SampleSet([s["id"] for s in shapes], np.stack([p[:n] for p in pts]), np.stack([d[:n] for d in sdf]),
-                     [s["family"] for s in shapes], meshes=[dataset_dir / s["mesh"] for s in shapes])
+                     [s["family"] for s in shapes], meshes=[dataset_dir / s["mesh"] for s in shapes],
+                     sizes=[real_size(s, dataset_dir) for s in shapes])
+
+
+def real_size(entry: dict, where: Path | str = "") -> float:
+    """A manifest entry's real size (metres per canonical unit), NaN where unknown; a size that is
+    not a positive finite number is a one-line error."""
+    size = entry.get(SIZE)
+    if size is None:
+        return float("nan")
+    if isinstance(size, bool) or not isinstance(size, (int, float)) or not 0 < size < float("inf"):
+        raise SdfnetError(f"{where}: shape {entry.get('id')}: {SIZE} must be a positive number, got {size!r}")
+    return float(size)
 
 
 def merge_samples(sets: list[SampleSet], names: list[str]) -> SampleSet:
@@ -419,4 +462,5 @@ def merge_samples(sets: list[SampleSet], names: list[str]) -> SampleSet:
     n = min(s.points.shape[1] for s in sets)
     meshes = [m for s in sets for m in s.meshes] if all(len(s.meshes) == len(s.ids) for s in sets) else []
     return SampleSet(ids, np.concatenate([s.points[:, :n] for s in sets]), np.concatenate([s.sdf[:, :n] for s in sets]),
-                     [f for s in sets for f in s.families], meshes=meshes)
+                     [f for s in sets for f in s.families], meshes=meshes,
+                     sizes=np.concatenate([s.sizes for s in sets]))

@@ -31,14 +31,12 @@ from typing import Callable
 import numpy as np
 
 from sdfnet.config import BYTES_PER_MESH_FILE_BYTE, ImportConfig, check_memory
-from sdfnet.data.dataset import (MANIFEST, MESH_HASH, SIGN_MODE, check_replace, disown_samples, previous_manifest,
-                         remove_orphans, SAMPLED_FIELDS, sha256_hex,
-                         split_names)
+from sdfnet.data.dataset import (FORMAT, MANIFEST, MESH_HASH, SAMPLED_FIELDS, SIGN_MODE, SIZE, check_replace,
+                                 disown_samples, frame_record, remove_orphans, sha256_hex, split_names)
 from sdfnet.errors import SdfnetError
 from sdfnet.io import MESH_SUFFIXES, check_outputs, resolved, versions, write_json, write_mesh
 from sdfnet.geometry.meshes import check_and_clean
-from sdfnet.shapes.build import SHAPE_FIT
-from sdfnet.frame import FLOOR_Y, FRAME_BOUNDS
+from sdfnet.frame import FLOOR_Y, SHAPE_FIT, canonical_scale
 from sdfnet.shapes import shape_seed
 
 FIT = SHAPE_FIT
@@ -212,9 +210,27 @@ def load_source(path: Path, rel: PurePosixPath, cfg: ImportConfig, test_intersec
 
 
 def fit_scale(bounds: np.ndarray) -> float:
-    """The largest scale at which a box ``bounds (2, 3)`` (already +y up) fits ``ROOM``."""
+    """The scale that takes a box ``bounds (2, 3)`` (already +y up) to the canonical frame
+    (``frame.canonical_scale``: its height, or its footprint where that would not fit)."""
+    return canonical_scale(bounds)
+
+
+def fill_scale(bounds: np.ndarray) -> float:
+    """The largest scale at which a box ``bounds (2, 3)`` (already +y up) fits ``ROOM``: how
+    ``scale = set`` sizes the set (by its largest mesh, relative sizes kept)."""
     ext = bounds[1] - bounds[0]
     return float(min(ROOM[k] / ext[k] for k in range(3) if ext[k] > 0))
+
+
+UNIT_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "unknown": None}
+"""Metres per source unit of each ``--units`` choice (unknown: no real size is recorded)."""
+
+
+def metres_per_unit(scale: float, units: str) -> float | None:
+    """A shape's real size (metres per canonical unit) when its source, in ``units``, was scaled
+    by ``scale`` into the canonical frame; None for unknown units."""
+    factor = UNIT_METRES[units]
+    return None if factor is None else factor / scale
 
 
 def frame_transform(bounds: np.ndarray, scale: float, up: str) -> np.ndarray:
@@ -253,6 +269,7 @@ def _entry(loaded: Loaded, family: str, index: int, scale: float, cfg: ImportCon
     info = loaded.info
     entry = {"id": sid, "family": family, "index": index, "seed": shape_seed(cfg.seed, family, index),
              "faces": int(len(loaded.faces)), "mesh": f"meshes/{sid}.ply", **info, "scale": scale,
+             SIZE: metres_per_unit(scale, cfg.units),
              "transform": frame_transform(rotated_bounds(loaded.vertices, cfg.up), scale, cfg.up).tolist()}
     why = [w for w, yes in (("open", info["open"]), ("self-intersecting", info["self_intersecting_faces"])) if yes]
     if why:
@@ -316,14 +333,13 @@ def _manifest(src: Path, cfg: ImportConfig, shapes: list[dict], rejected: list[d
     families: dict[str, int] = {}
     for s in shapes:
         families[s["family"]] = families.get(s["family"], 0) + 1
-    norm = ("set: one scale for the whole set (the largest mesh fits the box; relative sizes kept)"
-            if cfg.scale == "set" else "shape: each mesh scaled to fit the box (its scale in its entry)")
+    frame = frame_record()
+    if cfg.scale == "set":
+        frame["normalisation"] = (f"set: one scale for the whole set (the largest mesh fits inside [-{FIT}, {FIT}]^3, "
+                                  f"floor at y = {FLOOR_Y}; relative sizes kept); each entry's scale")
     return {
-        "format": "sdfnet-dataset/1",
-        "frame": {"up": "+y", "floor_y": FLOOR_Y, "bounds": FRAME_BOUNDS.tolist(), "fit": FIT,
-                  "units": "frame units (1 = half the side of the [-1,1]^3 frame cube)",
-                  "normalisation": f"imported meshes, placed floor at y = {FLOOR_Y}, centred in x/z, inside "
-                                   f"[-{FIT}, {FIT}]^3; scale {norm}"},
+        "format": FORMAT,
+        "frame": frame,
         "scale_mode": cfg.scale,
         "scale_mode_reason": SCALE_CHOICE,
         "recipe": {"name": resolved(src).name, "source": str(resolved(src)), "families": families,
@@ -340,9 +356,9 @@ class _Writer:
     meshes in the dataset frame, and the previous manifest's samples disowned before the first
     mesh is replaced (as ``generate_dataset`` does), so nothing is written for an empty import."""
 
-    def __init__(self, out: Path, cfg: ImportConfig):
+    def __init__(self, out: Path, cfg: ImportConfig, old: dict):
         self.out, self.cfg = out, cfg
-        self.old = previous_manifest(out)
+        self.old = old
         self.before = {s.get("id"): s for s in self.old.get("shapes", [])}
         self.counts: dict[str, int] = {}
         self.shapes: list[dict] = []
@@ -410,7 +426,7 @@ def _import_as_set(src: Path, rels: list, writer: _Writer, tick: Callable, rejec
     for rel in rels:
         loaded = _load_or_reject(src, rel, cfg, rejected)
         if loaded is not None:
-            usable[rel] = (loaded.info, fit_scale(rotated_bounds(loaded.vertices, cfg.up)))
+            usable[rel] = (loaded.info, fill_scale(rotated_bounds(loaded.vertices, cfg.up)))
         tick(str(rel))
     if not usable:
         raise _no_usable(src, len(rels), rejected)
@@ -449,7 +465,7 @@ def import_meshes(src_dir: str | Path, out: str | Path, cfg: ImportConfig = Impo
         raise SdfnetError(f"{src}: no mesh files ({', '.join(MESH_SUFFIXES)}) in this folder or below")
     if len(rels) > cfg.max_meshes:
         raise SdfnetError(f"{src}: {len(rels)} mesh files, over --max-meshes {cfg.max_meshes}")
-    writer, rejected = _Writer(out, cfg), []
+    writer, rejected = _Writer(out, cfg, old), []
     if cfg.scale == "set":
         _import_as_set(src, rels, writer, _ticker(progress, 2 * len(rels)), rejected)
     else:

@@ -247,7 +247,7 @@ def make_scene(recipe: SceneRecipe, index: int) -> Scene:
     order = sorted(range(k), key=lambda i: (fams[i] in ON_TOP_FAMILIES, i))
     placed = _Placed()
     for i in order:
-        scale, yaw = recipe.family_metres(fams[i]), float(rng.uniform(0, 2 * np.pi))
+        scale, yaw = recipe.object_metres(fams[i], shapes[i].metres_per_unit), float(rng.uniform(0, 2 * np.pi))
         on_top = fams[i] in ON_TOP_FAMILIES and rng.random() < recipe.on_top
         found = _on_a_top(shapes[i], scale, yaw, placed, rng) if on_top else None
         if found is not None:

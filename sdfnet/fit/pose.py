@@ -249,16 +249,36 @@ def join_starts(*starts: tuple) -> tuple:
     return tuple(torch.cat(parts) for parts in zip(*starts))
 
 
+SizePriorOf = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+"""``codes (k, d) -> (mu (k,), inv_var (k,))``: each start's size prior as a normal on its log
+scale in the fit's units (``inv_var`` 0: none), ``pipelines.posed.size_prior_of`` makes one."""
+
+
+def size_prior_term(log_scale: torch.Tensor, prior: tuple | None, weight: float) -> torch.Tensor:
+    """``(k,)`` the damping of each start's ``log_scale (k,)`` towards its ``prior`` (``(mu,
+    inv_var)``, or None: zero): ``weight * inv_var * (log_scale - mu)^2``."""
+    if prior is None or weight == 0:
+        return torch.zeros_like(log_scale)
+    mu, inv_var = prior
+    return weight * inv_var * (log_scale - mu).pow(2)
+
+
 class _Starts:
     """The starts' parameters ``[code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,)]``, their
-    Adam optimiser (one group each) and each scale's bounds (``POSE_SCALE_SLACK``)."""
+    Adam optimiser (one group each), each scale's bounds (``POSE_SCALE_SLACK``) and size prior
+    (``(mu, inv_var)`` or None, fixed per start by its start code)."""
 
-    def __init__(self, starts: tuple, cfg: InferConfig, scale0: float):
+    def __init__(self, starts: tuple, cfg: InferConfig, scale0: float, prior_of: SizePriorOf | None = None):
         self.params = [t.detach().clone().requires_grad_(True) for t in starts]
         lrs = (cfg.lr, POSE_LR_YAW, POSE_LR_SHIFT * scale0, POSE_LR_LOG_SCALE)
         self.opt = torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in zip(self.params, lrs)])
         slack = float(np.log(POSE_SCALE_SLACK))
         self.scale_bounds = (self.params[3].detach() - slack, self.params[3].detach() + slack)
+        self.prior = None if prior_of is None or cfg.size_prior == 0 else prior_of(self.params[0].detach())
+        self.weight = cfg.size_prior
+
+    def prior_term(self, log_scale: torch.Tensor) -> torch.Tensor:
+        return size_prior_term(log_scale, self.prior, self.weight)
 
     def step(self, loss: torch.Tensor, it: int) -> None:
         adam_step(self.opt, loss, "pose optimisation", it)
@@ -269,11 +289,14 @@ class _Starts:
         """Continue with the starts ``idx`` alone, each with its Adam moments."""
         self.params = [keep_rows(self.opt, grp, p, idx) for grp, p in zip(self.opt.param_groups, self.params)]
         self.scale_bounds = tuple(b[idx] for b in self.scale_bounds)
+        if self.prior is not None:
+            self.prior = tuple(t[idx] for t in self.prior)
 
 
 def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts: tuple,
              scale0: float, cfg: InferConfig = InferConfig(),
-             progress: Callable[[int, int, float], None] | None = None) -> tuple[torch.Tensor, Pose, dict]:
+             progress: Callable[[int, int, float], None] | None = None,
+             prior_of: SizePriorOf | None = None) -> tuple[torch.Tensor, Pose, dict]:
     """Optimise code, yaw, shift on the floor and log scale of each start in ``starts``
     (``pose_starts``'s tuple) on ``constraints`` (up-turned capture frame and units), all starts
     sharing each step's ``cfg.batch`` rows: the pose alone for the first ``POSE_ONLY`` of the
@@ -282,11 +305,13 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
     capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. ``progress(iteration,
     iters, loss)`` is called after every step with the best start's loss, as ``fit.latent.fit_latent``
-    does. Returns ``(code (d,), Pose (up = identity: the caller composes its up rotation), stats)``."""
+    does. ``prior_of``: each start's size prior from its start code, damping its log scale
+    (``cfg.size_prior``; None: undamped). Returns ``(code (d,), Pose (up = identity: the caller
+    composes its up rotation), stats)``."""
     device = starts[0].device
     freeze(decoder)
     P, T, U, F = constraint_tensors(constraints, device)
-    run = _Starts(starts, cfg, scale0)
+    run = _Starts(starts, cfg, scale0, prior_of)
     g = torch.Generator().manual_seed(cfg.seed)
     ccfg = capture_cfg(cfg, scale0)
     searched = len(starts[0])
@@ -295,8 +320,8 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     try:
         for it in range(cfg.iters):
             if it == pose_only and len(run.params[0]) > cfg.starts:
-                run.keep(shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg,
-                                        cfg.seed + 2).argsort()[:cfg.starts])
+                run.keep((shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg, cfg.seed + 2)
+                          + run.prior_term(run.params[3].detach()).cpu()).argsort()[:cfg.starts])
             # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
             # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
             run.opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
@@ -307,7 +332,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
             k = len(code)
             idx = torch.randint(len(P), (k, max(1, min(cfg.batch, len(P)) // k)), generator=g).to(device)
             per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
-                                   ccfg) + cfg.code_reg * code.pow(2).mean(1)
+                                   ccfg) + cfg.code_reg * code.pow(2).mean(1) + run.prior_term(log_scale)
             run.step(per_start.sum(), it)
             if progress is not None:
                 progress(it + 1, cfg.iters, float(per_start.detach().min()))
@@ -315,6 +340,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
         for p in decoder.parameters():
             p.requires_grad_(True)
     final = shared_losses(decoder, run.params, P, T, U, F, SELECT_ROWS, floor_y, ccfg, cfg.seed + 1)
+    final = final + run.prior_term(run.params[3].detach()).cpu()
     code, yaw, sxz, log_scale = (t.detach() for t in run.params)
     j = int(final.argmin())
     s = float(log_scale[j].exp())
@@ -337,7 +363,7 @@ def shared_losses(decoder: Decoder, params: list, P, T, U, F, rows: int, floor_y
 
 def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float, code: torch.Tensor,
                  pose: Pose, scales: np.ndarray, cfg: InferConfig, iters: int,
-                 families: list[str] | None = None) -> tuple[torch.Tensor, Pose, dict]:
+                 families: list[str] | None = None, prior_of: SizePriorOf | None = None) -> tuple[torch.Tensor, Pose, dict]:
     """A second search from the first round's ``pose`` (up = identity) and ``code``: every
     training code scored again at the fitted place and yaw (and its half turn), each at its own
     height-matched scale (``scales (c,)``), now that the position is about right (scored at the
@@ -351,9 +377,44 @@ def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
               torch.tensor([np.log(pose.scale)], dtype=torch.float32, device=device))
     starts = join_starts(fresh, winner)
     run_cfg = dataclasses.replace(posed_fit_config(cfg), iters=iters, starts=len(starts[0]))
-    code2, pose2, fit = fit_pose(decoder, constraints, floor_y, starts, 1.0, run_cfg)
+    code2, pose2, fit = fit_pose(decoder, constraints, floor_y, starts, 1.0, run_cfg, prior_of=prior_of)
     fit["kept_first_round"] = fit["kept_start"] == len(starts[0]) - 1
     return code2, pose2, fit
+
+
+SCALE_PROFILE = np.exp(np.linspace(np.log(0.5), np.log(2.0), 41))
+"""The scale factors (0.5x-2x, 3.5 % apart) at which ``scale_interval`` scores the fitted pose."""
+
+SCALE_INTERVAL_RISE = 0.1
+"""``scale_interval`` keeps the scales whose loss lies within 10 % of the fitted one's: what one
+seeded batch of rows cannot tell apart. Not measured."""
+
+
+@torch.no_grad()
+def scale_interval(decoder: Decoder, code: torch.Tensor, pose: Pose, constraints: Constraints, floor_y: float,
+                   cfg: InferConfig, rows: int = SELECT_ROWS) -> tuple[float, float]:
+    """The scales ``(lo, hi)`` (the fit's units) the view leaves open around the fitted ``pose``
+    (up = identity) and ``code``: the contiguous run of ``pose.scale * SCALE_PROFILE`` around it
+    whose loss on ``rows`` shared rows (code and yaw fixed, the floor kept, the box's centre
+    kept over the floor) stays within ``SCALE_INTERVAL_RISE`` of the fitted scale's. Wide where
+    one face or no top is seen; the ends of the profile where nothing bounds it."""
+    device = code.device
+    P, T, U, F = constraint_tensors(constraints, device)
+    k = len(SCALE_PROFILE)
+    sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed + 3))[:rows].to(device)
+    log_scale = torch.as_tensor(np.log(pose.scale * SCALE_PROFILE), dtype=torch.float32, device=device)
+    yaw = torch.full((k,), float(pose.yaw), device=device)
+    sxz = torch.as_tensor(np.tile(pose.shift[[0, 2]], (k, 1)), dtype=torch.float32, device=device)
+    loss = _pose_rows(decoder, code.expand(k, -1), yaw, sxz, log_scale, *_same_rows(P, T, U, F, sel, k), floor_y,
+                      capture_cfg(cfg, 1.0)).cpu().numpy()
+    mid = int(np.argmin(np.abs(SCALE_PROFILE - 1.0)))
+    ok = loss <= loss[mid] * (1 + SCALE_INTERVAL_RISE) + 1e-12
+    lo, hi = mid, mid
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    while hi < k - 1 and ok[hi + 1]:
+        hi += 1
+    return float(pose.scale * SCALE_PROFILE[lo]), float(pose.scale * SCALE_PROFILE[hi])
 
 
 HEIGHT_COLUMNS, HEIGHT_LEVELS = 8, 20

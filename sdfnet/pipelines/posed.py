@@ -16,12 +16,14 @@ from sdfnet.errors import SdfnetError
 from sdfnet.fit.constraints import Constraints, build_constraints, check_viewpoint, prepare_cloud
 from sdfnet.fit.pose import (
     SEARCH_STARTS,
+    SizePriorOf,
     code_heights,
     fit_pose,
     join_starts,
     pose_starts,
     posed_fit_config,
     proposal_starts,
+    scale_interval,
     second_round,
     to_model_constraints,
     yaw_hypotheses,
@@ -124,6 +126,68 @@ def start_heights(model: TrainedModel, family: str = "") -> np.ndarray:
     return code_heights(model.decoder, model.start_codes(family)[0], model.clamp) if heights is None else heights
 
 
+INPUT_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+"""Metres per unit of each ``--units`` choice of a posed input."""
+
+SIZE_WARN_Z = 3.0
+"""A fitted size more than three of its family's standard deviations (of log size) from the run's
+training shapes' mean is reported in a warning: a toy chair, or a capture read in the wrong units."""
+
+
+def size_prior_of(model: TrainedModel, metres_per_fit_unit: float) -> SizePriorOf | None:
+    """Each start's size prior for ``fit_pose``: the log-normal of the family of its nearest
+    training code (``TrainedModel.size_prior``), moved into the fit's units (``metres_per_fit_unit``
+    metres each); None where the run keeps no size for any family (trained on unknown units)."""
+    names = list(dict.fromkeys(model.families))
+    priors = [model.size_prior(f) for f in names]
+    if not any(priors):
+        return None
+    device = model.device
+    shift = float(np.log(metres_per_fit_unit))
+    mu = torch.tensor([p.mu - shift if p else 0.0 for p in priors], device=device)
+    inv_var = torch.tensor([1.0 / p.sigma ** 2 if p else 0.0 for p in priors], device=device)
+    family_of_code = torch.tensor([names.index(f) for f in model.families], device=device)
+
+    def prior_of(codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        fam = family_of_code[torch.cdist(codes.float(), model.codes.float()).argmin(1)]
+        return mu[fam], inv_var[fam]
+
+    return prior_of
+
+
+def nearest_family(model: TrainedModel, code: torch.Tensor) -> str:
+    """The family of the training code nearest ``code (d,)``."""
+    return model.families[int((model.codes - code).norm(dim=1).argmin())]
+
+
+def size_report(model: TrainedModel, code: torch.Tensor, scale_m: float, height_m: float,
+                interval: tuple[float, float], scale: float, family: str = "") -> dict:
+    """``info["pose"]["size"]``: the fitted real size (``scale_m`` metres per canonical unit, the
+    mesh ``height_m`` tall), the ``interval`` of scales the view leaves open (fit units, around
+    ``scale``) as heights in metres, and how it sits in the size prior of ``family`` (default:
+    that of the training code nearest ``code``)."""
+    family = family or nearest_family(model, code)
+    lo, hi = (height_m * v / scale for v in interval)
+    out = {"family": family, "metres_per_unit": scale_m, "height_m": height_m, "height_interval_m": [lo, hi]}
+    prior = model.size_prior(family)
+    if prior is not None:
+        per_height = height_m / scale_m
+        out["prior_height_m"] = [v * per_height for v in prior.interval()]
+        out["prior_z"] = (float(np.log(scale_m)) - prior.mu) / prior.sigma
+    return out
+
+
+def size_warning(size: dict, capture: bool) -> list[str]:
+    """A warning where the fitted size lies outside its family's prior (``SIZE_WARN_Z``)."""
+    z = size.get("prior_z")
+    if z is None or abs(z) <= SIZE_WARN_Z:
+        return []
+    lo, hi = size["prior_height_m"]
+    hint = "--depth-scale (depth values per metre)" if capture else "--units"
+    return [f"the object is {size['height_m']:.3g} m tall, far from the run's {size['family']}s ({lo:.2g}-{hi:.2g} m): "
+            f"reconstructed at that size; if it is not, check the input's units ({hint})"]
+
+
 def check_pose(pose: str) -> None:
     if pose not in ("given", "auto"):
         raise SdfnetError(f"--pose must be given or auto, got {pose!r}")
@@ -189,27 +253,34 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     frame = posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
     starts = pose_search_starts(model, cons, frame, infer_cfg)
+    metres = INPUT_METRES[infer_cfg.units]
+    prior_of = size_prior_of(model, frame.unit * metres)
     t_start = time.perf_counter() - t0
-    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, posed_fit_config(infer_cfg), progress)
+    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, posed_fit_config(infer_cfg), progress,
+                               prior_of)
     model_cons = to_model_constraints(cons, pose)
     seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
     if infer_cfg.pose_refit_iters > 0:
         t1 = time.perf_counter()
         code, pose, refit = second_round(decoder, codes, cons, frame.floor, code, pose, frame.scales, infer_cfg,
-                                         infer_cfg.pose_refit_iters, families)
+                                         infer_cfg.pose_refit_iters, families, prior_of)
         fit["refit"] = {"kept_first_round": refit["kept_first_round"], "final_loss": refit["final_loss"]}
         fit["final_loss"] = refit["final_loss"]
         model_cons = to_model_constraints(cons, pose)
         seconds["refit"] = time.perf_counter() - t1
+    interval = scale_interval(decoder, code, pose, cons, frame.floor, infer_cfg)
     res, adapted = adapted_mesh(decoder, code, model_cons, infer_cfg, extract_cfg, seconds)
     placed = frame.place(pose)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))
+    height = float(np.ptp(res.vertices @ (np.asarray(up, dtype=np.float64) / np.linalg.norm(up)))) if len(res.vertices) else 0.0
+    size = size_report(model, code, placed.scale * metres, height * metres, interval, pose.scale, infer_cfg.family)
     info = {"points_in": n_in, "points_used": len(cloud), "iters_run": fit["iters"], "final_loss": fit["final_loss"],
             "constraints": len(cons.points), "seconds": seconds, "code": code.cpu().numpy(), "infer": infer_cfg,
             "adapt": adapted, "warnings": warnings + ([] if viewpoint is not None else
             ["no viewpoint given or recorded: fitting surface points only (weaker; pass --viewpoint)"]),
-            "pose": _pose_report(model.decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
-                                 frame.floor * frame.unit, fit)}
+            "pose": {**_pose_report(model.decoder, code, model_cons.points[:len(cloud)], model.clamp, placed, pose, up,
+                                    frame.floor * frame.unit, fit), "size": size}}
+    info["warnings"] += size_warning(size, empty is not None)
     if info["pose"]["surface_residual"] > POOR_FIT_RESIDUAL:
         info["warnings"].append(f"the fitted shape fits poorly (median distance to the observed points "
                                 f"{info['pose']['surface_residual']:.3f} model units, over {POOR_FIT_RESIDUAL:g}): is the "

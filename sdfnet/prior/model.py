@@ -265,6 +265,25 @@ def recorded_configs(state: dict) -> tuple[ModelConfig, TrainConfig]:
         raise SdfnetError(f"{where}: unreadable recorded configs ({type(e).__name__})") from None
 
 
+SIZE_PRIOR_MIN_SIGMA = 0.1
+"""The narrowest size prior (std of log size): 10 %, so a family whose training shapes happen to
+share one size, or are too few to show its spread, still lets a fit move its scale and warns only
+past 35 % (``pipelines.posed.SIZE_WARN_Z`` sigmas). Not measured."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SizePrior:
+    """A family's real size (metres per canonical unit) as a log-normal: ``log size ~ N(mu,
+    sigma^2)``, from ``count`` training shapes."""
+    mu: float
+    sigma: float
+    count: int
+
+    def interval(self, z: float = 2.0) -> tuple[float, float]:
+        """The sizes within ``z`` standard deviations: ``(lo, hi)`` metres per canonical unit."""
+        return float(np.exp(self.mu - z * self.sigma)), float(np.exp(self.mu + z * self.sigma))
+
+
 @dataclasses.dataclass
 class TrainedModel:
     """Everything inference needs from a training run: the frozen decoder, the training codes
@@ -284,6 +303,9 @@ class TrainedModel:
     encoder: PointEncoder | None = None
     """The code proposer trained after the decoder (``sdfnet/prior/encoder.py``), or None for a run
     trained with ``--no-encoder`` or before encoders existed."""
+    sizes: np.ndarray | None = None
+    """``(s,)`` each training shape's real size, metres per canonical unit (NaN: unknown), or None
+    for a checkpoint written before sizes were kept: what ``size_prior`` is made of."""
 
     @property
     def clamp(self) -> float:
@@ -316,6 +338,18 @@ class TrainedModel:
         if self.heights is None:
             return None
         return self.heights if not family else self.heights[[f == family for f in self.families]]
+
+    def size_prior(self, family: str) -> SizePrior | None:
+        """The real size of ``family``'s training shapes as a log-normal (``SizePrior``), or None
+        where fewer than two of them have a known size."""
+        if self.sizes is None:
+            return None
+        known = self.sizes[[f == family for f in self.families]]
+        known = known[np.isfinite(known)]
+        if len(known) < 2:
+            return None
+        logs = np.log(known)
+        return SizePrior(float(logs.mean()), max(float(logs.std(ddof=1)), SIZE_PRIOR_MIN_SIGMA), len(known))
 
     def require_encoder(self) -> None:
         """A one-line error when the run has no encoder."""
@@ -357,9 +391,14 @@ class TrainedModel:
         if heights is not None and not (isinstance(heights, torch.Tensor) and heights.shape == (len(codes),)
                                         and bool(torch.isfinite(heights).all())):
             raise SdfnetError(f"{where}: heights do not match the {len(codes)} codes")
+        sizes = state.get("sizes")
+        if sizes is not None and not (isinstance(sizes, torch.Tensor) and sizes.shape == (len(codes),)
+                                      and bool(((sizes > 0) | sizes.isnan()).all()) and not bool(sizes.isinf().any())):
+            raise SdfnetError(f"{where}: sizes do not match the {len(codes)} codes")
         return cls(decoder.to(device).eval(), codes.to(device), list(ids), list(fams), model_cfg, train_cfg,
                    int(state.get("epoch", 0)), state.get("dataset_id"),
-                   None if heights is None else heights.double().numpy(), _encoder_of(state, model_cfg, device))
+                   None if heights is None else heights.double().numpy(), _encoder_of(state, model_cfg, device),
+                   None if sizes is None else sizes.double().numpy())
 
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "auto") -> "TrainedModel":

@@ -386,7 +386,7 @@ def _save(out: Path, epoch: int, rows: list[dict], model_cfg: ModelConfig, cfg: 
         "train_config": json.dumps(dataclasses.asdict(cfg)), "shape_ids": json.dumps(samples.ids),
         "shape_families": json.dumps(samples.families), "dataset_id": samples.dataset_id,
         "decoder": run.decoder.state_dict(), "codes": run.codes.weight.detach().cpu(),
-        "heights": torch.as_tensor(samples.heights),
+        "heights": torch.as_tensor(samples.heights), "sizes": torch.as_tensor(samples.sizes),
         "optimizer": run.opt.state_dict(), "rng": run.gen.get_state(), **run.kept})
 
 

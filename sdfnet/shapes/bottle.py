@@ -83,4 +83,5 @@ FAMILY = Family("bottle", "round, square or flask body, conical/rounded/ogee sho
         "flask_ratio": Range(0.45, 0.7, "flask's depth / width"),
         "cap": Choice((False, True), "a screw cap over the mouth"),
         "cap_height": Range(0.05, 0.12, "cap height above the mouth"),
-    }, _bottle)
+    }, _bottle,
+    height_m=Range(0.18, 0.33, "overall height (metres): 0.33-1.5 l drink bottles and 0.75 l wine bottles, 18-33 cm (retail catalogues)"))

@@ -1,5 +1,5 @@
 """Build one shape: draw a family's parameters from a seed, run its CSG, and keep only a
-watertight, connected, cleanly rounded mesh in the dataset frame."""
+watertight, connected, cleanly rounded mesh in the canonical frame, with its real size."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ import dataclasses
 import numpy as np
 
 from sdfnet.errors import SdfnetError
-from sdfnet.frame import FLOOR_Y
+from sdfnet.frame import FLOOR_Y, SHAPE_FIT, canonical_transform
 from sdfnet.shapes.families import family
 
-SHAPE_FIT = 0.92
-"""Every shape lies within this half-extent of the frame centre, so samples have room around it."""
+SIZE_STREAM = 29
+"""The real size is drawn from its own generator, ``default_rng([seed, SIZE_STREAM])``, so the
+proportions drawn from ``seed`` are the same whatever sizes a family's range allows."""
 # Edges shorter and faces thinner than this are boolean debris for manifold's simplify to
 # collapse: the shortest edge a family draws on purpose, a segment of the thinnest pole's
 # circle (r = 0.02, 48 segments), is 2.6e-3, so only segment counts past ~10^4 would be touched.
@@ -25,13 +26,23 @@ _MIN_FEATURE = 2.0**-20
 
 @dataclasses.dataclass
 class Shape:
-    """A generated shape in the dataset frame: ``vertices : (v, 3) float64``, ``faces : (f, 3) int64``."""
+    """A generated shape in the canonical frame: ``vertices : (v, 3) float64``, ``faces : (f, 3)
+    int64``; ``metres_per_unit``: its real size (``frame.metric_transform`` stands it in a room)."""
     family: str
     params: dict
     seed: int
     draws: int
     vertices: np.ndarray
     faces: np.ndarray
+    metres_per_unit: float = 1.0
+
+
+def real_height(family_name: str, seed: int) -> float:
+    """The real overall height (metres) of the shape of ``seed``: log-uniform in its family's
+    ``height_m`` range (a size prior spread evenly over scale), from its own generator."""
+    r = family(family_name).height_m
+    u = np.random.default_rng([int(seed), SIZE_STREAM]).random()
+    return float(np.exp(np.log(r.lo) + u * (np.log(r.hi) - np.log(r.lo))))
 
 
 def _mesh_defect(v: np.ndarray, f: np.ndarray) -> str | None:
@@ -65,7 +76,8 @@ def _mesh_defect(v: np.ndarray, f: np.ndarray) -> str | None:
 
 def make_shape(family_name: str, seed: int, segments: int = 48, max_draws: int = 50,
                stretch: float = 0.0) -> Shape:
-    """Draw parameters from ``seed`` and build one watertight, connected solid in the dataset frame.
+    """Draw parameters from ``seed`` and build one watertight, connected solid in the canonical
+    frame (``frame.canonical_transform``), sized by ``real_height``.
 
     Invalid draws (empty, disconnected, too large for the frame, or whose rounded mesh is not
     clean, see ``_mesh_defect``) are rejected and redrawn from the same generator, so the result
@@ -98,12 +110,14 @@ def make_shape(family_name: str, seed: int, segments: int = 48, max_draws: int =
         v = np.array(mesh.vert_properties[:, :3], dtype=np.float64)
         f = np.asarray(mesh.tri_verts, dtype=np.int64)
         v[:, 1] += FLOOR_Y - v[:, 1].min()
-        if np.abs(v).max() > SHAPE_FIT:
+        if np.abs(v).max() > SHAPE_FIT:  # the family's own frame: kept, so the same draws pass as before
             continue
+        m = canonical_transform(np.stack([v.min(axis=0), v.max(axis=0)]))
         # Round through float32 so the file and the in-memory shape are identical; check after
         # rounding, since that is what every consumer reads.
-        v = v.astype(np.float32).astype(np.float64)
+        v = (v @ m[:3, :3].T + m[:3, 3]).astype(np.float32).astype(np.float64)
         if _mesh_defect(v, f) is not None:
             continue
-        return Shape(family_name, params, int(seed), draw, v, f)
+        height = float(v[:, 1].max() - v[:, 1].min())
+        return Shape(family_name, params, int(seed), draw, v, f, real_height(family_name, seed) / height)
     raise SdfnetError(f"family '{family_name}': no valid shape in {max_draws} draws from seed {seed}")

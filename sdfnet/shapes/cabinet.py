@@ -76,4 +76,5 @@ FAMILY = Family("cabinet", "closed box on a plinth, legs or the floor; door/draw
         "door_leaves": Choice((1, 2), "doors side by side (and drawers per row when mixed)"),
         "drawers": Choice((2, 3, 4), "stacked drawers (fronts = drawers)"),
         "handles": Choice(("knob", "bar", "none"), "handle on each front"),
-    }, _cabinet)
+    }, _cabinet,
+    height_m=Range(0.60, 1.20, "overall height (metres): sideboards and filing cabinets; kitchen base units 0.72-0.90 m (Neufert)"))

@@ -81,4 +81,5 @@ FAMILY = Family("chair", "seat, solid/slatted/railed back, four (splayed) legs o
         "rails": Choice((2, 3), "horizontal rails, the top one included (back = rails)"),
         "stretchers": csg.STRETCHERS,
         "stretcher_height": Range(0.1, 0.25, "stretchers' height above the floor"),
-    }, _chair)
+    }, _chair,
+    height_m=Range(0.75, 1.05, "overall height (metres): dining and office chairs, seat at 0.42-0.48 m (Neufert, Architects' Data)"))

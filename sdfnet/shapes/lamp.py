@@ -72,4 +72,5 @@ FAMILY = Family("lamp", "base, straight or elbowed pole, hollow cone/drum/dome s
         "shade": Choice(("cone", "cylinder", "dome"), "shade shape"),
         "arm": Choice(("straight", "offset"), "a straight pole, or one with an elbow moving the shade sideways"),
         "offset": Range(0.15, 0.35, "sideways run of an offset arm"),
-    }, _lamp)
+    }, _lamp,
+    height_m=Range(0.35, 1.80, "overall height (metres): desk lamps 0.35-0.60 m to floor lamps 1.5-1.8 m (retail catalogues)"))

@@ -94,4 +94,5 @@ FAMILY = Family("mug", "mug, cup or footed bowl; ring, D or square handle", {
         "handle_shape": Choice(("ring", "d", "square"), "handle loop: a torus, a D, or a square"),
         "handle_size": Range(0.22, 0.32, "handle loop radius as a fraction of the height"),
         "handle_height": Range(0.42, 0.58, "handle centre height as a fraction of the height"),
-    }, _mug)
+    }, _mug,
+    height_m=Range(0.08, 0.12, "overall height (metres): common 250-400 ml mugs and cups, 8-12 cm tall (retail catalogues)"))

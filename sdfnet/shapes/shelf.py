@@ -82,4 +82,5 @@ FAMILY = Family("shelf", "side panels or corner posts, 2-5 boards, back, cubby d
         "plinth": Choice((False, True), "a kick board under the lowest board"),
         "plinth_height": Range(0.03, 0.12, "lowest board's lift off the floor"),
         "top": Choice(("flush", "overhang"), "top board flush with the sides, or overhanging them"),
-    }, _shelf)
+    }, _shelf,
+    height_m=Range(0.75, 2.00, "overall height (metres): bookcases: IKEA Kallax 0.77-1.47 m, Billy 1.06-2.02 m"))

@@ -50,8 +50,11 @@ class Choice:
 @dataclasses.dataclass(frozen=True)
 class Family:
     """A parametric shape family: ``build(params, segments)`` returns a manifold3d solid, z up,
-    standing on z = 0 and centred on the z axis (converted to the dataset frame by ``make_shape``)."""
+    standing on z = 0 and centred on the z axis (converted to the dataset frame by ``make_shape``).
+    ``height_m``: real objects' overall height in metres, drawn log-uniformly apart from the
+    proportions (``build.real_height``): what ``sdfnet generate`` sizes each shape by."""
     name: str
     doc: str
     params: dict
     build: Callable
+    height_m: Range = Range(0.1, 1.0, "overall height (metres)")

@@ -41,4 +41,5 @@ FAMILY = Family("stool", "round or square seat on 3 or 4 (splayed) legs, optiona
         "splay": Range(0.0, 10.0, "legs' angle from the vertical, outward (degrees)"),
         "footring": Choice(("none", "ring", "bars"), "a foot rest: none, a torus through the legs, or bars"),
         "footring_height": Range(0.25, 0.45, "foot rest height as a fraction of the legs' length"),
-    }, _stool)
+    }, _stool,
+    height_m=Range(0.45, 0.80, "overall height (metres): low stools 0.45 m, counter 0.65 m, bar stools 0.75-0.80 m (Neufert)"))

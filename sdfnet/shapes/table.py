@@ -72,4 +72,5 @@ FAMILY = Family("table", "rect or round top on 4 or 3 legs (aprons, stretchers),
         "stretcher_height": Range(0.08, 0.25, "stretchers' height above the floor"),
         "overhang": Range(0.02, 0.12, "how far the top reaches past the legs' (frame's) outer faces"),
         "leg_inset": Range(0.0, 0.15, "extra inset of the legs (frame) from a rect top's ends"),
-    }, _table)
+    }, _table,
+    height_m=Range(0.40, 0.76, "overall height (metres): coffee tables 0.40-0.46 m to desks and dining tables 0.72-0.76 m (Neufert; EN 527-1)"))

@@ -22,9 +22,11 @@ with it, so every capture sees the object as before:
 F@1 % (ConvONet's, longest edge: scale-free) and Chamfer-L1 (longest edges) against the truth in
 the row's frame; for posed rows the rotation error (the angle of the fitted model -> capture
 rotation against the true one: yaw, plus any tilt of up), reported where the fit calls the yaw
-identifiable, the scale error of the pose, and the size error (the mesh's bounding-box diagonal
-against the truth's: what a user measures; the pose's scale alone trades against the code's own
-size, since the training shapes' sizes vary 2x within a family). Writes OUT.md / OUT.csv.
+identifiable, the scale error of the pose (metres per canonical unit: in the canonical frame the
+code holds proportions only), the size error (the mesh's bounding-box diagonal against the
+truth's: what a user measures) and the height interval the view leaves open (its hi / lo, from
+``fit.pose.scale_interval``). By default each object stands at its real size in metres (its
+entry's ``metres_per_unit``); ``--drawn-scale`` draws the scale as before. Writes OUT.md / OUT.csv.
 """
 
 from __future__ import annotations
@@ -65,20 +67,22 @@ def _diagonal(vertices: np.ndarray) -> float:
     return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
 
 
-def moved(rng):
+def moved(rng, real_size: float | None = None):
     """A random move of an object and its camera: ``(Pose, floor height)``, drawn from ``rng`` in a
-    fixed order (``tools.experiments.diag_pose`` redraws the same moves from the same seed)."""
+    fixed order (``tools.experiments.diag_pose`` redraws the same moves from the same seed). The
+    scale is the shape's ``real_size`` (metres per canonical unit) where given, else drawn."""
     from sdfnet.fit.pose import Pose
 
     yaw = rng.uniform(0, 2 * np.pi)
     scale = float(np.exp(rng.uniform(*np.log(SCALE_RANGE))))
+    scale = scale if real_size is None else float(real_size)
     floor = rng.uniform(*FLOOR_RANGE)
     xz = rng.uniform(-SHIFT_MAX, SHIFT_MAX, 2)
     return Pose(yaw, np.array([xz[0], floor - FLOOR_Y * scale, xz[1]]), scale), floor
 
 
-def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, methods=METHODS
-              ) -> tuple[list[dict], dict]:
+def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, methods=METHODS,
+              real_size: bool = True) -> tuple[list[dict], dict]:
     import trimesh
 
     from sdfnet.pipelines.capture import reconstruct_capture
@@ -87,7 +91,7 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
 
     gt = load_mesh(root / shape["mesh"])
     vp = viewpoints(1)[0]
-    true, floor = moved(rng)
+    true, floor = moved(rng, shape.get("metres_per_unit") if real_size else None)
     moved_gt = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
     depth_cfg = ScanConfig(floor=True, seed=BenchConfig.seed)
     cloud = scan_mesh(gt, vp, ScanConfig(points=BenchConfig.scan_points, seed=BenchConfig.seed))
@@ -126,12 +130,16 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
         row = {"shape": shape["id"], "family": shape["family"], "method": method, "fscore@0.01": m["fscore@0.01"],
                "chamfer_l1": m["chamfer_l1"], "seconds": seconds, "yaw_true_deg": np.degrees(true.yaw),
                "scale_true": true.scale, "rotation_error_deg": "", "scale_error": "", "size_error": "",
-               "yaw_identifiable": "", "surface_residual": "", "kept_first_round": ""}
+               "yaw_identifiable": "", "surface_residual": "", "kept_first_round": "", "height_m": "",
+               "height_interval": "", "prior_z": ""}
         if posed:
             p = info["pose"]
             row.update(scale_error=abs(p["scale"] / true.scale - 1), yaw_identifiable=p["yaw_identifiable"],
                        surface_residual=p["surface_residual"], kept_first_round=p.get("refit", {}).get("kept_first_round", ""),
                        size_error=abs(_diagonal(res.vertices) / _diagonal(truth_v) - 1) if len(res.vertices) else 1.0)
+            size = p["size"]
+            row.update(height_m=size["height_m"], prior_z=size.get("prior_z", ""),
+                       height_interval=size["height_interval_m"][1] / max(size["height_interval_m"][0], 1e-12))
             if p["yaw_identifiable"]:
                 row.update(rotation_error_deg=rotation_error_deg(np.array(p["transform"]), truth_pose))
         rows.append(row)
@@ -172,7 +180,7 @@ def summarise(rows: list[dict]) -> str:
     methods = list(dict.fromkeys(r["method"] for r in rows))
     base = {"auto-cloud": "given-cloud", "auto-depth": "given-depth", "auto-camera": "given-depth"}
     out = ["| family | row | F@1 % | F vs given | s | time vs given | rotation error, identifiable (n) | "
-           "scale error | size error |", "|---|" + "---|" * 8]
+           "scale error | size error | height interval hi/lo |", "|---|" + "---|" * 9]
     for f in fams + [None]:
         for meth in methods:
             fb, tb = _med(rows, meth, "fscore@0.01", f), _med(rows, meth, "seconds", f)
@@ -185,9 +193,10 @@ def summarise(rows: list[dict]) -> str:
                 n_id = sum(1 for r in rows if r["method"] == meth and (f is None or r["family"] == f)
                            and r["rotation_error_deg"] != "")
                 errs = (f"{_med(rows, meth, 'rotation_error_deg', f):.1f} deg ({n_id}) | "
-                        f"{100 * _med(rows, meth, 'scale_error', f):.1f} % | {100 * _med(rows, meth, 'size_error', f):.1f} %")
+                        f"{100 * _med(rows, meth, 'scale_error', f):.1f} % | {100 * _med(rows, meth, 'size_error', f):.1f} % | "
+                        f"{_med(rows, meth, 'height_interval', f):.2f}")
             else:
-                errs = " | |"
+                errs = " | | |"
             out.append(f"| {f or '**all**'} | {meth} | {fb:.3f} | {ratio} | {tb:.1f} | {tratio} | {errs} |")
     return "\n".join(out)
 
@@ -210,6 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override an InferConfig field (extract.KEY: ExtractConfig), as tools.bench.real")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--drawn-scale", action="store_true",
+                    help="move each object by a scale drawn from [0.5, 2] instead of its real size (metres)")
     a = ap.parse_args(argv)
     methods = tuple(m for m in a.methods.split(",") if m)
     if not methods or set(methods) - set(METHODS):
@@ -232,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     for s in shapes:
-        r, meshes = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg, methods)
+        r, meshes = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg, methods, not a.drawn_scale)
         rows += r
         if s["id"] == a.gallery and "auto-camera" in meshes:
             render_gallery(out.parent / f"{out.name}_gallery.png", s["id"], meshes)
@@ -247,8 +258,9 @@ def main(argv: list[str] | None = None) -> int:
         f"# Unknown pose: (a) the pose given against (b, c) `--pose auto`\n\n`{cmd}`: {len(shapes)} held-out shapes, "
         f"one view each ({np.round(viewpoints(1)[0], 3).tolist()}; clouds {BenchConfig.scan_points} points, depth "
         f"captures {ScanConfig.width}x{ScanConfig.height} with the floor in view). The posed rows move object and camera "
-        f"by a random yaw, a shift of up to {SHIFT_MAX:g} along the floor, a scale in {list(SCALE_RANGE)} and a floor "
-        f"height in {list(FLOOR_RANGE)}: auto-cloud is told up = +y and the floor height; auto-depth has the room's "
+        f"by a random yaw, a shift of up to {SHIFT_MAX:g} along the floor, "
+        f"{'a scale in ' + str(list(SCALE_RANGE)) if a.drawn_scale else 'to its real size (metres, the dataset' + chr(39) + 's metres_per_unit)'} "
+        f"and a floor height in {list(FLOOR_RANGE)}: auto-cloud is told up = +y and the floor height; auto-depth has the room's "
         f"extrinsic (+y up) and finds the floor; auto-camera has an intrinsic-only camera and finds up and floor. "
         f"Medians; F@1 % is ConvONet's (longest edge, scale-free); 'F vs given' and 'time vs given' divide by the "
         f"pose-given row of the same input (auto-camera by given-depth); settings: "
