@@ -162,24 +162,24 @@ def test_two_objects_in_a_cloud_keep_the_largest_with_a_warning_and_fragments_st
 
 
 def test_room_capture_with_pose_auto_through_the_cli(tiny_run, tiny_dataset, tmp_path):
-    """A capture whose extrinsic puts the object 1.8x larger far from the origin: `--pose auto`
-    finds the room's floor, and the mesh comes back in the room frame around the object; a zero
-    --up is a one-line error."""
+    """A capture of a shape at its real size (metres), far from the origin: `--pose auto` finds the
+    room's floor, and the mesh comes back in the room frame around the object, with no size
+    warning; a zero --up is a one-line error."""
     from conftest import assert_user_error, run_cli
     from sdfnet.data.dataset import read_manifest
     from sdfnet.io import load_mesh
 
     shape = [s for s in read_manifest(tiny_dataset)["shapes"] if s["split"] == "train"][0]
-    gt = load_mesh(tiny_dataset / shape["mesh"])
-    gt.apply_scale(ROOM_SCALE)
+    gt = load_mesh(tiny_dataset / shape["metric_mesh"])
     gt.apply_translation(ROOM_SHIFT)
-    eye = np.array([1.6, 1.3, 2.1]) * ROOM_SCALE + ROOM_SHIFT
+    eye = np.array([1.6, 1.3, 2.1]) * shape["height_m"] + ROOM_SHIFT
     depth, cam = scan_depth(gt, eye, ScanConfig(floor=True, width=96, height=72))
     path = tmp_path / "room.png"
     write_depth(path, depth)
     (tmp_path / "room.json").write_text(json.dumps(camera_json(cam)))
     out = tmp_path / "rec.ply"
-    flags = ["--iters", "40", "--pose-iters", "80", "--resolution", "24", "--adapt-iters", "0"]
+    # --family: the tiny run's codes alone may take a chair for a mug, whose prior would warn of its size
+    flags = ["--iters", "40", "--pose-iters", "80", "--resolution", "24", "--adapt-iters", "0", "--family", shape["family"]]
     assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--up", "0,0,0", *flags),
                       "not all zero")
     p = run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--json", *flags)

@@ -178,7 +178,8 @@ def test_a_gap_seen_through_is_empty_space_and_a_gap_behind_an_occluder_is_hidde
     between them, is not hidden; the same gap with a box in front of it is."""
     from sdfnet.sensing.segment import gap_hidden
 
-    left, right = _place("cabinet", 41, [-0.6, 0.0]), _place("cabinet", 42, [0.6, 0.0])
+    # two 60 cm cabinets, 1.2 m apart centre to centre
+    left, right = _place("cabinet", 41, [-0.6, 0.0], scale=0.6), _place("cabinet", 42, [0.6, 0.0], scale=0.6)
     a = np.array([left.vertices[:, 0].max(), 0.3, 0.0])
     b = np.array([right.vertices[:, 0].min(), 0.3, 0.0])
     depth, cam = _capture(_scene([left, right], [0.0, 1.0, 2.5]))
@@ -207,8 +208,8 @@ def test_touching_objects_come_back_as_one_object_covering_both():
 
 
 def test_object_cut_by_the_image_border_one_object_and_an_empty_floor():
-    cabinet = _place("cabinet", 12, [0.0, 0.0])
-    chair = _place("chair", 13, [1.1, 0.0])
+    cabinet = _place("cabinet", 12, [0.0, 0.0], scale=0.6)  # 60 cm, and a chair of 80 cm beside it
+    chair = _place("chair", 13, [1.1, 0.0], scale=0.8)
     # a narrow field of view on the pair: the chair is cut by the image's edge
     depth, cam = _capture(_scene([cabinet, chair], [-0.3, 1.3, 2.2]), fov=25.0)
     cut = observe_scene(depth, cam, CaptureConfig())

@@ -163,6 +163,23 @@ def capture_cfg(cfg: InferConfig, scale0: float) -> InferConfig:
 
 
 @torch.no_grad()
+def start_scores(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
+                 yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig) -> torch.Tensor:
+    """``(len(yaws), c)`` loss of every training code ``codes (c, d)`` at every yaw, placed at
+    ``shift_xz (2,)`` and its scale in ``scales`` (one, or ``(c,)``), on ``START_ROWS`` seeded rows:
+    what ``pose_starts`` ranks."""
+    device = codes.device
+    k = len(codes)
+    base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
+    sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
+    rows = _start_rows(constraints, cfg, k, device)
+    lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
+    ccfg = capture_cfg(cfg, float(np.exp(np.median(base))))
+    return torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
+                                   floor_y, ccfg).cpu() for y in yaws])
+
+
+@torch.no_grad()
 def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
                 yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig,
                 families: list[str] | None = None, count: int | None = None) -> tuple:
@@ -178,13 +195,7 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     device = codes.device
     k = len(codes)
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
-    ref = float(np.exp(np.median(base)))
-    sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
-    rows = _start_rows(constraints, cfg, k, device)
-    lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
-    ccfg = capture_cfg(cfg, ref)
-    scores = torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
-                                     floor_y, ccfg).cpu() for y in yaws])
+    scores = start_scores(decoder, codes, constraints, floor_y, yaws, shift_xz, scales, cfg)
     order = [divmod(int(i), k) for i in scores.flatten().argsort()]
     n = min(count or cfg.starts, len(order))
     per_yaw = -(-n // len(yaws))

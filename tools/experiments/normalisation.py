@@ -49,13 +49,13 @@ def views(size: float, count: int, rng: np.random.Generator) -> list[np.ndarray]
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m tools.experiments.normalisation", description=__doc__.split("\n\n")[0])
     ap.add_argument("dataset")
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--shapes", type=int, default=0, help="first N shapes per family (0: all)")
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     root = Path(args.dataset)
     rng = np.random.default_rng(args.seed)
     per: dict[str, list] = {}
