@@ -264,3 +264,33 @@ def test_a_second_object_in_a_posed_cloud_is_dropped_with_a_warning_and_the_refi
     assert info["points_used"] < 0.9 * len(cloud)
     assert abs(info["pose"]["scale"] / 1.3 - 1) < 0.05 and "refit" in info["pose"]
     assert info["pose"]["surface_residual"] < 0.2 * POOR_FIT_RESIDUAL and "refit" in info["seconds"]
+
+
+def _two_box_rows(code: torch.Tensor, keep=lambda m: np.ones(len(m), bool)) -> Constraints:
+    """Rows within 0.03 of ``TwoBoxes``' surface under ``code`` (the model's frame is the capture's:
+    scale 1, floor at ``FLOOR_Y``), those ``keep(points)`` selects, with their exact targets."""
+    rng = np.random.default_rng(3)
+    m = rng.uniform(-0.9, 0.9, (60000, 3))
+    with torch.no_grad():
+        d = TwoBoxes()(code.expand(len(m), -1), torch.as_tensor(m, dtype=torch.float32)).numpy().astype(np.float64)
+    sel = (np.abs(d) < 0.03) & keep(m)
+    return Constraints(m[sel], d[sel], np.full(sel.sum(), np.inf), np.zeros(sel.sum(), bool))
+
+
+def test_scale_interval_is_narrow_with_the_whole_object_in_view_and_wide_with_one_face_only():
+    """All round the object its size is fixed: the interval hugs the true scale. The middle of
+    one face alone (its top, sides and floor edge out of view) fits any larger copy moved back,
+    so the interval reaches the profile's upper end; a copy smaller than the patch cannot hold it,
+    so the lower end stays near the truth."""
+    from sdfnet.fit.pose import SCALE_PROFILE, scale_interval
+
+    code = torch.zeros(2)
+    truth = Pose(0.0, np.array([0.0, 0.0, 0.0]), 1.0)  # the model's floor FLOOR_Y where it is
+    cfg = InferConfig(clamp=0.1)
+    lo, hi = scale_interval(TwoBoxes(), code, truth, _two_box_rows(code), FLOOR_Y, cfg)
+    assert lo <= 1.0 <= hi and hi / lo < 1.2, (lo, hi)
+    # the seat's front face (z = 0.35), its middle: |x| < 0.25 of the 0.4 half-width, below 0.3 of its 0.5 height
+    face = _two_box_rows(code, lambda m: (m[:, 2] > 0.3) & (np.abs(m[:, 0]) < 0.25) & (m[:, 1] < FLOOR_Y + 0.3)
+                         & (m[:, 1] > FLOOR_Y + 0.05))
+    lo, hi = scale_interval(TwoBoxes(), code, truth, face, FLOOR_Y, cfg)
+    assert lo <= 1.0 and hi >= 0.9 * SCALE_PROFILE[-1] and hi / lo > 1.8, (lo, hi)

@@ -101,6 +101,11 @@ class Pose:
         m = self.matrix()
         return np.asarray(points) @ m[:3, :3].T + m[:3, 3]
 
+    def to_model(self, points: np.ndarray) -> np.ndarray:
+        """``points (n, 3)`` of the capture's frame in the model's frame (the inverse of ``to_capture``)."""
+        m = np.linalg.inv(self.matrix())
+        return np.asarray(points) @ m[:3, :3].T + m[:3, 3]
+
 
 def yaw_hypotheses(points: np.ndarray, count: int = YAW_HYPOTHESES) -> np.ndarray:
     """``(count,)`` yaw starts (radians) from the principal axis of the xz footprint of
@@ -393,33 +398,67 @@ def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
     return code2, pose2, fit
 
 
-SCALE_PROFILE = np.exp(np.linspace(np.log(0.5), np.log(2.0), 41))
-"""The scale factors (0.5x-2x, 3.5 % apart) at which ``scale_interval`` scores the fitted pose."""
+SCALE_PROFILE = np.exp(np.linspace(np.log(0.5), np.log(2.0), 21))
+"""The scale factors (0.5x-2x, 7 % apart) at which ``scale_interval`` scores the fitted pose."""
 
 SCALE_INTERVAL_RISE = 0.1
 """``scale_interval`` keeps the scales whose loss lies within 10 % of the fitted one's: what one
 seeded batch of rows cannot tell apart. Not measured."""
 
+SCALE_PROFILE_STEPS, SCALE_PROFILE_ROWS, SCALE_PROFILE_LR = 40, 256, 0.01
+"""At each profiled scale the place on the floor is refitted, the code and yaw kept: 40 Adam
+steps of 256 rows per scale (0.2 M rows for 21 scales, under a tenth of the posed fit's 2.5 M),
+from 0.01 units a step halved every 10 (Adam at a fixed step jitters by about the step, which
+reads as a loss where there is none). Not measured."""
 
-@torch.no_grad()
+SCALE_INTERVAL_FLOOR = 0.01
+"""... or within a hundredth of the clamp (capture units) where the fitted loss is near zero (an
+exact field): a residual that small is below what the constraints resolve."""
+
+
 def scale_interval(decoder: Decoder, code: torch.Tensor, pose: Pose, constraints: Constraints, floor_y: float,
-                   cfg: InferConfig, rows: int = SELECT_ROWS) -> tuple[float, float]:
+                   cfg: InferConfig) -> tuple[float, float]:
     """The scales ``(lo, hi)`` (the fit's units) the view leaves open around the fitted ``pose``
-    (up = identity) and ``code``: the contiguous run of ``pose.scale * SCALE_PROFILE`` around it
-    whose loss on ``rows`` shared rows (code and yaw fixed, the floor kept, the box's centre
-    kept over the floor) stays within ``SCALE_INTERVAL_RISE`` of the fitted scale's. Wide where
-    one face or no top is seen; the ends of the profile where nothing bounds it."""
+    (up = identity) and ``code``: each scale of ``pose.scale * SCALE_PROFILE`` with its place on
+    the floor refitted (``SCALE_PROFILE_STEPS``; code, yaw and floor kept, as a profile
+    likelihood), scored on ``SELECT_ROWS`` shared rows; the contiguous run around the fitted
+    scale whose loss stays within ``SCALE_INTERVAL_RISE`` of its loss. Narrow where the view
+    shows the object's top and floor (its height), wide where it does not (the top out of view);
+    the profile's ends where nothing bounds it."""
     device = code.device
     P, T, U, F = constraint_tensors(constraints, device)
     k = len(SCALE_PROFILE)
-    sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed + 3))[:rows].to(device)
-    log_scale = torch.as_tensor(np.log(pose.scale * SCALE_PROFILE), dtype=torch.float32, device=device)
+    scales = pose.scale * SCALE_PROFILE
+    log_scale = torch.as_tensor(np.log(scales), dtype=torch.float32, device=device)
     yaw = torch.full((k,), float(pose.yaw), device=device)
-    sxz = torch.as_tensor(np.tile(pose.shift[[0, 2]], (k, 1)), dtype=torch.float32, device=device)
-    loss = _pose_rows(decoder, code.expand(k, -1), yaw, sxz, log_scale, *_same_rows(P, T, U, F, sel, k), floor_y,
-                      capture_cfg(cfg, 1.0)).cpu().numpy()
+    # each scale starts grown about the observed surface's centroid, not the object's centre: a
+    # face seen alone stays in its plane (grown about the centre, a larger copy's face lands a
+    # clamp away, where the clamped loss has no gradient to bring it back)
+    on = constraints.target == 0
+    c0 = constraints.points[on].mean(0) if on.any() else constraints.points.mean(0)
+    m0 = pose.to_model(c0[None])[0]
+    turned = (yaw_matrix(pose.yaw) @ m0)[[0, 2]]
+    start = c0[[0, 2]][None] - scales[:, None] * turned[None]
+    sxz = torch.as_tensor(start, dtype=torch.float32, device=device).requires_grad_(True)
+    codes, ccfg = code.detach().expand(k, -1), capture_cfg(cfg, 1.0)
+    g = torch.Generator().manual_seed(cfg.seed + 3)
+    opt = torch.optim.Adam([sxz], lr=SCALE_PROFILE_LR)
+    freeze(decoder)
+    try:
+        for it in range(SCALE_PROFILE_STEPS):
+            opt.param_groups[0]["lr"] = SCALE_PROFILE_LR * 0.5 ** (it // 10)
+            idx = torch.randint(len(P), (k, SCALE_PROFILE_ROWS), generator=g).to(device)
+            adam_step(opt, _pose_rows(decoder, codes, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
+                                      ccfg).sum(), "scale profile", it)
+    finally:
+        for p in decoder.parameters():
+            p.requires_grad_(True)
+    with torch.no_grad():
+        sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed + 4))[:SELECT_ROWS].to(device)
+        loss = _pose_rows(decoder, codes, yaw, sxz.detach(), log_scale, *_same_rows(P, T, U, F, sel, k), floor_y,
+                          ccfg).cpu().numpy()
     mid = int(np.argmin(np.abs(SCALE_PROFILE - 1.0)))
-    ok = loss <= loss[mid] * (1 + SCALE_INTERVAL_RISE) + 1e-12
+    ok = loss <= loss[mid] + max(SCALE_INTERVAL_RISE * loss[mid], SCALE_INTERVAL_FLOOR * ccfg.clamp)
     lo, hi = mid, mid
     while lo > 0 and ok[lo - 1]:
         lo -= 1
