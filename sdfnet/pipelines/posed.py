@@ -295,7 +295,9 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         fit["final_loss"] = refit["final_loss"]
         model_cons = to_model_constraints(cons, pose)
         seconds["refit"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     interval = scale_interval(decoder, code, pose, cons, frame.floor, infer_cfg)
+    seconds["scale_interval"] = time.perf_counter() - t1
     res, adapted = adapted_mesh(decoder, code, model_cons, infer_cfg, extract_cfg, seconds)
     placed = frame.place(pose)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))

@@ -131,7 +131,8 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
                "chamfer_l1": m["chamfer_l1"], "seconds": seconds, "yaw_true_deg": np.degrees(true.yaw),
                "scale_true": true.scale, "rotation_error_deg": "", "scale_error": "", "size_error": "",
                "yaw_identifiable": "", "surface_residual": "", "kept_first_round": "", "height_m": "",
-               "height_interval": "", "prior_z": ""}
+               "height_interval": "", "prior_z": "",
+               "stages": " ".join(f"{k}={v:.2f}" for k, v in info.get("seconds", {}).items() if isinstance(v, float))}
         if posed:
             p = info["pose"]
             row.update(scale_error=abs(p["scale"] / true.scale - 1), yaw_identifiable=p["yaw_identifiable"],
