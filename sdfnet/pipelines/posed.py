@@ -25,7 +25,6 @@ from sdfnet.fit.pose import (
     proposal_starts,
     scale_interval,
     second_round,
-    start_scores,
     to_model_constraints,
     yaw_hypotheses,
     yaw_identifiable,
@@ -204,30 +203,6 @@ def _start_centre(frame: PosedFrame) -> np.ndarray:
     return centre
 
 
-UPSIDE_DOWN_RATIO = 0.5
-"""With no viewpoint to tell up from down, a cloud is warned about when the run's best start
-(``fit.pose.start_scores``) fits it turned over at under half the loss of its best start the
-right way up: no training shape stands on its top."""
-
-
-def upside_down_warning(model: TrainedModel, cloud: np.ndarray, up: np.ndarray, heights: np.ndarray,
-                        cfg: InferConfig, name: str) -> list[str]:
-    """A warning when ``cloud (n, 3)`` (no viewpoint) looks upside down along ``up``: every start
-    code scored at the footprint's yaws both ways up, each on its lowest point
-    (``UPSIDE_DOWN_RATIO``)."""
-    best = []
-    for sign in (1.0, -1.0):
-        frame = posed_frame(cloud, None, sign * np.asarray(up, dtype=np.float64), None, heights, None, name)
-        cons = build_constraints(frame.points, None, cfg)
-        codes = model.start_codes(cfg.family)[0]
-        best.append(float(start_scores(model.decoder, codes, cons, frame.floor, yaw_hypotheses(frame.points),
-                                       _start_centre(frame), frame.scales, cfg).min()))
-    if best[1] < UPSIDE_DOWN_RATIO * best[0]:
-        return [f"{name}: the run's shapes fit the cloud far better turned over (start loss {best[1]:.3g} against "
-                f"{best[0]:.3g}): is --up {np.round(up, 3).tolist()} upside down? (a viewpoint would tell)"]
-    return []
-
-
 def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame, cfg: InferConfig) -> tuple:
     """The posed fit's starts on ``cons`` (``frame``'s units): every start code scored at the
     footprint's yaws (``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an
@@ -276,8 +251,6 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
         warnings, cloud = other_objects_warning(int(keep.sum()), others), cloud[keep]
     heights = start_heights(model, infer_cfg.family) if heights is None else heights
     frame = posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
-    if viewpoint is None:
-        warnings = warnings + upside_down_warning(model, cloud, up, heights, infer_cfg, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
     starts = pose_search_starts(model, cons, frame, infer_cfg)
     metres = INPUT_METRES[infer_cfg.units]
