@@ -19,7 +19,7 @@ import torch
 from sdfnet.config import ENCODER_INITS, INITS, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.fit.constraints import Constraints, constraint_loss, constraint_tensors
-from sdfnet.prior.model import Decoder, autocast_for, freeze
+from sdfnet.prior.model import Decoder, autocast_for, freeze, thaw
 from sdfnet.runtime import adapt_cpu_threads
 
 SELECT_ROWS = 16384
@@ -264,8 +264,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
                 if cfg.patience and since >= cfg.patience and it > cfg.iters // EARLY_STOP_AFTER and k == 1:
                     break
     finally:
-        for p in decoder.parameters():
-            p.requires_grad_(True)
+        thaw(decoder)
     ends = _start_losses(decoder, code.detach(), P, T, U, F, cfg) if len(code) > 1 or not losses else np.zeros(1)
     final = int(np.argmin(ends))
     return code.detach()[final], {"iters": it + 1 if losses else 0,

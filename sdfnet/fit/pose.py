@@ -30,7 +30,7 @@ from sdfnet.config import InferConfig
 from sdfnet.fit.constraints import Constraints, constraint_loss, constraint_tensors
 from sdfnet.fit.latent import LR_DROP_FACTOR, SELECT_ROWS, adam_step, keep_rows, top_up_by_family
 from sdfnet.frame import FLOOR_Y, yaw_matrix
-from sdfnet.prior.model import Decoder, autocast_for, freeze
+from sdfnet.prior.model import Decoder, autocast_for, freeze, thaw
 
 YAW_HYPOTHESES = 12
 """Yaw starts every 30 degrees from the footprint's principal axis. The loss's basin in yaw is
@@ -353,8 +353,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
             if progress is not None:
                 progress(it + 1, cfg.iters, float(per_start.detach().min()))
     finally:
-        for p in decoder.parameters():
-            p.requires_grad_(True)
+        thaw(decoder)
     final = shared_losses(decoder, run.params, P, T, U, F, SELECT_ROWS, floor_y, ccfg, cfg.seed + 1)
     final = final + run.prior_term(run.params[3].detach()).cpu()
     code, yaw, sxz, log_scale = (t.detach() for t in run.params)
@@ -451,8 +450,7 @@ def scale_interval(decoder: Decoder, code: torch.Tensor, pose: Pose, constraints
             adam_step(opt, _pose_rows(decoder, codes, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
                                       ccfg).sum(), "scale profile", it)
     finally:
-        for p in decoder.parameters():
-            p.requires_grad_(True)
+        thaw(decoder)
     with torch.no_grad():
         sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed + 4))[:SELECT_ROWS].to(device)
         loss = _pose_rows(decoder, codes, yaw, sxz.detach(), log_scale, *_same_rows(P, T, U, F, sel, k), floor_y,

@@ -167,6 +167,14 @@ def freeze(module: nn.Module) -> nn.Module:
     return module
 
 
+def thaw(module: nn.Module) -> nn.Module:
+    """Undo ``freeze``'s gradient switch: every weight asks for a gradient again (the mode is left
+    as it is). Returns ``module``."""
+    for p in module.parameters():
+        p.requires_grad_(True)
+    return module
+
+
 class LatentField:
     """A field: the decoder bound to one latent code. ``points (n, 3)`` -> ``sdf (n,)`` numpy.
 
