@@ -254,8 +254,10 @@ CAPTURE_CASES = [
     ("depth-scale-1000x", lambda c: [c.scale, "--depth-scale", "1"], "--depth-scale"),
     ("depth-scale-1000x-small", lambda c: [c.scale, "--depth-scale", "1000000"], "--depth-scale"),
     ("inf-depth", lambda c: [c.root / "inf.npy"], "Inf"),
-    ("floor-alone", lambda c: [c.floor_only], "only the support plane"),
-    ("few-pixels", lambda c: [c.few], "pixels see an object inside"),
+    ("floor-alone", lambda c: [c.floor_only, "--pose", "given"], "only the support plane"),
+    ("few-pixels", lambda c: [c.few, "--pose", "given"], "pixels see an object inside"),
+    ("floor-alone-posed", lambda c: [c.floor_only], "no object in view"),
+    ("few-pixels-posed", lambda c: [c.few], "no object in view"),
     ("viewpoint-given", lambda c: [c.good, "--viewpoint", "1,1,1"], "drop --viewpoint"),
     ("bad-misses", lambda c: [c.good, "--misses", "sometimes"], "--misses"),
 ]
@@ -284,7 +286,7 @@ def test_scan_to_png_then_reconstruct_the_capture(cap, tmp_path, capsys):
     from sdfnet.cli import main
 
     out = tmp_path / "rec.ply"
-    assert main(["reconstruct", str(cap.run), str(cap.good), "--out", str(out), "--iters", "5",
+    assert main(["reconstruct", str(cap.run), str(cap.good), "--out", str(out), "--pose", "given", "--iters", "5",
                  "--resolution", "16", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["input"] == "capture" and rep["plane"]["removed"] and abs(rep["plane"]["height"] - FLOOR_Y) < 1e-3
@@ -294,7 +296,7 @@ def test_scan_to_png_then_reconstruct_the_capture(cap, tmp_path, capsys):
     npy = tmp_path / "good.npy"
     write_depth(npy, read_depth(cap.good))
     shutil.copy(cap.good.with_suffix(".json"), npy.with_suffix(".json"))
-    assert main(["reconstruct", str(cap.run), str(npy), "--out", str(tmp_path / "r2.ply"), "--iters", "5",
+    assert main(["reconstruct", str(cap.run), str(npy), "--out", str(tmp_path / "r2.ply"), "--pose", "given", "--iters", "5",
                  "--resolution", "16", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["pixels"] == rep["pixels"]
 

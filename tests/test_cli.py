@@ -61,7 +61,7 @@ def test_whole_chain_through_the_cli(tmp_path):
     assert run_cli("scan", test_mesh, "--viewpoint", "1.5,1,2", "--out", cloud, "--points", "800").returncode == 0
     assert json.loads((tmp_path / "scan.json").read_text())["viewpoint"] == [1.5, 1.0, 2.0]
     rec = tmp_path / "rec.obj"
-    p = run_cli("reconstruct", run, cloud, "--out", rec, "--iters", "20", "--resolution", "24", "--json")
+    p = run_cli("reconstruct", run, cloud, "--out", rec, "--pose", "given", "--iters", "20", "--resolution", "24", "--json")
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     assert rep["viewpoint"] == [1.5, 1.0, 2.0] and set(rep["seconds"]) >= {"optimise", "extract", "total"}
@@ -178,7 +178,7 @@ def test_reconstruct_warnings_go_to_stderr_and_the_result_to_stdout(tiny_run, tm
     warns there, while stdout keeps the stage times and the line saying what was written."""
     cloud = tmp_path / "bare.xyz"  # no side-car: no viewpoint
     np.savetxt(cloud, np.random.default_rng(0).normal(scale=0.3, size=(400, 3)))
-    p = run_cli("reconstruct", tiny_run, cloud, "--out", tmp_path / "r.ply", "--iters", "5", "--adapt-iters", "0",
+    p = run_cli("reconstruct", tiny_run, cloud, "--out", tmp_path / "r.ply", "--pose", "given", "--iters", "5", "--adapt-iters", "0",
                 "--resolution", "16")
     assert p.returncode == 0, p.stderr
     assert "warning: no viewpoint" in p.stderr and "warning:" not in p.stdout, (p.stdout, p.stderr)

@@ -181,7 +181,7 @@ def test_reconstruct_uses_the_encoder_by_default(encoder_run, tiny_dataset, tmp_
     scan = tmp_path / "scan.ply"
     scan_file(tiny_dataset / "meshes" / f"{TrainedModel.load(run, 'cpu').shape_ids[0]}.ply", [1.6, 1.2, 2.0], scan,
               ScanConfig(points=500))
-    rep = reconstruct(run, scan, tmp_path / "rec.ply", infer_cfg=InferConfig(iters=5, adapt_iters=0), device="cpu")
+    rep = reconstruct(run, scan, tmp_path / "rec.ply", pose="given", infer_cfg=InferConfig(iters=5, adapt_iters=0), device="cpu")
     assert rep["infer"]["init"] == "encoder" and rep["iters_run"] == 5 and "start" in rep["seconds"]
     assert (tmp_path / "rec.ply").is_file()
 
@@ -194,7 +194,7 @@ def test_cli_no_encoder_and_init_encoder_refused_without_one(tiny_dataset, tiny_
     scan = tmp_path / "scan.ply"
     assert run_cli("scan", tiny_dataset / "meshes" / "chair_000.ply", "--viewpoint", "1.6,1.2,2", "--out", scan,
                    "--points", "300").returncode == 0
-    assert_user_error(run_cli("reconstruct", run, scan, "--out", tmp_path / "r.ply", "--init", "encoder"),
+    assert_user_error(run_cli("reconstruct", run, scan, "--out", tmp_path / "r.ply", "--pose", "given", "--init", "encoder"),
                       "no encoder", "--init best")
 
 

@@ -109,12 +109,12 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
 
 
 @pytest.mark.parametrize("s", [2.5, 1000.0])
-def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run, tiny_dataset, tmp_path, s):
-    """``sdfnet reconstruct --pose auto --up``: a scan of a training mesh moved 3 units away,
-    turned 100 degrees and scaled 2.5x, or 1000x (a capture in millimetres), which
-    ``reconstruct`` refuses without a pose, comes back as a mesh around the moved cloud, with the
-    4x4 transform and its scale in ``--json``; missing or misplaced pose flags are one-line
-    errors."""
+def test_reconstruct_writes_the_mesh_in_the_clouds_own_frame_with_no_pose_flag(tiny_run, tiny_dataset, tmp_path, s):
+    """``sdfnet reconstruct RUN CLOUD --viewpoint V``, no other flag: a scan of a training mesh
+    moved 3 units away, turned 100 degrees and scaled 2.5x, or 1000x (a capture in millimetres),
+    +y up, which ``--pose given`` refuses (not in the model's frame), comes back as a mesh around
+    the moved cloud, with the 4x4 transform and its scale in ``--json``; misplaced pose flags are
+    one-line errors."""
     import json
 
     from conftest import assert_user_error, run_cli
@@ -134,11 +134,11 @@ def test_reconstruct_pose_auto_writes_the_mesh_in_the_clouds_own_frame(tiny_run,
     out = tmp_path / "rec.ply"
     flags = ["--viewpoint", ",".join(map(str, moved.to_capture(vp[None])[0])), "--pose-iters", "80",
              "--resolution", "24", "--adapt-iters", "0"]
-    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, *flags), "far outside the dataset frame")
-    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", *flags), "--up X,Y,Z")
-    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--up", "0,1,0", *flags), "--pose auto")
+    given = ("--pose", "given")
+    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, *given, *flags), "far outside the dataset frame")
+    assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, *given, "--up", "0,1,0", *flags), "--pose auto")
     assert not out.exists()
-    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--up", "0,1,0", "--json", *flags)
+    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--json", *flags)
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     m = np.array(rep["pose"]["transform"])

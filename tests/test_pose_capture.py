@@ -182,7 +182,7 @@ def test_room_capture_with_pose_auto_through_the_cli(tiny_run, tiny_dataset, tmp
     flags = ["--iters", "40", "--pose-iters", "80", "--resolution", "24", "--adapt-iters", "0", "--family", shape["family"]]
     assert_user_error(run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--up", "0,0,0", *flags),
                       "not all zero")
-    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--pose", "auto", "--json", *flags)
+    p = run_cli("reconstruct", tiny_run, path, "--out", out, "--json", *flags)
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     floor = ROOM_SHIFT[1] + gt.bounds[0, 1] - ROOM_SHIFT[1]

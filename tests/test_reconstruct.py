@@ -46,7 +46,7 @@ def test_free_space_bounds_are_valid_for_a_sphere():
 def test_reconstruct_on_a_tiny_model_returns_a_mesh(tiny_run, tiny_dataset, tmp_path):
     cloud = tmp_path / "scan.ply"
     scan_file(_test_shape(tiny_dataset), (1.5, 1.0, 2.0), cloud, ScanConfig(points=500))
-    rep = reconstruct(tiny_run, cloud, tmp_path / "rec.ply", infer_cfg=InferConfig(iters=30),
+    rep = reconstruct(tiny_run, cloud, tmp_path / "rec.ply", pose="given", infer_cfg=InferConfig(iters=30),
                       extract_cfg=ExtractConfig(resolution=32))
     m = load_mesh(tmp_path / "rec.ply")
     assert len(m.faces) > 0 and np.isfinite(m.vertices).all()
@@ -57,7 +57,7 @@ def test_reconstruct_on_a_tiny_model_returns_a_mesh(tiny_run, tiny_dataset, tmp_
 def test_missing_viewpoint_warns_and_still_works(tiny_run, tiny_dataset, tmp_path):
     cloud = tmp_path / "c.xyz"
     write_cloud(cloud, scan_mesh(load_mesh(_test_shape(tiny_dataset)), (1.5, 1.0, 2.0), ScanConfig(points=300)))
-    rep = reconstruct(tiny_run, cloud, tmp_path / "rec.ply", infer_cfg=InferConfig(iters=10),
+    rep = reconstruct(tiny_run, cloud, tmp_path / "rec.ply", pose="given", infer_cfg=InferConfig(iters=10),
                       extract_cfg=ExtractConfig(resolution=24))
     assert any("viewpoint" in w for w in rep["warnings"])
 
@@ -81,15 +81,15 @@ def test_hard_clouds_are_refused_in_one_line_and_leave_nothing(tiny_run, tmp_pat
     one = tmp_path / "one.xyz"
     one.write_text("0 0 0\n")
     with pytest.raises(SdfnetError, match="at least 3 distinct points, got 1"):
-        reconstruct(tiny_run, one, out, infer_cfg=cfg, extract_cfg=ext)
+        reconstruct(tiny_run, one, out, pose="given", infer_cfg=cfg, extract_cfg=ext)
     dup = tmp_path / "dup.npy"
     np.save(dup, np.zeros((100, 3)))  # 100 points, one place
     with pytest.raises(SdfnetError, match="at least 3 distinct points, got 1"):
-        reconstruct(tiny_run, dup, out, infer_cfg=cfg, extract_cfg=ext)
+        reconstruct(tiny_run, dup, out, pose="given", infer_cfg=cfg, extract_cfg=ext)
     far = tmp_path / "far.npy"
     np.save(far, np.random.default_rng(0).normal(size=(100, 3)) + 50)
     with pytest.raises(SdfnetError, match="outside the dataset frame"):
-        reconstruct(tiny_run, far, out, infer_cfg=cfg, extract_cfg=ext)
+        reconstruct(tiny_run, far, out, pose="given", infer_cfg=cfg, extract_cfg=ext)
     assert not out.exists()
     assert not any(p.name.startswith(".rec") for p in tmp_path.iterdir())  # no temporary left behind
 
@@ -107,7 +107,7 @@ def test_a_million_point_scan_is_subsampled_to_max_points(tiny_run, tiny_dataset
     np.save(big, big_cloud)
     out = tmp_path / "rec.ply"
     cfg = InferConfig(iters=5, max_points=2000)
-    rep = reconstruct(tiny_run, big, out, viewpoint=vp, infer_cfg=cfg, extract_cfg=ExtractConfig(resolution=16))
+    rep = reconstruct(tiny_run, big, out, pose="given", viewpoint=vp, infer_cfg=cfg, extract_cfg=ExtractConfig(resolution=16))
     assert rep["points_in"] == 1_000_000 and rep["points_used"] == cfg.max_points
     assert rep["infer"]["max_points"] == cfg.max_points and rep["warnings"] == []
     m = load_mesh(out)
@@ -173,7 +173,7 @@ def test_noisy_and_other_family_clouds_give_finite_meshes_near_the_cloud(tiny_ru
         np.save(path, cloud)
         # the settings this test was calibrated at (the defaults since take more, smaller steps)
         cfg = InferConfig(iters=20, batch=4096, lr=1e-2)
-        rep = reconstruct(tiny_run, path, tmp_path / f"{name}.ply", viewpoint=vp, infer_cfg=cfg,
+        rep = reconstruct(tiny_run, path, tmp_path / f"{name}.ply", pose="given", viewpoint=vp, infer_cfg=cfg,
                           extract_cfg=ExtractConfig(resolution=R))
         m = load_mesh(tmp_path / f"{name}.ply")
         assert len(m.faces) > 0 and np.isfinite(m.vertices).all() and np.isfinite(rep["final_loss"])
@@ -202,7 +202,7 @@ def test_viewpoint_inside_the_shape(tiny_run, tmp_path):
     around = tmp_path / "around.npy"
     np.save(around, mesh.sample(2000, seed=0))  # the whole surface: no camera sees that
     with pytest.raises(SdfnetError, match=r"behind viewpoint .*inside the shape"):
-        reconstruct(tiny_run, around, tmp_path / "a.ply", viewpoint=mesh.centroid,
+        reconstruct(tiny_run, around, tmp_path / "a.ply", pose="given", viewpoint=mesh.centroid,
                     infer_cfg=InferConfig(iters=5), extract_cfg=ExtractConfig(resolution=16))
     # a viewpoint inside the solid the model fits, with the scan wholly in front of it: the
     # cloud alone cannot tell it is wrong
@@ -296,7 +296,7 @@ def test_a_family_hint_starts_only_from_that_familys_codes(tiny_run, tmp_path):
 
     cloud = tmp_path / "c.xyz"
     np.savetxt(cloud, pts[:500])
-    assert_user_error(run_cli("reconstruct", tiny_run, cloud, "--out", tmp_path / "o.ply", "--family", "lamp"),
+    assert_user_error(run_cli("reconstruct", tiny_run, cloud, "--out", tmp_path / "o.ply", "--pose", "given", "--family", "lamp"),
                       "--family lamp", "chair, mug")
     assert not (tmp_path / "o.ply").exists()
 

@@ -127,13 +127,14 @@ def _add_observe_verbs(sub) -> None:
                    help="columns 4-6 of a .xyz/.txt/.npy cloud are normals (default: extra columns, e.g. "
                         "RGB, are ignored; PLY nx/ny/nz and an .npz 'normals' key are always read)")
     s.add_argument("--extract", choices=("dense", "sparse"), default=None, help="extraction grid (default: sparse)")
-    s.add_argument("--pose", choices=("given", "auto"), default=None,
-                   help="given (default): the cloud or capture is in the dataset frame; auto: in its own frame and "
-                        "units, the object standing on a floor at any yaw, place and size: fit the pose with the code "
-                        "and write the mesh in the input's frame (implied by a camera file without an extrinsic)")
+    s.add_argument("--pose", choices=("auto", "given"), default=None,
+                   help="auto (default): the cloud or capture is in a frame of its own, in metres (--units), the "
+                        "object standing on a floor at any yaw, place and size: fit the pose with the code and write "
+                        "the mesh in the input's frame; given: the input lies in the model's canonical frame "
+                        "(centred, on its floor, 1 tall: what sdfnet generate writes to meshes/)")
     s.add_argument("--up", type=direction, default=None,
-                   help="with --pose auto: the floor's normal X,Y,Z in the input's frame (a cloud needs it; a capture "
-                        "finds its floor near it, default its world +y, or the image's up without an extrinsic)")
+                   help="with --pose auto: the floor's normal X,Y,Z in the input's frame (a cloud: default +y; a "
+                        "capture finds its floor near it, default its world +y, or the image's up without an extrinsic)")
     s.add_argument("--floor", type=float, default=None,
                    help="with --pose auto, a cloud: the floor's height along --up (default: its lowest point)")
     s.add_argument("--scene", action="store_true",

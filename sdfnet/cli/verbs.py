@@ -261,7 +261,7 @@ def cmd_reconstruct(args) -> int:
     try:
         rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
                           device=args.device, log=log, budget=args.budget, column_normals=args.column_normals,
-                          progress=bar, camera=args.camera, capture_cfg=capture_cfg, pose=args.pose or "given", up=args.up,
+                          progress=bar, camera=args.camera, capture_cfg=capture_cfg, pose=args.pose or "auto", up=args.up,
                           floor=args.floor, warn=None if args.json else warnings.append)
     finally:
         if bar is not None:

@@ -397,18 +397,22 @@ def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints
     return code2, pose2, fit
 
 
-SCALE_PROFILE = np.exp(np.linspace(np.log(0.5), np.log(2.0), 21))
-"""The scale factors (0.5x-2x, 7 % apart) at which ``scale_interval`` scores the fitted pose."""
+SCALE_PROFILE = np.array([0.5, 0.6, 0.71, 0.84, 0.93, 1.0, 1.07, 1.19, 1.41, 1.68, 2.0])
+"""The scale factors at which ``scale_interval`` scores the fitted pose: 7 % apart next to the fit
+(what a view showing the object's top and floor leaves open), 19 % towards the ends (a face seen
+alone: the interval is wide, its ends coarse). 11 scales, not the 21 of an even 7 % grid: the
+profile cost 5.7 s of the posed path's 49 (tools/results/pose/archive/2026-12-22_canonical-1500.md)."""
 
 SCALE_INTERVAL_RISE = 0.1
 """``scale_interval`` keeps the scales whose loss lies within 10 % of the fitted one's: what one
 seeded batch of rows cannot tell apart. Not measured."""
 
-SCALE_PROFILE_STEPS, SCALE_PROFILE_ROWS, SCALE_PROFILE_LR = 40, 256, 0.01
-"""At each profiled scale the place on the floor is refitted, the code and yaw kept: 40 Adam
-steps of 256 rows per scale (0.2 M rows for 21 scales, under a tenth of the posed fit's 2.5 M),
-from 0.01 units a step halved every 10 (Adam at a fixed step jitters by about the step, which
-reads as a loss where there is none). Not measured."""
+SCALE_PROFILE_STEPS, SCALE_PROFILE_ROWS, SCALE_PROFILE_LR, SCALE_PROFILE_HALVE = 24, 256, 0.01, 6
+"""At each profiled scale the place on the floor is refitted, the code and yaw kept: 24 Adam
+steps of 256 rows per scale (68 k rows for 11 scales, a fortieth of the posed fit's 2.5 M), from
+0.01 units a step halved every 6, to 0.00125 (Adam at a fixed step jitters by about the step,
+which reads as a loss where there is none: ending at 0.0025, a face seen alone read as narrow):
+up to 0.11 units of travel, enough as each scale starts grown about the observed surface."""
 
 SCALE_INTERVAL_FLOOR = 0.01
 """... or within a hundredth of the clamp (capture units) where the fitted loss is near zero (an
@@ -445,7 +449,7 @@ def scale_interval(decoder: Decoder, code: torch.Tensor, pose: Pose, constraints
     freeze(decoder)
     try:
         for it in range(SCALE_PROFILE_STEPS):
-            opt.param_groups[0]["lr"] = SCALE_PROFILE_LR * 0.5 ** (it // 10)
+            opt.param_groups[0]["lr"] = SCALE_PROFILE_LR * 0.5 ** (it // SCALE_PROFILE_HALVE)
             idx = torch.randint(len(P), (k, SCALE_PROFILE_ROWS), generator=g).to(device)
             adam_step(opt, _pose_rows(decoder, codes, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
                                       ccfg).sum(), "scale profile", it)

@@ -69,7 +69,7 @@ def demo(out: str | Path, cfg: DemoConfig = DemoConfig(), log: Callable[[str], N
     timings["scan"] = time.perf_counter() - t0
     log("[5/6] reconstructing from the partial scan")
     rep = reconstruct(out / "run", out / "scan.ply", out / "reconstruction.ply",
-                      extract_cfg=ExtractConfig(resolution=cfg.resolution),
+                      extract_cfg=ExtractConfig(resolution=cfg.resolution), pose="given",
                       device=cfg.device, log=lambda s: log("      " + s))
     timings["reconstruct"] = rep["seconds"]["total"]
     log("[6/6] scoring against the ground truth and rendering")

@@ -24,27 +24,32 @@ from sdfnet.runtime import adapt_cpu_threads
 from sdfnet.sensing.scan import read_viewpoint, sidecar_path
 
 
+WORLD_UP = np.array([0.0, 1.0, 0.0])
+"""A cloud's up where none is given: +y, as in the world frames of Open3D, trimesh and glTF (and
+of ``sdfnet generate``'s metric meshes). A camera frame (y down) needs ``--up 0,-1,0``."""
+
+
 def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
                 viewpoint: np.ndarray | None = None, infer_cfg: InferConfig = InferConfig(),
                 extract_cfg: ExtractConfig = ExtractConfig(), device: str = "auto",
                 log: Callable[[str], None] | None = None, budget: float | None = None,
                 column_normals: bool = False, progress: Callable[[int, int, float], None] | None = None,
                 camera: str | Path | None = None, capture_cfg: CaptureConfig = CaptureConfig(),
-                pose: str = "given", up: np.ndarray | None = None, floor: float | None = None,
+                pose: str = "auto", up: np.ndarray | None = None, floor: float | None = None,
                 warn: Callable[[str], None] | None = None) -> dict:
     """Fit a fresh latent code with the frozen decoder of ``run_dir`` to the observation at
     ``cloud_path`` and write the extracted mesh to ``out`` (format from the extension).
 
-    The observation is a point cloud in the dataset frame, or a depth capture (``is_capture``:
-    a 16-bit ``.png`` or a float ``.npy``) with its Open3D camera file (``camera``, default
-    ``CAP.json`` beside it), whose world frame is the dataset frame; the mesh is written in it.
+    The observation is a point cloud, or a depth capture (``is_capture``: a 16-bit ``.png`` or a
+    float ``.npy``) with its Open3D camera file (``camera``, default ``CAP.json`` beside it).
     A cloud's viewpoint comes from ``viewpoint`` or, if None, from the scan's side-car file;
     without one only the surface constraints are used (weaker: nothing says which side is empty).
-    ``pose = "auto"``: the cloud is in its own frame and units, standing on a floor normal to
-    ``up`` (at height ``floor`` along it, default its lowest point): ``reconstruct_posed``; the
-    mesh is written in the cloud's frame and the report's ``pose`` holds the transform. A
-    capture with ``pose = "auto"``, or whose camera file has no extrinsic, is reconstructed in
-    its own world (or camera) frame, up and floor from its support plane (``up``: the guess).
+    ``pose = "auto"`` (default): the input is in a frame of its own, in ``infer_cfg.units``, the
+    object standing on a floor normal to ``up`` (default +y; a capture: its extrinsic's world +y,
+    or its image's up) at height ``floor`` along it (a cloud: default its lowest point; a capture:
+    its support plane): ``reconstruct_posed``, the mesh written in the input's frame, the
+    report's ``pose`` holding the transform and the size. ``pose = "given"``: the input lies in
+    the model's canonical frame (a capture: its extrinsic's world), and so does the mesh.
     With ``budget`` (seconds) iterations and resolution are chosen by ``plan_budget``.
     ``column_normals``: columns 4-6 of a text/NPY cloud are normals. ``log(line)`` gets the
     budget and per-stage lines, ``warn(line)`` the warnings (default: ``log``). Returns a report: settings,
@@ -61,13 +66,12 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     check_pose(pose)
     kind, obs, extra = load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
     posed = pose == "auto" or (kind == "capture" and extra.extrinsic is None)
+    if pose == "auto" and kind == "cloud" and up is None:
+        up = WORLD_UP
     if not posed and (up is not None or floor is not None):
         raise SdfnetError("--up and --floor only apply with --pose auto (or a camera file without an extrinsic)")
     if kind == "capture" and floor is not None:
         raise SdfnetError(f"{cloud_path}: a depth capture's floor is the support plane found in it; drop --floor")
-    if pose == "auto" and kind == "cloud" and up is None:
-        raise SdfnetError(f"{cloud_path}: --pose auto needs the up direction: pass --up X,Y,Z, the floor's normal in "
-                          f"the cloud's frame (0,1,0 for +y up; 0,-1,0 for a camera frame with y down)")
     if kind == "capture" and viewpoint is not None:
         raise SdfnetError(f"{cloud_path}: a depth capture's viewpoint is its camera's position; drop --viewpoint")
     threads = adapt_cpu_threads(infer_cfg.threads)

@@ -294,6 +294,11 @@ DEPTH_UNITS_MAX = 100.0
 """A capture whose median depth exceeds this many units is taken for millimetres read as metres
 (an object 100 m away would be a few pixels wide): refused with the flag that fixes it."""
 
+DEPTH_UNITS_MIN = 0.05
+"""... and one whose median depth is under this many units for depths read 1000x too small (a
+PNG's --depth-scale too large): no depth camera ranges nearer than about 0.1 m (RealSense D400:
+0.1-0.3 m; Kinect v2: 0.5 m)."""
+
 CLUSTER_SPACINGS = 4.0
 """Object points within 4 median neighbour spacings of each other belong to one object: on a
 surface a depth image's neighbours lie about one spacing apart (2-3 on a slanted or noisy one);
@@ -460,8 +465,8 @@ def posed_pixels(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Capture
     """A capture whose world is not the dataset frame (``--pose auto``), read up to its objects:
     an extrinsic's world (+y up unless ``up (3,)`` says otherwise), or, without one, the camera's
     own frame; up and the floor height along it come from the support plane (``_find_up``).
-    One-line errors for a capture with nothing in view, in millimetres, or with no floor and no
-    way to guess up."""
+    One-line errors for a capture with nothing in view, in millimetres, read 1000x too small, or
+    with no floor and no way to guess up."""
     fly, hit = _usable_pixels(depth, camera, cfg, name)
     has_extrinsic = camera.extrinsic is not None
     cam = camera if has_extrinsic else dataclasses.replace(camera, extrinsic=np.eye(4))
@@ -476,6 +481,10 @@ def posed_pixels(depth: np.ndarray, camera: Camera, cfg: CaptureConfig = Capture
                "millimetres)")
         raise SdfnetError(f"{name}: the median depth is {median_depth:g} units, too far for an object in view: are the "
                           f"depths millimetres? {fix}")
+    if median_depth < DEPTH_UNITS_MIN:
+        raise SdfnetError(f"{name}: the median depth is {median_depth:g} units, nearer than any depth camera ranges: "
+                          f"are the depths read 1000x too small? --depth-scale is depth values per metre (1000 for "
+                          f"millimetres, 1 for metres)")
     world = cam.back_project(depth, hit)
     up_dir, plane, on_plane = _find_up(world, has_extrinsic, up, cfg, name)
     if up is not None and plane is None:

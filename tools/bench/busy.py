@@ -81,7 +81,7 @@ def child(work: str, workdir: Path, epochs: int) -> None:
         t0 = time.perf_counter()
         reconstruct(workdir / "run", workdir / "scan.ply", workdir / f"rec-{os.getpid()}.ply",
                     infer_cfg=InferConfig(iters=100, patience=0), extract_cfg=ExtractConfig(resolution=96),
-                    device="cpu")
+                    device="cpu", pose="given")
         print(json.dumps({"seconds": time.perf_counter() - t0}))
         return
     samples = synthetic_samples()

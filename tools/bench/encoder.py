@@ -107,12 +107,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        reconstruct(args.run, *_scan(root, shapes[0], view, tmp), device=args.device)  # warm-up: imports, threads
+        reconstruct(args.run, *_scan(root, shapes[0], view, tmp), device=args.device, pose="given")  # warm-up: imports, threads
         for s in shapes:
             gt = load_mesh(root / s["mesh"])
             scan, out = _scan(root, s, view, tmp)
             for name, infer_cfg, extract_cfg in specs:
-                rep = reconstruct(args.run, scan, out, infer_cfg=infer_cfg, extract_cfg=extract_cfg, device=args.device)
+                rep = reconstruct(args.run, scan, out, infer_cfg=infer_cfg, extract_cfg=extract_cfg, device=args.device,
+                                  pose="given")
                 m = evaluate_meshes(load_mesh(out), gt, iou=False)
                 rows.append({"shape": s["id"], "family": s["family"], "row": name, "seconds": rep["seconds"]["total"],
                              "iters_run": rep["iters_run"],

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             cloud = out / f"{sh['id']}.ply"
             write_cloud(cloud, scan_mesh(gt, vp, ScanConfig()))
             write_json(sidecar_path(cloud), {"viewpoint": vp.tolist()})
-            reconstruct(run, cloud, out / f"rec{k}_{sh['id']}.ply", extract_cfg=ExtractConfig(resolution=96))
+            reconstruct(run, cloud, out / f"rec{k}_{sh['id']}.ply", extract_cfg=ExtractConfig(resolution=96), pose="given")
             m = evaluate_meshes(load_mesh(out / f"rec{k}_{sh['id']}.ply"), gt)
             f1.append(m["fscore@0.01"])
             f2.append(m["fscore@0.02"])
