@@ -421,6 +421,10 @@ class PoseConfig(Checked):
     pose_lr: float = bounded(1e-2, gt=0.0, hi=10.0)
     """The code's Adam learning rate in the posed fit (the pose's own are fixed:
     ``fit.pose.POSE_LR_*``)."""
+    pose_start_rows: int = bounded(256, lo=1, hi=1_000_000)
+    """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
+    height-matched scale: one decoder pass of 12 yaws x codes x these rows (x 200 codes x 256 =
+    0.6 M rows, the rows of 150 steps of the joint fit; 90 % of the starts' time)."""
     pose_refit_iters: int = bounded(0, lo=0, hi=1_000_000)
     """A second round of this many iterations after the joint fit: every training code scored
     again at the fitted place and yaw, at its own height-matched scale, and the best ``starts``

@@ -74,13 +74,6 @@ them: with unknown scale, a shelf code scaled to a chair's height won every star
 chair (F@1 % 0.27; with family starts 0.80, the unposed fit's 0.82). Once aligned, the best
 ``cfg.starts`` go on whatever their family."""
 
-START_ROWS = 256
-"""Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
-height-matched scale (the training shape's stored height; the fit refines it): one decoder
-pass of ``yaws x codes x START_ROWS`` rows (12 x 200 x 256 = 0.6 M, the rows of 150 steps of a
-posed fit)."""
-
-
 @dataclasses.dataclass
 class Pose:
     """Model frame -> capture frame: ``c = up.T @ (scale * yaw_matrix(yaw) @ m + shift)``."""
@@ -138,10 +131,10 @@ def _same_rows(P, T, U, F, idx: torch.Tensor, k: int) -> tuple:
 
 
 def _start_rows(constraints: Constraints, cfg: InferConfig, k: int, device: torch.device) -> tuple:
-    """The ``START_ROWS`` seeded rows every hypothesis is scored on, for ``k`` of them
+    """The ``cfg.pose_start_rows`` seeded rows every hypothesis is scored on, for ``k`` of them
     (``_same_rows``)."""
     P, T, U, F = constraint_tensors(constraints, device)
-    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:START_ROWS].to(device)
+    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:cfg.pose_start_rows].to(device)
     return _same_rows(P, T, U, F, idx, k)
 
 
@@ -171,7 +164,7 @@ def capture_cfg(cfg: InferConfig, scale0: float) -> InferConfig:
 def start_scores(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
                  yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig) -> torch.Tensor:
     """``(len(yaws), c)`` loss of every training code ``codes (c, d)`` at every yaw, placed at
-    ``shift_xz (2,)`` and its scale in ``scales`` (one, or ``(c,)``), on ``START_ROWS`` seeded rows:
+    ``shift_xz (2,)`` and its scale in ``scales`` (one, or ``(c,)``), on ``cfg.pose_start_rows`` seeded rows:
     what ``pose_starts`` ranks."""
     device = codes.device
     k = len(codes)
@@ -191,7 +184,7 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     """The ``count`` (default ``cfg.starts``) best (code, yaw, scale) hypotheses: every candidate
     code (the training ``codes (c, d)``) at every yaw in ``yaws``, at the scale ``scales`` (one
     number, or ``(c,)``, one per code: where that training shape would be as tall as the
-    observation), scored on ``START_ROWS`` seeded rows. The first ``count - POSE_FAMILY_STARTS``
+    observation), scored on ``cfg.pose_start_rows`` seeded rows. The first ``count - POSE_FAMILY_STARTS``
     are the best hypotheses, at most ``ceil(count / len(yaws))`` per yaw (left to the scores
     alone, every start crowded onto one wrong yaw: a chair a quarter turn off, where its seat
     still fits), the rest the best of each family (``families``, one per code) not yet chosen (a
@@ -242,7 +235,7 @@ def proposal_starts(propose, decoder: Decoder, constraints: Constraints, points:
     frame, seen from ``viewpoint``) mapped into the model's frame by every yaw in ``yaws`` and
     every scale at ``PROPOSAL_SCALE_QUANTILES`` of ``scales``, a code proposed for each
     (``propose(clouds, viewpoints)``, ``TrainedModel.propose``: one forward for all), each
-    hypothesis scored on ``START_ROWS`` seeded rows; the best ``count``, best first."""
+    hypothesis scored on ``cfg.pose_start_rows`` seeded rows; the best ``count``, best first."""
     device = next(decoder.parameters()).device
     qs = np.quantile(np.asarray(scales, dtype=np.float64).reshape(-1), PROPOSAL_SCALE_QUANTILES)
     yaw = torch.as_tensor(np.repeat(yaws, len(qs)), dtype=torch.float32, device=device)
