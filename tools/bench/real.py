@@ -1,7 +1,8 @@
-"""Real objects from one view: ours (cloud path and depth path) against screened Poisson.
+"""Real objects from one view: ours (cloud, depth and user paths) against screened Poisson.
 
     python -m tools.bench.real RUN_DIR [--views 1] [--out tools/results/real/latest] [--gallery]
-                               [--objects N] [--set key=value ...] [--family-hint] [--cache DIR]
+                               [--objects N] [--only NAME,...] [--methods M,...] [--seed 0]
+                               [--set key=value ...] [--family-hint] [--cache DIR]
 
 The objects are ``tools/bench/real_objects.py``'s: CAD, artist and scanned meshes of the six families
 shipped inside PyPI packages (plus one hand-written chair), never trained on, in the dataset
@@ -11,12 +12,29 @@ frame as ``sdfnet import`` places them. Per object and viewpoint (``sdfnet.bench
                index), reconstructed by ``reconstruct_cloud``
   ours depth   a ``scan_depth`` capture (160x120, as tools/bench/capture.py), ``reconstruct_capture``
   poisson      screened Poisson (``baselines.reconstruct_classical``) on the same cloud as ours cloud
+  user depth   the user path: no oracle frame. The object stands at a real size in metres chosen
+               from its family alone (``real_objects.metric_size``: its family's median real
+               height), moved into a room as ``tools/bench/pose.py`` moves held-out shapes
+               (``pose.moved``: random yaw, place along the floor, floor height; seed ``--seed``,
+               object, view), its camera the viewpoint moved alike; a ``scan_depth`` capture with
+               the floor in view (160x120), ``reconstruct_capture(pose="auto")``: floor, object,
+               yaw, place and size all found from the capture
+  poisson user screened Poisson on the user-depth capture's object points (``segment.observe_posed``:
+               the points above the floor it finds, the camera as viewpoint), the same moved truth
+
+The canonical rows (ours cloud, ours depth, poisson) score in the placed frame, the user rows in
+the room against the moved truth (F@1 % and Chamfer are relative to the truth's bbox: comparable).
+User rows also report the size error (the mesh's bbox diagonal against the truth's: what a user
+measures), the fitted height in metres and how far that size sits in the run's size prior
+(``info["pose"]["size"]["prior_z"]``, where the run keeps sizes).
 
 Scores (``sdfnet.eval.metrics``): the literature's F@1 % of the ground truth's longest bbox edge
 (``fscore@0.01``), Chamfer-L1 (in longest edges) and IoU from ``evaluate_meshes``, and beside them
 F@1 % of the bbox **diagonal** (the same threshold as a fraction of the longest edge, one set of samples).
-Writes OUT.md (per object, medians, ratios ours / Poisson, targets met or missed) and OUT.csv;
-with --gallery OUT_gallery.png, one row per object: truth | ours cloud | ours depth | Poisson.
+Writes OUT.md (per object, medians, ratios ours / Poisson and user depth / poisson user, targets
+met or missed) and OUT.csv; with --gallery OUT_gallery.png, one row per object: truth | each row run
+(user rows mapped back into the placed frame by the true move, to share the truth's panel).
+``--methods`` runs a subset (``--methods "user depth,poisson user"``: the user path alone).
 
 ``--set key=value`` overrides any ``InferConfig`` field (``extract.key=value``: ``ExtractConfig``),
 converted to the type of the field's default (``--set adapt_iters=50``).
@@ -30,6 +48,7 @@ import dataclasses
 import os
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -43,9 +62,14 @@ from sdfnet.sensing.scan import scan_depth, scan_mesh
 from tools.bench import real_objects
 from tools.bench.provenance import titled
 
-METHODS = ("ours cloud", "ours depth", "poisson")
+METHODS = ("ours cloud", "ours depth", "poisson", "user depth", "poisson user")
+USER_METHODS = ("user depth", "poisson user")
+"""The rows in a room frame (the object at a metric size, moved; ``pose="auto"``)."""
+OURS = ("ours cloud", "ours depth", "user depth")
+POISSON_OF = {"ours cloud": "poisson", "ours depth": "poisson", "user depth": "poisson user"}
+"""The Poisson row each of our rows is compared with (user depth: Poisson on the same capture's points)."""
 COLUMNS = ("object", "family", "view", "method", "f1_longest", "f1_diagonal", "chamfer_l1", "iou", "seconds",
-           "points", "faces", "error")
+           "points", "faces", "error", "size_error", "height_m", "true_height_m", "prior_z")
 TARGET_F1_DIAGONAL = 0.6
 """Target: median F@1 % of the diagonal at least this, for each of our paths."""
 TARGET_OVER_POISSON = 1.5
@@ -120,9 +144,27 @@ def _trimesh(v, f):
     return trimesh.Trimesh(v, f, process=False) if len(f) else None
 
 
+def user_move(obj: dict, view: int, viewpoint: np.ndarray, seed: int = 0):
+    """The user path's room for ``obj`` seen from ``viewpoint`` (bench frame): ``(Pose, floor height,
+    room viewpoint)``. ``tools.bench.pose.moved`` at the object's real size (``source["metres_per_unit"]``,
+    ``real_objects.metric_size``), drawn from a generator seeded by (``seed``, object name, ``view``), so a
+    subset of objects (``--objects``, ``--only``) sees the same moves; the camera moves with the object."""
+    from tools.bench.pose import moved  # here: tools.bench.pose imports this module
+
+    rng = np.random.default_rng([int(seed), zlib.crc32(obj["name"].encode()), int(view)])
+    true, floor = moved(rng, obj["source"]["metres_per_unit"])
+    return true, floor, true.to_capture(np.asarray(viewpoint, np.float64)[None])[0]
+
+
 def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: InferConfig,
-               extract_cfg: ExtractConfig, log=print, methods=METHODS) -> tuple[list[dict], dict]:
-    """Rows of ``methods`` (default all three) on one object from one viewpoint, and their meshes."""
+               extract_cfg: ExtractConfig, log=print, methods=METHODS, heights=None,
+               seed: int = 0) -> tuple[list[dict], dict]:
+    """Rows of ``methods`` (default all) on one object from one viewpoint, and their meshes (user
+    rows' mapped back into the placed frame by the true move, beside the truth there). ``heights``:
+    the start codes' heights for the posed fit (``pipelines.posed.start_heights``; None: probed per
+    call); ``seed``: the user rows' moves (``user_move``)."""
+    import trimesh
+
     from sdfnet.pipelines.capture import reconstruct_capture
     from sdfnet.pipelines.cloud import reconstruct_cloud
 
@@ -135,6 +177,31 @@ def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: In
                                                         name)),
         "poisson": lambda: (_trimesh(*reconstruct_classical(cloud, viewpoint, "poisson")[:2]), len(cloud)),
     }
+    truths = dict.fromkeys(runs, gt)
+    extras: dict[str, dict] = {}
+    true = None
+    if set(USER_METHODS) & set(methods):
+        true, _, room = user_move(obj, view, viewpoint, seed)
+        moved_gt = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
+        user_depth, user_cam = scan_depth(moved_gt, room, ScanConfig(floor=True, seed=BenchConfig.seed + view))
+        truth_height = float(np.ptp(moved_gt.vertices[:, 1]))
+
+        def user_depth_run():
+            res, info = reconstruct_capture(model, user_depth, user_cam, CaptureConfig(), infer_cfg, extract_cfg,
+                                            name, pose="auto", heights=heights)
+            size = info["pose"]["size"]
+            extras["user depth"] = {"height_m": size["height_m"], "prior_z": size.get("prior_z", "")}
+            return _trimesh(res.vertices, res.faces), info["points_used"]
+
+        def poisson_user_run():
+            from sdfnet.sensing.segment import observe_posed
+
+            obs = observe_posed(user_depth, user_cam, CaptureConfig(), name=name)
+            v, f = reconstruct_classical(obs.points, obs.viewpoint, "poisson")[:2]
+            return _trimesh(v, f), len(obs.points)
+
+        runs.update({"user depth": user_depth_run, "poisson user": poisson_user_run})
+        truths.update({"user depth": moved_gt, "poisson user": moved_gt})
     rows, meshes = [], {"gt": gt, "points": cloud}
     for method, fn in runs.items():
         if method not in methods:
@@ -147,11 +214,22 @@ def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: In
             pred, points, error = None, 0, f"{type(e).__name__}: {e}".splitlines()[0]
             log(f"    {name} {method} failed: {error}")
         seconds = time.perf_counter() - t0
+        truth = truths[method]
+        row = {"object": name, "family": obj["family"], "view": view, "method": method, **scores(pred, truth),
+               "seconds": seconds, "points": points, "faces": 0 if pred is None else len(pred.faces),
+               "error": error, "size_error": "", "height_m": "", "true_height_m": "", "prior_z": ""}
+        if method in USER_METHODS:
+            row.update(true_height_m=truth_height, **extras.get(method, {}),
+                       size_error=1.0 if pred is None else abs(_diagonal(pred.vertices) / _diagonal(truth.vertices) - 1))
+            if pred is not None:  # into the placed frame, beside the truth there (the gallery)
+                pred = trimesh.Trimesh(true.to_model(pred.vertices), pred.faces, process=False)
         meshes[method] = pred
-        rows.append({"object": name, "family": obj["family"], "view": view, "method": method, **scores(pred, gt),
-                     "seconds": seconds, "points": points, "faces": 0 if pred is None else len(pred.faces),
-                     "error": error})
+        rows.append(row)
     return rows, meshes
+
+
+def _diagonal(vertices: np.ndarray) -> float:
+    return float(np.linalg.norm(np.ptp(np.asarray(vertices), axis=0)))
 
 
 def _ours(result) -> tuple:
@@ -164,7 +242,8 @@ def _ours(result) -> tuple:
 # ---------------------------------------------------------------------------------------------
 
 def _median(rows, method, key, family=None) -> float:
-    v = [r[key] for r in rows if r["method"] == method and (family is None or r["family"] == family)]
+    v = [r[key] for r in rows if r["method"] == method and (family is None or r["family"] == family)
+         and r.get(key, "") != ""]
     return float(np.median(v)) if v else float("nan")
 
 
@@ -189,10 +268,42 @@ def medians_table(rows: list[dict]) -> str:
     for m in _present(rows):
         v = [_median(rows, m, k) for k in keys]
         out.append(f"| {m} | {v[0]:.3f} | {v[1]:.3f} | {v[2]:.4f} | {v[3]:.3f} | {v[4]:.1f} |")
-    for m in _present(rows, METHODS[:2]) if _present(rows, ("poisson",)) else []:
-        ratio = [_median(rows, m, k) / _median(rows, "poisson", k) for k in keys]
-        out.append(f"| {m} / poisson | {ratio[0]:.2f}x | {ratio[1]:.2f}x | {ratio[2]:.2f}x | {ratio[3]:.2f}x | "
+    for m in _present(rows, OURS):
+        p = POISSON_OF[m]
+        if not _present(rows, (p,)):
+            continue
+        ratio = [_ratio(_median(rows, m, k), _median(rows, p, k)) for k in keys]
+        out.append(f"| {m} / {p} | {ratio[0]:.2f}x | {ratio[1]:.2f}x | {ratio[2]:.2f}x | {ratio[3]:.2f}x | "
                    f"{ratio[4]:.2f}x |")
+    return "\n".join(out)
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("inf") if a > 0 else float("nan")
+
+
+def _cell(v, fmt: str) -> str:
+    return "" if v == "" or not np.isfinite(float(v)) else format(float(v), fmt)
+
+
+def user_table(rows: list[dict]) -> str:
+    """Per object and view, the user rows' F@1 % (diagonal), size error (bbox diagonal of the mesh
+    against the moved truth's), fitted and true height (m) and the fit's ``prior_z``; then medians."""
+    users = [r for r in rows if r["method"] in USER_METHODS]
+    if not users:
+        return ""
+    out = ["| object | family | view | method | F@1 % diagonal | size error | height m (fitted) | height m (true) | "
+           "prior z |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in users:
+        fail = " (failed)" if r["error"] else ""
+        out.append(f"| {r['object']} | {r['family']} | {r['view']} | {r['method']}{fail} | {r['f1_diagonal']:.3f} | "
+                   f"{100 * float(r['size_error']):.1f} % | {_cell(r['height_m'], '.3f')} | "
+                   f"{_cell(r['true_height_m'], '.3f')} | {_cell(r['prior_z'], '+.2f')} |")
+    for m in _present(rows, USER_METHODS):
+        z = [abs(float(r["prior_z"])) for r in users if r["method"] == m and r["prior_z"] != ""]
+        out.append(f"| **median** | | | {m} | {_median(rows, m, 'f1_diagonal'):.3f} | "
+                   f"{100 * _median(rows, m, 'size_error'):.1f} % | {_cell(_median(rows, m, 'height_m'), '.3f')} | "
+                   f"{_median(rows, m, 'true_height_m'):.3f} | {'' if not z else f'abs {np.median(z):.2f}'} |")
     return "\n".join(out)
 
 
@@ -205,18 +316,23 @@ def family_table(rows: list[dict]) -> str:
 
 
 def targets(rows: list[dict]) -> list[tuple[str, str, bool]]:
-    """``(target, measured, met)`` for each of our paths."""
+    """``(target, measured, met)`` for each of our paths (user depth: against Poisson on the same
+    capture's points, poisson user; no per-object Chamfer target there)."""
     out = []
-    poisson = {(r["object"], r["view"]): r for r in rows if r["method"] == "poisson"}
-    p_med = _median(rows, "poisson", "f1_diagonal")
-    for m in _present(rows, METHODS[:2]):
+    for m in _present(rows, OURS):
+        p = POISSON_OF[m]
+        poisson = {(r["object"], r["view"]): r for r in rows if r["method"] == p}
+        p_med = _median(rows, p, "f1_diagonal")
         med = _median(rows, m, "f1_diagonal")
         out.append((f"{m}: median F@1 % (diagonal) >= {TARGET_F1_DIAGONAL}", f"{med:.3f}", med >= TARGET_F1_DIAGONAL))
         if not poisson:
             continue
         ratio = med / p_med if p_med > 0 else float("inf")
-        out.append((f"{m}: median F@1 % (diagonal) >= {TARGET_OVER_POISSON}x Poisson's",
+        same = " on the same points (poisson user)" if m == "user depth" else ""
+        out.append((f"{m}: median F@1 % (diagonal) >= {TARGET_OVER_POISSON}x Poisson's{same}",
                     f"{ratio:.2f}x ({med:.3f} vs {p_med:.3f})", ratio >= TARGET_OVER_POISSON))
+        if m == "user depth":
+            continue
         ours = [r for r in rows if r["method"] == m]
         worse = [r["object"] for r in ours if r["chamfer_l1"] >= poisson[(r["object"], r["view"])]["chamfer_l1"]]
         out.append((f"{m}: Chamfer-L1 below Poisson's on every object",
@@ -226,13 +342,14 @@ def targets(rows: list[dict]) -> list[tuple[str, str, bool]]:
 
 
 def sources_table(objects: list[dict]) -> str:
-    out = ["| object | family | source | faces | watertight | parts |", "|---|---|---|---|---|---|"]
+    out = ["| object | family | source | faces | watertight | parts | user rows: height m (metres per unit) |",
+           "|---|---|---|---|---|---|---|"]
     for o in objects:
         s = o["source"]
         where = ("hand-written (" + s["product"] + ")" if s["kind"] == "hand-written" else
                  ", ".join(f"{p['name']} {p['version']}" for p in s["packages"]))
         out.append(f"| {o['name']} | {o['family']} | {where} | {s['faces']} | {'yes' if s['watertight'] else 'no'} | "
-                   f"{s['components']} |")
+                   f"{s['components']} | {s['height_m']:.3f} ({s['metres_per_unit']:.4f}) |")
     return "\n".join(out)
 
 
@@ -242,9 +359,14 @@ def write_report(out: Path, rows: list[dict], objects: list[dict], header: str) 
         w.writeheader()
         w.writerows(rows)
     goals = "\n".join(f"- {'met' if ok else 'missed'}: {t} (measured {v})" for t, v, ok in targets(rows))
+    user = user_table(rows)
+    user = (f"## User path: size per object\n\nThe object at its family's median real height, moved into a room "
+            f"(random yaw, place, floor); size error: the mesh's bbox diagonal against the moved truth's; prior z: "
+            f"the fitted size in the run's size prior of the family (standard deviations of log size).\n\n{user}\n\n"
+            if user else "")
     text = titled(f"# Real objects from one view\n\n{header}\n\n## Per object\n\n{per_object_table(rows)}\n\n"
             f"## Medians over objects, and ours / Poisson\n\n{medians_table(rows)}\n\n"
-            f"Per family, median F@1 % (diagonal):\n\n{family_table(rows)}\n\n## Targets\n\n{goals}\n\n"
+            f"Per family, median F@1 % (diagonal):\n\n{family_table(rows)}\n\n{user}## Targets\n\n{goals}\n\n"
             f"## Objects\n\n{sources_table(objects)}\n\n"
             f"Provenance (package, version, path in the archive, SHA-256, licence, assembly, transform): "
             f"`python -m tools.bench.real_objects --out DIR` writes it to DIR/sources.json.\n")
@@ -273,6 +395,14 @@ def render_gallery(path: Path, entries: list[tuple[dict, dict, list[dict]]]) -> 
     render_panels(grid, path, panel_size=GALLERY_PANEL)
 
 
+def _size_note(row: dict) -> str:
+    if row["size_error"] == "" or row["method"] != "user depth":
+        return ""
+    z = "" if row["prior_z"] == "" else f" z {float(row['prior_z']):+.2f}"
+    h = "" if row["height_m"] == "" else f" h {float(row['height_m']):.3f}/{float(row['true_height_m']):.3f}m"
+    return f" size {100 * float(row['size_error']):.1f}%{h}{z}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bench.real", description=__doc__.splitlines()[0])
     ap.add_argument("run", help="trained run folder (read only)")
@@ -280,9 +410,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="tools/results/real/latest", help="writes OUT.md, OUT.csv (+ OUT_gallery.png)")
     ap.add_argument("--gallery", action="store_true", help="also render OUT_gallery.png (first view)")
     ap.add_argument("--objects", type=int, default=0, help="only N objects, spread over the families (0 = all)")
+    ap.add_argument("--only", default="", help="comma-separated object names (real_objects.SPECS; default: all)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="an InferConfig field (extract.KEY: an ExtractConfig field); repeatable")
-    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of: " + ", ".join(METHODS))
+    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of: " + ", ".join(METHODS)
+                    + " (the user path alone: --methods 'user depth,poisson user')")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the user rows' moves (with the object and view)")
     ap.add_argument("--family-hint", action="store_true",
                     help="tell each reconstruction the object's family (InferConfig.family): starts from its codes only")
     ap.add_argument("--cache", type=Path, default=real_objects.DEFAULT_CACHE, help="real_objects' download cache")
@@ -299,6 +432,13 @@ def main(argv: list[str] | None = None) -> int:
 
         model = TrainedModel.load(a.run, a.device)  # refuse a bad run before any download
         chosen = [{"name": s.name, "family": s.family} for s in real_objects.SPECS]
+        only = [n.strip() for n in a.only.split(",") if n.strip()]
+        unknown = sorted(set(only) - {c["name"] for c in chosen})
+        if unknown:
+            raise SdfnetError(f"--only: unknown real objects: {', '.join(unknown)} "
+                              f"(known: {', '.join(c['name'] for c in chosen)})")
+        if only:
+            chosen = [c for c in chosen if c["name"] in only]
         if a.objects:
             chosen = pick_shapes(chosen, a.objects)
         objects = real_objects.fetch(a.cache, [c["name"] for c in chosen])
@@ -310,16 +450,24 @@ def main(argv: list[str] | None = None) -> int:
     views = viewpoints(a.views)
     rows, gallery = [], []
     t_all = time.perf_counter()
+    heights: dict[str, np.ndarray] = {}  # the posed fit's start heights, per family hint ("": none)
     for k, obj in enumerate(objects):
         for vi, vp in enumerate(views):
             cfg = dataclasses.replace(infer_cfg, family=obj["family"]) if a.family_hint else infer_cfg
-            r, meshes = run_object(model, obj, vi, vp, cfg, extract_cfg, methods=methods)
+            if set(USER_METHODS) & set(methods) and cfg.family not in heights:
+                from sdfnet.pipelines.posed import start_heights
+
+                heights[cfg.family] = start_heights(model, cfg.family)
+            r, meshes = run_object(model, obj, vi, vp, cfg, extract_cfg, methods=methods,
+                                   heights=heights.get(cfg.family), seed=a.seed)
             rows += r
             print(f"[{k + 1}/{len(objects)}] {obj['name']:<26} view {vi}  " + "  ".join(
                 f"{x['method']}: F1d {x['f1_diagonal']:.3f} F1 {x['f1_longest']:.3f} CD {x['chamfer_l1']:.4f} "
-                f"IoU {x['iou']:.3f} {x['seconds']:.1f}s" for x in r), flush=True)
+                f"IoU {x['iou']:.3f} {x['seconds']:.1f}s" + _size_note(x) for x in r), flush=True)
             if a.gallery and vi == 0:
                 gallery.append((obj, meshes, r))
+    from tools.bench.pose import FLOOR_RANGE, SHIFT_MAX  # here: tools.bench.pose imports this module
+
     cmd = " ".join(["python -m tools.bench.real", *(argv if argv is not None else sys.argv[1:])])
     overrides = ", ".join(f"{k}={v}" for d in changes.values() for k, v in d.items()) or "none"
     settings = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(infer_cfg).items())
@@ -332,7 +480,13 @@ def main(argv: list[str] | None = None) -> int:
               f"resolution {extract_cfg.resolution}; {os.cpu_count()} CPU cores (shared: the seconds are "
               f"indicative); {time.perf_counter() - t_all:.0f} s in all. F@1 % longest: ConvONet's (1 % of the "
               f"truth's longest bbox edge); F@1 % diagonal: 1 % of its bbox diagonal; CD-L1 in longest edges; IoU "
-              f"by winding number.\n\nInferConfig as run: {settings}.")
+              f"by winding number." + (
+                  f" User rows (user depth, poisson user): each object at its family's median real height "
+                  f"(real_objects.family_height_m), moved by tools.bench.pose.moved (seed {a.seed}, object, view: yaw, "
+                  f"up to {SHIFT_MAX:g} m along the floor, floor height in {list(FLOOR_RANGE)} m), a "
+                  f"{ScanConfig.width}x{ScanConfig.height} depth capture with the floor in view, reconstruct_capture("
+                  f"pose='auto'); scored in the room against the moved truth."
+                  if set(USER_METHODS) & set(methods) else "") + f"\n\nInferConfig as run: {settings}.")
     text = write_report(out, rows, objects, header)
     print(text)
     if a.gallery and gallery:

@@ -28,6 +28,14 @@ normalised per family, not metric (a generated mug is about as tall as a chair's
 turned upright and to the families' facing (``ORIENT``): chair backs and shelf backs at +z, mug
 handles at +x, as ``sdfnet.shapes`` builds them.
 
+Each object also has a real size for the benches' user path (``tools.bench.real``'s ``user depth``
+row), chosen from its family alone, never from the mesh's own units: its overall height is the
+family's median real height (``family_height_m``: the geometric mean of ``sdfnet.shapes``'
+``height_m`` range, the median of ``build.real_height``'s log-uniform draw). ``source`` records
+it as ``metres_per_unit`` (metres per unit of the placed mesh: that height over the placed mesh's
+height) and ``height_m``; ``metric_mesh`` stands the object in metres on the floor y = 0
+(``frame.metric_transform``).
+
 The one hand-written object (``ladderback_chair``) is built with manifold3d from a real product's
 published overall dimensions (see ``ladderback_chair``): no package ships a second chair.
 """
@@ -447,6 +455,38 @@ def place(vertices: np.ndarray, rotation: np.ndarray | None = None,
     return ingest.apply_transform(transform, vertices), transform, scale
 
 
+def family_height_m(family: str) -> float:
+    """The median real overall height (metres) of ``family``'s objects: the geometric mean of its
+    ``height_m`` range (``sdfnet.shapes``' cited bounds), the median of the log-uniform draw
+    ``sdfnet.shapes.build.real_height`` sizes generated shapes by."""
+    from sdfnet.shapes import family as shape_family
+
+    r = shape_family(family).height_m
+    return float(np.sqrt(r.lo * r.hi))
+
+
+def metric_size(vertices: np.ndarray, family: str) -> tuple[float, float]:
+    """``(metres_per_unit, height_m)`` for an object placed upright (``place``) with ``vertices (n,
+    3)``: its overall height (y extent) made ``family_height_m(family)``. Nothing but the family
+    sets the size (not the source's units, not its own proportions)."""
+    height_m = family_height_m(family)
+    height = float(np.ptp(np.asarray(vertices)[:, 1]))
+    if not height > 0:
+        raise SdfnetError(f"a {family} with no height has no metric size")
+    return height_m / height, height_m
+
+
+def metric_mesh(obj: dict):
+    """``obj``'s mesh in metres (``source["metres_per_unit"]``), standing on the floor y = 0,
+    centred in x and z (``frame.metric_transform``): a trimesh."""
+    import trimesh
+
+    from sdfnet.frame import metric_transform
+
+    m = metric_transform(obj["source"]["metres_per_unit"])
+    return trimesh.Trimesh(ingest.apply_transform(m, obj["mesh"].vertices), obj["mesh"].faces, process=False)
+
+
 def _source_mesh(spec: Spec, cache: Path, log: Callable[[str], None]) -> tuple[Path, list[dict]]:
     """The file ``load_source`` reads for ``spec`` (the package's own file when it is one part as
     it is; else the parts assembled, or the hand-written mesh, written under ``cache``) and the
@@ -511,9 +551,11 @@ def make_object(spec: Spec, cache: Path = DEFAULT_CACHE, log: Callable[[str], No
                                 for n in pkgs], files=parts)
         if len(parts) > 1:
             source["assembly"] = "parts concatenated after their poses (metres, the anchor part's frame)"
+    metres_per_unit, height_m = metric_size(placed, spec.family)
     source.update(
         up=spec.up, yaw_deg=spec.yaw, rotation=np.round(rotation, 12).tolist(), scale=scale,
-        transform=np.round(transform, 12).tolist(),
+        transform=np.round(transform, 12).tolist(), metres_per_unit=metres_per_unit, height_m=height_m,
+        height_m_from=f"the {spec.family} family's median real height (real_objects.family_height_m)",
         source_bounds=info["source_bounds"], faces=len(mesh.faces), vertices=len(mesh.vertices),
         watertight=not info["open"], open=info["open"], components=components,
         self_intersecting_faces=info["self_intersecting_faces"], cleaned=info["cleaned"],
@@ -548,7 +590,8 @@ def write(objects: list[dict], out: Path) -> Path:
         write_mesh(out / o["family"] / f"{o['name']}.ply", o["mesh"].vertices, o["mesh"].faces)
     write_json(out / "sources.json", {
         "frame": "sdfnet dataset frame: +y up, floor y = -0.75, centred on the y axis, inside [-0.92, 0.92]^3, "
-                 "each object at its family's median bbox diagonal (real_objects.family_diagonal)",
+                 "each object at its family's median bbox diagonal (real_objects.family_diagonal); "
+                 "metres_per_unit: metres per frame unit at its family's median real height (height_m)",
         "objects": [{"name": o["name"], "family": o["family"], "mesh": f"{o['family']}/{o['name']}.ply",
                      **o["source"]} for o in objects]})
     return out / "sources.json"
