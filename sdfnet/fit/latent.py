@@ -19,7 +19,7 @@ import torch
 from sdfnet.config import ENCODER_INITS, INITS, InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.fit.constraints import Constraints, constraint_loss, constraint_tensors
-from sdfnet.prior.model import Decoder, autocast_for, freeze, thaw
+from sdfnet.prior.model import Decoder, autocast_for, frozen
 from sdfnet.runtime import adapt_cpu_threads
 
 SELECT_ROWS = 16384
@@ -225,7 +225,6 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
 
     ``progress(iteration, iters, loss)`` is called after every step (e.g. a progress bar)."""
     device = next(decoder.parameters()).device
-    freeze(decoder)
     g = torch.Generator().manual_seed(cfg.seed)
     P, T, U, F = constraint_tensors(constraints, device)
     code = init_code.detach().clone().to(device).reshape(-1, init_code.shape[-1]).requires_grad_(True)
@@ -235,7 +234,7 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
     best, since, losses = np.inf, 0, []
     t0 = time.perf_counter()
     it = 0
-    try:
+    with frozen(decoder):
         for it in range(cfg.iters):
             if it % ADAPT_THREADS_EVERY == 0:
                 adapt_cpu_threads(cfg.threads)
@@ -263,8 +262,6 @@ def fit_latent(decoder: Decoder, constraints: Constraints, init_code: torch.Tens
                 since += 1
                 if cfg.patience and since >= cfg.patience and it > cfg.iters // EARLY_STOP_AFTER and k == 1:
                     break
-    finally:
-        thaw(decoder)
     ends = _start_losses(decoder, code.detach(), P, T, U, F, cfg) if len(code) > 1 or not losses else np.zeros(1)
     final = int(np.argmin(ends))
     return code.detach()[final], {"iters": it + 1 if losses else 0,

@@ -30,7 +30,7 @@ from sdfnet.config import InferConfig
 from sdfnet.fit.constraints import Constraints, constraint_loss, constraint_tensors
 from sdfnet.fit.latent import LR_DROP_FACTOR, SELECT_ROWS, adam_step, keep_rows, top_up_by_family
 from sdfnet.frame import FLOOR_Y, yaw_matrix
-from sdfnet.prior.model import Decoder, autocast_for, freeze, thaw
+from sdfnet.prior.model import Decoder, autocast_for, frozen
 
 YAW_HYPOTHESES = 12
 """Yaw starts every 30 degrees from the footprint's principal axis. The loss's basin in yaw is
@@ -318,7 +318,6 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     (``cfg.size_prior``; None: undamped). Returns ``(code (d,), Pose (up = identity: the caller
     composes its up rotation), stats)``."""
     device = starts[0].device
-    freeze(decoder)
     P, T, U, F = constraint_tensors(constraints, device)
     run = _Starts(starts, cfg, scale0, prior_of)
     g = torch.Generator().manual_seed(cfg.seed)
@@ -326,7 +325,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     searched = len(starts[0])
     t0 = time.perf_counter()
     pose_only, drop = int(cfg.iters * POSE_ONLY), int(cfg.iters * cfg.lr_drop_at)
-    try:
+    with frozen(decoder):
         for it in range(cfg.iters):
             if it == pose_only and len(run.params[0]) > cfg.starts:
                 run.keep((shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg, cfg.seed + 2)
@@ -345,8 +344,6 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
             run.step(per_start.sum(), it)
             if progress is not None:
                 progress(it + 1, cfg.iters, float(per_start.detach().min()))
-    finally:
-        thaw(decoder)
     final = shared_losses(decoder, run.params, P, T, U, F, SELECT_ROWS, floor_y, ccfg, cfg.seed + 1)
     final = final + run.prior_term(run.params[3].detach()).cpu()
     code, yaw, sxz, log_scale = (t.detach() for t in run.params)
@@ -439,15 +436,12 @@ def scale_interval(decoder: Decoder, code: torch.Tensor, pose: Pose, constraints
     codes, ccfg = code.detach().expand(k, -1), capture_cfg(cfg, 1.0)
     g = torch.Generator().manual_seed(cfg.seed + 3)
     opt = torch.optim.Adam([sxz], lr=SCALE_PROFILE_LR)
-    freeze(decoder)
-    try:
+    with frozen(decoder):
         for it in range(SCALE_PROFILE_STEPS):
             opt.param_groups[0]["lr"] = SCALE_PROFILE_LR * 0.5 ** (it // SCALE_PROFILE_HALVE)
             idx = torch.randint(len(P), (k, SCALE_PROFILE_ROWS), generator=g).to(device)
             adam_step(opt, _pose_rows(decoder, codes, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
                                       ccfg).sum(), "scale profile", it)
-    finally:
-        thaw(decoder)
     with torch.no_grad():
         sel = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed + 4))[:SELECT_ROWS].to(device)
         loss = _pose_rows(decoder, codes, yaw, sxz.detach(), log_scale, *_same_rows(P, T, U, F, sel, k), floor_y,

@@ -8,6 +8,8 @@ nor the dataset builder.
 
 from __future__ import annotations
 
+import contextlib
+
 import dataclasses
 import functools
 import json
@@ -173,6 +175,17 @@ def thaw(module: nn.Module) -> nn.Module:
     for p in module.parameters():
         p.requires_grad_(True)
     return module
+
+
+@contextlib.contextmanager
+def frozen(module: nn.Module):
+    """``with frozen(decoder):`` the module ``freeze``d for the block and ``thaw``ed after it,
+    whatever the block raises: what every fit of codes, poses or scales holds fixed."""
+    freeze(module)
+    try:
+        yield module
+    finally:
+        thaw(module)
 
 
 class LatentField:

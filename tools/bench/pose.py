@@ -42,7 +42,7 @@ import numpy as np
 from sdfnet.bench.sweep import pick_shapes, viewpoints
 from sdfnet.config import BenchConfig, CaptureConfig, ExtractConfig, InferConfig, ScanConfig
 from sdfnet.data.dataset import read_manifest
-from sdfnet.eval.metrics import evaluate_meshes
+from sdfnet.eval.metrics import bbox_scales, evaluate_meshes
 from sdfnet.frame import FLOOR_Y
 from sdfnet.io import load_mesh
 from sdfnet.sensing.scan import scan_depth, scan_mesh
@@ -61,10 +61,6 @@ def rotation_error_deg(fitted: np.ndarray, true: np.ndarray) -> float:
     ra = fitted[:3, :3] / np.cbrt(np.linalg.det(fitted[:3, :3]))
     rb = true[:3, :3] / np.cbrt(np.linalg.det(true[:3, :3]))
     return float(np.degrees(np.arccos(np.clip((np.trace(ra.T @ rb) - 1) / 2, -1.0, 1.0))))
-
-
-def _diagonal(vertices: np.ndarray) -> float:
-    return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
 
 
 def moved(rng, real_size: float | None = None):
@@ -137,7 +133,7 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
             p = info["pose"]
             row.update(scale_error=abs(p["scale"] / true.scale - 1), yaw_identifiable=p["yaw_identifiable"],
                        surface_residual=p["surface_residual"], kept_first_round=p.get("refit", {}).get("kept_first_round", ""),
-                       size_error=abs(_diagonal(res.vertices) / _diagonal(truth_v) - 1) if len(res.vertices) else 1.0)
+                       size_error=abs(bbox_scales(pred)[1] / bbox_scales(truth)[1] - 1) if len(res.vertices) else 1.0)
             size = p["size"]
             row.update(height_m=size["height_m"], prior_z=size.get("prior_z", ""),
                        height_interval=size["height_interval_m"][1] / max(size["height_interval_m"][0], 1e-12))

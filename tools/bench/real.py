@@ -220,16 +220,12 @@ def run_object(model, obj: dict, view: int, viewpoint: np.ndarray, infer_cfg: In
                "error": error, "size_error": "", "height_m": "", "true_height_m": "", "prior_z": ""}
         if method in USER_METHODS:
             row.update(true_height_m=truth_height, **extras.get(method, {}),
-                       size_error=1.0 if pred is None else abs(_diagonal(pred.vertices) / _diagonal(truth.vertices) - 1))
+                       size_error=1.0 if pred is None else abs(bbox_scales(pred)[1] / bbox_scales(truth)[1] - 1))
             if pred is not None:  # into the placed frame, beside the truth there (the gallery)
                 pred = trimesh.Trimesh(true.to_model(pred.vertices), pred.faces, process=False)
         meshes[method] = pred
         rows.append(row)
     return rows, meshes
-
-
-def _diagonal(vertices: np.ndarray) -> float:
-    return float(np.linalg.norm(np.ptp(np.asarray(vertices), axis=0)))
 
 
 def _ours(result) -> tuple:

@@ -33,8 +33,7 @@ row), chosen from its family alone, never from the mesh's own units: its overall
 family's median real height (``family_height_m``: the geometric mean of ``sdfnet.shapes``'
 ``height_m`` range, the median of ``build.real_height``'s log-uniform draw). ``source`` records
 it as ``metres_per_unit`` (metres per unit of the placed mesh: that height over the placed mesh's
-height) and ``height_m``; ``metric_mesh`` stands the object in metres on the floor y = 0
-(``frame.metric_transform``).
+height) and ``height_m``.
 
 The one hand-written object (``ladderback_chair``) is built with manifold3d from a real product's
 published overall dimensions (see ``ladderback_chair``): no package ships a second chair.
@@ -474,17 +473,6 @@ def metric_size(vertices: np.ndarray, family: str) -> tuple[float, float]:
     if not height > 0:
         raise SdfnetError(f"a {family} with no height has no metric size")
     return height_m / height, height_m
-
-
-def metric_mesh(obj: dict):
-    """``obj``'s mesh in metres (``source["metres_per_unit"]``), standing on the floor y = 0,
-    centred in x and z (``frame.metric_transform``): a trimesh."""
-    import trimesh
-
-    from sdfnet.frame import metric_transform
-
-    m = metric_transform(obj["source"]["metres_per_unit"])
-    return trimesh.Trimesh(ingest.apply_transform(m, obj["mesh"].vertices), obj["mesh"].faces, process=False)
 
 
 def _source_mesh(spec: Spec, cache: Path, log: Callable[[str], None]) -> tuple[Path, list[dict]]:
