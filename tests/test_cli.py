@@ -9,7 +9,8 @@ import pytest
 
 from conftest import assert_user_error, png_is_not_blank, run_cli
 
-VERBS = ["families", "generate", "sample", "train", "scan", "reconstruct", "evaluate", "view", "demo", "plot", "bench", "import"]
+VERBS = ["families", "models", "generate", "sample", "train", "scan", "reconstruct", "evaluate", "view", "demo", "plot", "bench",
+         "import"]
 
 
 @pytest.mark.parametrize("verb", VERBS)

@@ -21,6 +21,7 @@ from sdfnet.cli.verbs import (
     cmd_families,
     cmd_generate,
     cmd_import,
+    cmd_models,
     cmd_plot,
     cmd_reconstruct,
     cmd_sample,
@@ -42,6 +43,11 @@ def _add_data_verbs(sub) -> None:
 
     s = sub.add_parser("families", help="list the procedural shape families and their parameters")
     s.set_defaults(func=cmd_families)
+
+    s = sub.add_parser("models", help="list the priors shipped with sdfnet (reconstruct uses one when no run is "
+                                      "given), each checked against its model card")
+    s.add_argument("--json", action="store_true", help="print the cards as one JSON list")
+    s.set_defaults(func=cmd_models)
 
     s = sub.add_parser("generate", help="build a synthetic shape set (manifold3d CSG meshes + dataset.json)",
                        description=FRAME_HELP)
@@ -115,13 +121,17 @@ def _add_observe_verbs(sub) -> None:
 
     s = sub.add_parser("reconstruct", help="fit a latent code to a cloud or depth capture and extract a mesh",
                        description=FRAME_HELP)
-    s.add_argument("run", help="training run directory (or a checkpoint file)")
+    s.add_argument("run", nargs="?", default=None, metavar="RUN",
+                   help="training run directory (or a checkpoint file); default: the shipped prior --model")
     s.add_argument("cloud", metavar="CLOUD_OR_CAPTURE",
                    help="point cloud in the dataset frame (.ply/.xyz/.txt/.npy/.npz) or depth capture (16-bit .png, "
                         "or float .npy with a camera file) whose camera's world is the dataset frame")
     s.add_argument("--camera", default=None, metavar="CAM.json",
                    help="Open3D camera file of a depth capture (default: CAP.json beside the image)")
     s.add_argument("--out", required=True, help="output mesh (.ply/.obj/.stl/.off/.glb)")
+    s.add_argument("--model", default=None, metavar="NAME",
+                   help="a prior shipped with sdfnet (sdfnet models), used when no RUN is given (default: standard); "
+                        "a RUN given as well wins")
     s.add_argument("--viewpoint", type=vec3, default=None, help="sensor position X,Y,Z (default: from CLOUD.json)")
     s.add_argument("--column-normals", action="store_true",
                    help="columns 4-6 of a .xyz/.txt/.npy cloud are normals (default: extra columns, e.g. "

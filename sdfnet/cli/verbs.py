@@ -66,6 +66,27 @@ def cmd_families(args) -> int:
     return 0
 
 
+def cmd_models(args) -> int:
+    """``sdfnet models``: the priors shipped with sdfnet (``prior.shipped.list_priors``), each
+    checkpoint checked against its card; nothing is downloaded."""
+    from sdfnet.prior.shipped import DEFAULT_PRIOR, list_priors
+
+    priors = list_priors()
+    if args.json:
+        _print_json(priors)
+        return 0
+    if not priors:
+        print("no priors are shipped with this install: train one (sdfnet train)")
+    for p in priors:
+        check = "SHA-256 ok" if p["verified"] else f"NOT USABLE: {p['error']}"
+        default = " (default)" if p["name"] == DEFAULT_PRIOR else ""
+        print(f"{p['name']}{default}  {p.get('version', '')}  {p['bytes'] / 1e6:.1f} MB  {check}")
+        print(f"    {p['summary']}")
+        print(f"    families: {', '.join(p['families'])}")
+        print(f"    model card: {Path(p['folder']) / p['card']}")
+    return 0 if all(p["verified"] for p in priors) else 1
+
+
 RECIPE_FILE_ONLY = ("families", "name", "sampling")
 """Recipe fields set only in a recipe file (on the command line: --families and --count)."""
 
@@ -244,6 +265,7 @@ def cmd_reconstruct(args) -> int:
     from sdfnet.config import CaptureConfig, ExtractConfig, InferConfig
     from sdfnet.pipelines.cloud import deepsdf_protocol
     from sdfnet.pipelines.reconstruct import reconstruct
+    from sdfnet.prior.shipped import resolve_prior
 
     infer_base, extract_base = deepsdf_protocol() if args.protocol == "deepsdf" else (InferConfig(), ExtractConfig())
     infer_cfg = config_from_args(InferConfig, args, infer_base)
@@ -251,15 +273,18 @@ def cmd_reconstruct(args) -> int:
     if args.extract:
         extract_cfg = dataclasses.replace(extract_cfg, method=args.extract)
     capture_cfg = config_from_args(CaptureConfig, args, CaptureConfig(seed=infer_cfg.seed), skip=("seed",))
+    run, prior = resolve_prior(args.run, args.model)
+    if "ignored_shipped" in prior and not args.json:
+        print(f"using the run {args.run}, not the shipped prior {args.model!r}", file=sys.stderr)
     if args.scene:
-        return _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg)
+        return _reconstruct_scene(args, run, prior, infer_cfg, extract_cfg, capture_cfg)
     if args.max_objects is not None:
         raise SdfnetError("--max-objects only applies with --scene")
     log = None if args.json else (lambda s: print(s))
     bar = None if args.json else _fit_bar()
     warnings: list[str] = []  # printed once the bar is gone, on stderr
     try:
-        rep = reconstruct(args.run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
+        rep = reconstruct(run, args.cloud, args.out, args.viewpoint, infer_cfg, extract_cfg,
                           device=args.device, log=log, budget=args.budget, column_normals=args.column_normals,
                           progress=bar, camera=args.camera, capture_cfg=capture_cfg, pose=args.pose or "auto", up=args.up,
                           floor=args.floor, warn=None if args.json else warnings.append)
@@ -268,6 +293,7 @@ def cmd_reconstruct(args) -> int:
             bar.close()
     for w in warnings:
         print(w, file=sys.stderr)
+    rep["prior"] = prior
     if args.json:
         _print_json(rep)
     else:
@@ -276,8 +302,9 @@ def cmd_reconstruct(args) -> int:
     return 0
 
 
-def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
-    """``reconstruct --scene``: ``pipelines.scene.reconstruct_scene_file`` into the folder ``--out``."""
+def _reconstruct_scene(args, run, prior: dict, infer_cfg, extract_cfg, capture_cfg) -> int:
+    """``reconstruct --scene``: ``pipelines.scene.reconstruct_scene_file`` of the prior ``run``
+    (``prior``: which, ``shipped.resolve_prior``'s report) into the folder ``--out``."""
     from sdfnet.config import SceneConfig
     from sdfnet.pipelines.scene import OBJECTS_FILE, reconstruct_scene_file
 
@@ -289,8 +316,9 @@ def _reconstruct_scene(args, infer_cfg, extract_cfg, capture_cfg) -> int:
         raise SdfnetError("--protocol deepsdf does not apply with --scene")
     scene_cfg = config_from_args(SceneConfig, args)
     bar = None if args.json else _item_bar("objects", "object")
-    doc = reconstruct_scene_file(args.run, args.cloud, args.out, infer_cfg, extract_cfg, capture_cfg, scene_cfg,
+    doc = reconstruct_scene_file(run, args.cloud, args.out, infer_cfg, extract_cfg, capture_cfg, scene_cfg,
                                  args.camera, args.up, args.device, progress=bar)
+    doc["prior"] = prior
     if args.json:
         _print_json(doc)
         return 0

@@ -426,3 +426,11 @@ class TrainedModel:
         """A run directory or checkpoint file, on ``device`` (auto | cpu | cuda | mps)."""
         dev = device if isinstance(device, torch.device) else resolve_device(device)
         return cls.from_state(load_checkpoint(path), dev)
+
+    @classmethod
+    def shipped(cls, name: str = "standard", device: str | torch.device = "auto") -> "TrainedModel":
+        """The prior ``name`` shipped with sdfnet (``sdfnet models``), its checkpoint checked
+        against its model card first (``prior.shipped.verified_checkpoint``)."""
+        from sdfnet.prior.shipped import verified_checkpoint
+
+        return cls.load(verified_checkpoint(name), device)
