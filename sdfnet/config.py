@@ -425,6 +425,12 @@ class PoseConfig(Checked):
     """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
     height-matched scale: one decoder pass of 12 yaws x codes x these rows (x 200 codes x 256 =
     0.6 M rows, the rows of 150 steps of the joint fit; 90 % of the starts' time)."""
+    pose_depth_starts: int = bounded(1, lo=1, hi=16)
+    """Guesses of the object's centre along the view, each a set of hypotheses scored as
+    ``pose_start_rows`` says (the scoring's cost grows with them): one, 0.25 model units behind
+    the visible points' centroid, or this many spread evenly from 0.1 to 0.4 units behind it
+    (``pipelines.posed.START_DEPTHS``). One view sees only the near side: a fatter copy set
+    farther back fits the front as well, and the joint fit does not walk out of it."""
     pose_refit_iters: int = bounded(0, lo=0, hi=1_000_000)
     """A second round of this many iterations after the joint fit: every training code scored
     again at the fitted place and yaw, at its own height-matched scale, and the best ``starts``

@@ -409,3 +409,25 @@ def test_objects_too_small_for_the_capture_are_said_to_be_missing():
     obs = observe_scene(depth, cam)
     assert len(obs.objects) == 1 and obs.counts["strays"] >= MIN_OBJECT_POINTS, obs.counts
     assert any("may be missing" in w and f"{obs.counts['strays']} pixels" in w for w in obs.warnings), obs.warnings
+
+
+def test_a_mug_beside_a_chair_comes_back_at_both_real_sizes():
+    """Issue 29's scene hard case: a 6 cm mug on the floor beside a 90 cm chair, in one capture,
+    through the shipped prior. Both are found, each is taken for its family, and each mesh is as
+    tall as its object: the view shows both tops and the floor, so each fit pins its own scale
+    to the scale profile's 7 % step, plus a marching-cubes cell (1/40 of the 2-unit grid). One
+    size for the scene would put them 14x apart."""
+    from sdfnet.config import ExtractConfig, InferConfig
+    from sdfnet.pipelines.scene import reconstruct_scene
+    from sdfnet.prior.model import TrainedModel
+
+    chair = _place("chair", 3, [0.0, 0.0], yaw=0.4, scale=0.9)
+    mug = _place("mug", 8, [0.6, 0.3], yaw=1.0, scale=0.1)
+    scene = _scene([chair, mug], [1.3, 1.4, 1.6])
+    depth, cam = _capture(scene, 480, 360)
+    infer = InferConfig(pose_iters=60, pose_batch=512, adapt_iters=0, starts=2)
+    results, info = reconstruct_scene(TrainedModel.shipped(device="cpu"), depth, cam, CaptureConfig(), infer,
+                                      ExtractConfig(resolution=40))
+    assert [o["family"] for o in info["objects"]] == ["chair", "mug"] and not info["failed"], info["warnings"]
+    for res, truth in zip(results, (chair, mug)):
+        assert np.ptp(res.vertices[:, 1]) == pytest.approx(np.ptp(truth.vertices[:, 1]), rel=0.07 + 2 / 40)

@@ -162,54 +162,58 @@ def capture_cfg(cfg: InferConfig, scale0: float) -> InferConfig:
 
 @torch.no_grad()
 def start_scores(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
-                 yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig) -> torch.Tensor:
-    """``(len(yaws), c)`` loss of every training code ``codes (c, d)`` at every yaw, placed at
-    ``shift_xz (2,)`` and its scale in ``scales`` (one, or ``(c,)``), on ``cfg.pose_start_rows`` seeded rows:
-    what ``pose_starts`` ranks."""
+                 yaws: np.ndarray, centres: np.ndarray, scales, cfg: InferConfig) -> torch.Tensor:
+    """``(len(yaws) * m, c)`` loss of every training code ``codes (c, d)`` at every yaw and every
+    centre of ``centres (m, 2)`` (or one, ``(2,)``; row ``i * m + j``: yaw ``i``, centre ``j``), at
+    its scale in ``scales`` (one, or ``(c,)``), on ``cfg.pose_start_rows`` seeded rows: what
+    ``pose_starts`` ranks."""
     device = codes.device
     k = len(codes)
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
-    sxz = torch.as_tensor(np.tile(shift_xz, (k, 1)), dtype=torch.float32, device=device)
     rows = _start_rows(constraints, cfg, k, device)
     lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
     ccfg = capture_cfg(cfg, float(np.exp(np.median(base))))
+    xz = [torch.as_tensor(np.tile(c, (k, 1)), dtype=torch.float32, device=device) for c in np.atleast_2d(centres)]
     return torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
-                                   floor_y, ccfg).cpu() for y in yaws])
+                                   floor_y, ccfg).cpu() for y in yaws for sxz in xz])
 
 
 @torch.no_grad()
 def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
-                yaws: np.ndarray, shift_xz: np.ndarray, scales, cfg: InferConfig,
+                yaws: np.ndarray, centres: np.ndarray, scales, cfg: InferConfig,
                 families: list[str] | None = None, count: int | None = None) -> tuple:
-    """The ``count`` (default ``cfg.starts``) best (code, yaw, scale) hypotheses: every candidate
-    code (the training ``codes (c, d)``) at every yaw in ``yaws``, at the scale ``scales`` (one
-    number, or ``(c,)``, one per code: where that training shape would be as tall as the
-    observation), scored on ``cfg.pose_start_rows`` seeded rows. The first ``count - POSE_FAMILY_STARTS``
-    are the best hypotheses, at most ``ceil(count / len(yaws))`` per yaw (left to the scores
-    alone, every start crowded onto one wrong yaw: a chair a quarter turn off, where its seat
-    still fits), the rest the best of each family (``families``, one per code) not yet chosen (a
-    shelf's front fits one view of almost anything).
+    """The ``count`` (default ``cfg.starts``) best (code, yaw, centre, scale) hypotheses: every
+    candidate code (the training ``codes (c, d)``) at every yaw in ``yaws`` and every xz centre
+    of ``centres (m, 2)`` (or one, ``(2,)``), at the scale ``scales`` (one number, or ``(c,)``,
+    one per code: where that training shape would be as tall as the observation), scored on
+    ``cfg.pose_start_rows`` seeded rows. The first ``count - POSE_FAMILY_STARTS`` are the best
+    hypotheses, at most ``ceil(count / len(yaws))`` per yaw (left to the scores alone, every start
+    crowded onto one wrong yaw: a chair a quarter turn off, where its seat still fits), the rest
+    the best of each family (``families``, one per code) not yet chosen (a shelf's front fits one
+    view of almost anything).
     Returns ``(code (k, d), yaw (k,), shift_xz (k, 2), log_scale (k,))`` tensors, best first."""
     device = codes.device
     k = len(codes)
+    centres = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
-    scores = start_scores(decoder, codes, constraints, floor_y, yaws, shift_xz, scales, cfg)
-    order = [divmod(int(i), k) for i in scores.flatten().argsort()]
+    scores = start_scores(decoder, codes, constraints, floor_y, yaws, centres, scales, cfg)
+    order = [divmod(int(i), k) for i in scores.flatten().argsort()]  # (placement = yaw * m + centre, code)
     n = min(count or cfg.starts, len(order))
     per_yaw = -(-n // len(yaws))
     fam = families or [None] * k
     chosen, per = [], {}
-    for y, c in order:
+    for p, c in order:
         if len(chosen) >= max(1, n - POSE_FAMILY_STARTS):
             break
+        y = p // len(centres)
         if per.get(y, 0) < per_yaw:
-            chosen.append((y, c))
+            chosen.append((p, c))
             per[y] = per.get(y, 0) + 1
     chosen = top_up_by_family(chosen, order, lambda h: fam[h[1]], n)
-    ys, cs = [y for y, _ in chosen], [c for _, c in chosen]
-    yaw = torch.as_tensor(np.asarray(yaws)[ys], dtype=torch.float32, device=device)
+    ps, cs = np.array([p for p, _ in chosen]), [c for _, c in chosen]
+    yaw = torch.as_tensor(np.asarray(yaws)[ps // len(centres)], dtype=torch.float32, device=device)
     log_scale = torch.as_tensor(base[cs], dtype=torch.float32, device=device)
-    chosen_xz = torch.as_tensor(np.tile(shift_xz, (len(cs), 1)), dtype=torch.float32, device=device)
+    chosen_xz = torch.as_tensor(centres[ps % len(centres)], dtype=torch.float32, device=device)
     return codes[torch.as_tensor(cs, device=device)].clone(), yaw, chosen_xz, log_scale
 
 

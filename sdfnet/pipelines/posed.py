@@ -34,10 +34,11 @@ from sdfnet.prior.model import Decoder, TrainedModel
 from sdfnet.sensing.capture import up_rotation
 from sdfnet.sensing.evidence import EmptyRays, object_mask, other_objects_warning
 
-SHIFT_BEHIND = 0.25
-"""The first guess of an object's centre lies this far (model units: the posed fit works on the
-cloud divided by its scale guess) behind the centroid of its visible points, away from the
-camera: one view sees the near half of an object about 0.5-1.5 units deep. Not measured."""
+START_DEPTHS = (0.1, 0.4)
+"""Where the object's centre may lie behind the centroid of its visible points, away from the
+camera (model units: the posed fit works on the cloud divided by its scale guess): one view
+sees the near half of an object about 0.5-1.5 units deep. ``start_centres`` spreads
+``InferConfig.pose_depth_starts`` guesses over this range (one: its middle)."""
 
 
 @dataclasses.dataclass
@@ -193,25 +194,29 @@ def check_pose(pose: str) -> None:
         raise SdfnetError(f"--pose must be given or auto, got {pose!r}")
 
 
-def _start_centre(frame: PosedFrame) -> np.ndarray:
-    """``(2,)`` first guess of the object's xz centre: its points' centroid, ``SHIFT_BEHIND``
-    farther from the camera."""
+def start_centres(frame: PosedFrame, count: int = 1) -> np.ndarray:
+    """``(count, 2)`` first guesses of the object's xz centre: its points' centroid moved farther
+    from the camera by ``count`` depths spread evenly over ``START_DEPTHS`` (one: its middle);
+    without a viewpoint, the centroid alone ``(1, 2)``."""
     centre = frame.points[:, [0, 2]].mean(0)
-    if frame.viewpoint is not None:
-        away = centre - frame.viewpoint[[0, 2]]
-        centre = centre + SHIFT_BEHIND * away / max(np.linalg.norm(away), 1e-12)
-    return centre
+    if frame.viewpoint is None:
+        return centre[None]
+    away = centre - frame.viewpoint[[0, 2]]
+    away = away / max(np.linalg.norm(away), 1e-12)
+    depths = np.linspace(*START_DEPTHS, count) if count > 1 else np.array([np.mean(START_DEPTHS)])
+    return centre[None] + depths[:, None] * away[None]
 
 
 def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame, cfg: InferConfig) -> tuple:
     """The posed fit's starts on ``cons`` (``frame``'s units): every start code scored at the
-    footprint's yaws (``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an
+    footprint's yaws and the guessed centres (``start_centres``; ``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an
     encoder init, the encoder's proposals (``pose.proposal_starts``)."""
 
     codes, families = model.start_codes(cfg.family)
-    yaws, centre = yaw_hypotheses(frame.points), _start_centre(frame)
-    starts = pose_starts(model.decoder, codes, cons, frame.floor, yaws, centre, frame.scales, cfg, families,
+    yaws, centres = yaw_hypotheses(frame.points), start_centres(frame, cfg.pose_depth_starts)
+    starts = pose_starts(model.decoder, codes, cons, frame.floor, yaws, centres, frame.scales, cfg, families,
                          SEARCH_STARTS * cfg.starts)
+    centre = centres[len(centres) // 2]
     if cfg.init in ENCODER_INITS:
         starts = join_starts(starts, proposal_starts(model.propose, model.decoder, cons, frame.points, frame.viewpoint,
                                                      frame.floor, yaws, centre, frame.scales, cfg))
