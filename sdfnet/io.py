@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import platform
@@ -283,3 +284,12 @@ def write_cloud(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray
         else:  # .npy
             with open(tmp, "wb") as f:
                 np.save(f, data.astype(np.float32))
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB chunks (never the whole file at once)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

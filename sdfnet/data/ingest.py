@@ -21,7 +21,6 @@ Lengths in the manifest are in dataset-frame units unless named ``source``.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 import re
 import zlib
@@ -34,7 +33,7 @@ from sdfnet.config import BYTES_PER_MESH_FILE_BYTE, ImportConfig, check_memory
 from sdfnet.data.dataset import (FORMAT, MANIFEST, MESH_HASH, SAMPLED_FIELDS, SIGN_MODE, SIZE, check_replace,
                                  disown_samples, frame_record, remove_orphans, sha256_hex, split_names)
 from sdfnet.errors import SdfnetError
-from sdfnet.io import MESH_SUFFIXES, check_outputs, resolved, versions, write_json, write_mesh
+from sdfnet.io import MESH_SUFFIXES, check_outputs, file_sha256, resolved, versions, write_json, write_mesh
 from sdfnet.geometry.meshes import check_and_clean
 from sdfnet.frame import FLOOR_Y, SHAPE_FIT, canonical_scale
 from sdfnet.shapes import shape_seed
@@ -121,15 +120,6 @@ def self_intersecting_faces(vertices: np.ndarray, faces: np.ndarray) -> int:
                                face_matrix=np.asarray(faces, np.int32)))
     ms.compute_selection_by_self_intersections_per_face()
     return int(ms.current_mesh().selected_face_number())
-
-
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file's bytes, read in 1 MiB chunks (never the whole file at once)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _check_room(path: Path, size: int) -> None:

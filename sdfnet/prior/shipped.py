@@ -11,11 +11,11 @@ altered file is refused in one line and nothing runs. Nothing here touches the n
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
 from sdfnet.errors import SdfnetError
+from sdfnet.io import file_sha256
 
 WEIGHTS = Path(__file__).parent / "weights"
 """Where the shipped priors lie: one folder each (every ``root`` argument below defaults to it)."""
@@ -24,14 +24,6 @@ DEFAULT_PRIOR = "standard"
 """The prior ``sdfnet reconstruct INPUT`` uses when no run is given."""
 
 CARD_FORMAT = "sdfnet-model-card/1"
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def read_card(name: str, root: Path | None = None) -> dict:
@@ -50,7 +42,7 @@ def read_card(name: str, root: Path | None = None) -> dict:
         raise SdfnetError(f"{path}: not a readable model card ({type(e).__name__})") from None
     if not isinstance(card, dict) or card.get("format") != CARD_FORMAT or not {"checkpoint", "sha256"} <= set(card):
         raise SdfnetError(f"{path}: not an sdfnet model card ({CARD_FORMAT} with checkpoint and sha256)")
-    return {**card, "folder": str(folder)}
+    return {**card, "name": name, "folder": str(folder)}
 
 
 def available(root: Path | None = None) -> list[str]:
@@ -63,11 +55,15 @@ def verified_checkpoint(name: str = DEFAULT_PRIOR, root: Path | None = None) -> 
     """The checkpoint file of the shipped prior ``name``, once its SHA-256 matches its card's:
     a missing, corrupt or altered file is refused in one line (``SdfnetError``) before anything
     loads it."""
-    card = read_card(name, root)
-    path = Path(card["folder"]) / card["checkpoint"]
+    return _verified(read_card(name, root))
+
+
+def _verified(card: dict) -> Path:
+    """``card``'s checkpoint path, its SHA-256 checked against the card (``verified_checkpoint``)."""
+    name, path = card["name"], Path(card["folder"]) / card["checkpoint"]
     if not path.is_file():
         raise SdfnetError(f"{path}: the shipped prior {name!r} has no checkpoint (reinstall sdfnet)")
-    digest = _sha256(path)
+    digest = file_sha256(path)
     if digest != card["sha256"]:
         raise SdfnetError(f"{path}: SHA-256 {digest[:12]}... does not match its model card's {card['sha256'][:12]}...: "
                           f"the shipped prior {name!r} is corrupt or altered (reinstall sdfnet)")
@@ -83,7 +79,7 @@ def list_priors(root: Path | None = None, verify: bool = True) -> list[dict]:
         card = read_card(name, root)
         if verify:
             try:
-                verified_checkpoint(name, root)
+                _verified(card)
                 card["verified"] = True
             except SdfnetError as e:
                 card.update(verified=False, error=str(e))
@@ -101,8 +97,7 @@ def resolve_prior(run: str | Path | None, name: str | None = None, root: Path | 
         if name is not None:
             report["ignored_shipped"] = name
         return Path(run), report
-    name = name or DEFAULT_PRIOR
-    path = verified_checkpoint(name, root)
-    card = read_card(name, root)
-    return path, {"source": "shipped", "name": name, "version": card.get("version", ""), "sha256": card["sha256"],
+    card = read_card(name or DEFAULT_PRIOR, root)
+    path = _verified(card)
+    return path, {"source": "shipped", "name": card["name"], "version": card.get("version", ""), "sha256": card["sha256"],
                   "path": str(path)}
