@@ -278,6 +278,11 @@ class TrainConfig(Checked):
     """Std of the initial codes [DeepSDF: 1/sqrt(latent)]."""
     grad_clip: float = bounded(1.0, lo=0.0)
     """Max global grad norm of the decoder (0 = off)."""
+    curriculum: bool = False
+    """Curriculum DeepSDF's schedule (Duan et al., ECCV 2020) on the clamped L1 loss: errors within
+    a tolerance of the target cost nothing, the tolerance shrinking to 0 over the run, and samples
+    predicted nearer the surface than their target, or across it, weigh more as it goes
+    (``prior.train.CURRICULUM``). Off: the plain clamped L1 [DeepSDF]."""
     eikonal: float = bounded(0.0, lo=0.0)
     """Weight of the IGR eikonal term mean (|grad_x f| - 1)^2 (0 = off). It asks the field to be
     a distance (unit gradient) also where the clamped L1 loss is flat, at the cost of a double

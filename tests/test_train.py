@@ -341,3 +341,44 @@ def test_step_is_one_adam_step_on_the_clamped_l1_loss():
     assert stats["loss"] == pytest.approx(err / 14 + 1e-4 * before[[1, 3]].pow(2).sum().item() / 2, rel=1e-6)
     moved = (codes.weight.detach() != before).any(1).tolist()
     assert moved == [False, True, False, True, False]
+
+
+def test_curriculum_stages_follow_the_run_and_the_clamp():
+    from sdfnet.prior.train import curriculum_stage
+
+    cfg = TrainConfig(epochs=2000, clamp=0.1, curriculum=True)
+    # Curriculum DeepSDF's schedule at its own 2000 epochs and clamp 0.1
+    got = [curriculum_stage(e, cfg) for e in (0, 199, 200, 599, 600, 999, 1000, 1999)]
+    want = [(0.025, 0.0), (0.025, 0.0), (0.01, 0.1), (0.01, 0.1), (0.0025, 0.2), (0.0025, 0.2), (0.0, 0.5), (0.0, 0.5)]
+    for (t, h), (wt, wh) in zip(got, want):
+        assert t == pytest.approx(wt, rel=1e-12) and h == wh
+    half = dataclasses.replace(cfg, epochs=1000, clamp=0.05)  # shares of the run and of the clamp
+    assert curriculum_stage(100, half) == pytest.approx((0.005, 0.1))
+    assert curriculum_stage(1999, dataclasses.replace(cfg, curriculum=False)) == (0.0, 0.0)
+
+
+def test_curriculum_loss_ignores_errors_within_the_tolerance_and_weighs_hard_samples():
+    from sdfnet.prior.train import data_loss_sum
+
+    target = torch.tensor([0.05, 0.05, -0.05, 0.05, 0.3])
+    pred = torch.tensor([0.06, 0.04, -0.02, -0.05, 0.2])  # over, under (hard), under (hard), across (hard), both clamped
+    loss, err = data_loss_sum(pred, target, 0.1)
+    assert err.item() == pytest.approx(0.01 + 0.01 + 0.03 + 0.10 + 0.0, abs=1e-7)
+    assert loss.item() == pytest.approx(err.item(), abs=0)
+    loss, err = data_loss_sum(pred, target, 0.1, tolerance=0.02, hard_weight=0.5)
+    # within 0.02: the first two cost nothing; the others lose 0.02 and, being hard, weigh 1.5
+    assert loss.item() == pytest.approx(1.5 * (0.01 + 0.08), abs=1e-7)
+    assert err.item() == pytest.approx(0.15, abs=1e-7)  # the logged error stays the plain clamped L1
+
+
+def test_curriculum_training_is_finite_logs_the_plain_error_and_changes_the_fit(tiny_dataset, tmp_path):
+    samples = load_samples(tiny_dataset)
+    cfg = TrainConfig(epochs=40, scenes_per_batch=2, samples_per_scene=256, device="cpu", precision="fp32")
+    plain = train(samples, tmp_path / "plain", TINY, cfg, progress=False)
+    cur = train(samples, tmp_path / "cur", TINY, dataclasses.replace(cfg, curriculum=True), progress=False)
+    assert np.isfinite(cur["final_loss"]) and cur["final_loss"] != plain["final_loss"]
+    # the log holds the clamped L1 error itself: the same scale as the plain run's
+    assert 0.2 < cur["final_loss"] / plain["final_loss"] < 5
+    import json
+
+    assert json.loads((tmp_path / "cur" / "config.json").read_text())["train"]["curriculum"] is True

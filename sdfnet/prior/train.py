@@ -58,6 +58,39 @@ class _Run:
 THREAD_CHECK_S = 0.5
 """Least seconds between load checks (~0.2 ms each): an epoch of a small dataset takes a few ms."""
 
+CURRICULUM = ((0.0, 0.25, 0.0), (0.1, 0.1, 0.1), (0.3, 0.025, 0.2), (0.5, 0.0, 0.5))
+"""``TrainConfig.curriculum``'s stages: (share of the run from which a stage holds, tolerance as a
+share of the clamp, hard-sample weight lambda). Curriculum DeepSDF's tolerance 2.5e-2 -> 1e-2 ->
+2.5e-3 -> 0 and lambda 0 -> 0.1 -> 0.2 -> 0.5 at epochs 0 / 200 / 600 / 1000 of 2000, with
+DeepSDF's clamp 0.1: here as shares of the run and of the clamp, so they follow ``--epochs`` and
+``--clamp``."""
+
+
+def curriculum_stage(epoch: int, cfg: TrainConfig) -> tuple[float, float]:
+    """``(tolerance, hard_weight)`` of ``epoch`` (0-based): ``(0, 0)`` without ``cfg.curriculum``."""
+    if not cfg.curriculum:
+        return 0.0, 0.0
+    tolerance, hard = 0.0, 0.0
+    for start, share, lam in CURRICULUM:
+        if epoch >= start * cfg.epochs:
+            tolerance, hard = share * cfg.clamp, lam
+    return tolerance, hard
+
+
+def data_loss_sum(pred: torch.Tensor, target: torch.Tensor, clamp: float, tolerance: float = 0.0,
+                  hard_weight: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(loss sum, clamped L1 error sum)`` of ``pred`` against ``target`` (both ``(n,)``). The
+    loss is Curriculum DeepSDF's ``(1 + hard_weight sgn(t) sgn(t - p)) max(|clamp(p) - clamp(t)|
+    - tolerance, 0)``: at ``tolerance = hard_weight = 0`` the clamped L1 error itself."""
+    err = (pred.clamp(-clamp, clamp) - target.clamp(-clamp, clamp)).abs()
+    if tolerance == 0 and hard_weight == 0:
+        total = err.sum()
+        return total, total
+    loss = (err - tolerance).clamp_min(0.0)
+    if hard_weight:  # up-weights a prediction nearer the surface than its target, or across it
+        loss = loss * (1 + hard_weight * torch.sign(target) * torch.sign(target - pred))
+    return loss.sum(), err.sum()
+
 
 def train(samples: SampleSet, out: str | Path, model_cfg: ModelConfig = ModelConfig(),
           cfg: TrainConfig = TrainConfig(), resume: bool = False, progress: bool = True,
@@ -146,6 +179,7 @@ def _epoch(run: _Run, epoch: int, table: torch.Tensor, n_per: int, cfg: TrainCon
     for g, base in zip(run.opt.param_groups, (cfg.lr_decoder, cfg.lr_codes)):
         g["lr"] = base * _lr_factor(epoch, cfg)
     reg_w = cfg.code_reg * min(1.0, (epoch + 1) / max(cfg.code_reg_warmup, 1))
+    tolerance, hard_weight = curriculum_stage(epoch, cfg)
     order = torch.randperm(n_scenes, generator=run.gen)
     total = 0.0
     run.decoder.train()
@@ -156,7 +190,8 @@ def _epoch(run: _Run, epoch: int, table: torch.Tensor, n_per: int, cfg: TrainCon
         my_scene = scene[mine].to(table.device)
         xyz, target = gather_samples(table, my_scene, idx[mine].to(table.device), n_per)
         stats = step(run.decoder, run.codes, run.opt, my_scene, xyz, target, cfg, batch_scenes=len(scene),
-                     reg_w=reg_w, autocast=autocast, world=world, where=f" at epoch {epoch + 1}, batch {b + 1}")
+                     reg_w=reg_w, autocast=autocast, world=world, where=f" at epoch {epoch + 1}, batch {b + 1}",
+                     tolerance=tolerance, hard_weight=hard_weight)
         total += stats["err"] / M  # = batch mean data loss x scenes in the batch
     return total / n_scenes, n_scenes * M
 
@@ -168,12 +203,12 @@ def _lr_factor(epoch: int, cfg: TrainConfig) -> float:
 def step(decoder: nn.Module, codes: nn.Embedding, opt: torch.optim.Optimizer, scene: torch.Tensor,
          xyz: torch.Tensor, target: torch.Tensor, cfg: TrainConfig, *, batch_scenes: int | None = None,
          reg_w: float | None = None, autocast: torch.autocast | None = None, world: int = 1,
-         where: str = "") -> dict[str, float]:
+         where: str = "", tolerance: float = 0.0, hard_weight: float = 0.0) -> dict[str, float]:
     """One optimiser step on one batch: shapes ``scene (b,)``, their samples ``xyz (b*m, 3)`` and
     ``target (b*m,)`` with ``m = cfg.samples_per_scene``, scene by scene.
 
-    Loss: clamped L1 + ``reg_w`` (default ``cfg.code_reg``) x the code prior, + the eikonal term
-    if ``cfg.eikonal``. Data-parallel, the batch is this rank's share of a global batch of
+    Loss: clamped L1 (with ``tolerance`` and ``hard_weight``, the curriculum's: ``data_loss_sum``)
+    + ``reg_w`` (default ``cfg.code_reg``) x the code prior, + the eikonal term if ``cfg.eikonal``. Data-parallel, the batch is this rank's share of a global batch of
     ``batch_scenes`` scenes (default ``b``): the losses are sums over the share normalised by the
     global batch, so the ranks' gradients, summed over ``world`` ranks, are the global batch's.
     Returns the global batch's ``loss`` and ``err`` (sum of clamped L1 errors). A non-finite loss
@@ -186,8 +221,8 @@ def step(decoder: nn.Module, codes: nn.Embedding, opt: torch.optim.Optimizer, sc
     z = codes(scene)
     with autocast:
         pred = decoder(z.repeat_interleave(M, dim=0), xyz).float()
-    err = (pred.clamp(-cfg.clamp, cfg.clamp) - target.clamp(-cfg.clamp, cfg.clamp)).abs().sum()
-    loss = err / (n * M) + reg_w * z.pow(2).sum() / n
+    data, err = data_loss_sum(pred, target, cfg.clamp, tolerance, hard_weight)
+    loss = data / (n * M) + reg_w * z.pow(2).sum() / n
     if cfg.eikonal > 0:  # its own forward on a subset: the double backward then costs k, not m, samples
         k = max(1, round(cfg.eikonal_fraction * M))
         xe = xyz.reshape(len(scene), M, 3)[:, :k].reshape(-1, 3).requires_grad_(True)

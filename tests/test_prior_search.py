@@ -1,0 +1,60 @@
+"""tools/bench/prior_search.py: its budget, cost, leak check and Pareto front, on the tiny set
+with real `sdfnet train` runs (the benches it calls have their own tests)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sdfnet.errors import SdfnetError
+from tools.bench import prior_search as ps
+
+
+def test_quiet_seconds_are_the_fastest_tenth():
+    seconds = [10.0] * 18 + [1.0, 1.2]  # a run beside other work but for two epochs
+    assert ps.quiet_epoch_seconds(seconds) == pytest.approx(1.1)
+    assert ps.quiet_epoch_seconds([3.0]) == 3.0
+
+
+def test_pareto_keeps_what_no_cheaper_prior_beats():
+    e = [{"name": n, "quiet_hours": h, "f": f} for n, h, f in
+         (("a", 1.0, 0.5), ("b", 2.0, 0.4), ("c", 3.0, 0.7), ("d", 0.5, 0.3), ("e", 3.0, 0.6))]
+    assert [x["name"] for x in ps.pareto(e, "f")] == ["d", "a", "c"]
+
+
+def test_a_candidate_trains_to_its_budget_once_and_is_charged_its_epochs(tiny_dataset, tmp_path):
+    run = tmp_path / "standard"
+    cand = ps.Candidate("curriculum", "test", ("--curriculum", "--hidden", "96", "--latent-dim", "8"))
+    lines: list[str] = []
+    epochs = ps.train_candidate(cand, tiny_dataset, run, 0.05, lines.append)
+    assert epochs >= 1 and ps.trained_epochs(run) == epochs
+    assert json.loads((run / "config.json").read_text())["train"]["curriculum"] is True
+    c = ps.cost(run)
+    assert c["epochs"] == epochs and 0 < c["quiet_hours"] <= c["wall_hours"] + 1e-12
+    before = (run / "checkpoints" / "latest.pt").stat().st_mtime_ns
+    assert ps.train_candidate(cand, tiny_dataset, run, 99.0, lines.append) == epochs  # budget.txt holds
+    assert (run / "checkpoints" / "latest.pt").stat().st_mtime_ns == before
+    assert sum(line.startswith("$ ") for line in lines) == 2  # the probe and the training, nothing more
+
+
+def test_scoring_on_shapes_a_candidate_trained_on_is_refused(tiny_dataset, tmp_path):
+    ps.check_unseen(tiny_dataset, tiny_dataset, "standard")  # its own split: nothing seen
+    other = tmp_path / "other"
+    other.mkdir()
+    meta = json.loads((tiny_dataset / "dataset.json").read_text())
+    for s in meta["shapes"]:
+        s["split"] = "train"  # another recipe that trains on every shape
+    (other / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(SdfnetError, match=r"x5-shapes trains on 2 of .* held-out shapes"):
+        ps.check_unseen(other, tiny_dataset, "x5-shapes")
+
+
+def test_bad_requests_are_one_line_before_any_training(tiny_dataset, tmp_path, capsys):
+    assert ps.main([str(tiny_dataset), "--runs", str(tmp_path), "--candidates", "nope"]) == 1
+    assert "unknown nope" in capsys.readouterr().err
+    assert ps.main([str(tiny_dataset), "--runs", str(tmp_path), "--candidates", "x5-shapes"]) == 1
+    assert "give --x5" in capsys.readouterr().err
+    assert ps.main([str(tiny_dataset), "--runs", str(tmp_path), "--minutes", "0"]) == 1
+    assert "--minutes" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
