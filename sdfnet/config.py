@@ -430,15 +430,15 @@ class PoseConfig(Checked):
     """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
     height-matched scale: one decoder pass of 12 yaws x codes x these rows (x 200 codes x 256 =
     0.6 M rows, the rows of 150 steps of the joint fit; 90 % of the starts' time)."""
-    pose_depth_starts: int = bounded(1, lo=1, hi=16)
+    pose_depth_starts: int = bounded(3, lo=1, hi=16)
     """Guesses of the object's centre along the view, spread evenly from 0.1 to 0.4 model units
     behind the visible points' centroid (one: 0.25; ``pipelines.posed.START_DEPTHS``), each a set
     of hypotheses scored as ``pose_start_rows`` says (the starts' cost grows with them). One view
     sees only the near side: from a single guess a fatter copy set farther back fitted the front
-    as well, and the joint fit did not walk out of it. Three against one, one seed of moves:
-    median F@1 % 0.616 against 0.537 on 46 held-out captures (paired +0.068, se 0.022), 54.4 s
-    against 39.6 s (tools/results/pose/archive/2026-12-23_depth-starts.md); the default waits
-    for the second seed."""
+    as well, and the joint fit did not walk out of it. Three against one on 46 held-out captures,
+    two seeds of moves: median F@1 % 0.616 against 0.537 (paired +0.068, se 0.022) and 0.571
+    against 0.535 (+0.058, se 0.021), 54.4 s against 39.6 s alone
+    (tools/results/pose/archive/2026-12-23_depth-starts.md, ..._seed1-three-guesses.md)."""
     pose_refit_iters: int = bounded(0, lo=0, hi=1_000_000)
     """A second round of this many iterations after the joint fit: every training code scored
     again at the fitted place and yaw, at its own height-matched scale, and the best ``starts``
