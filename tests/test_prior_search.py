@@ -58,3 +58,15 @@ def test_bad_requests_are_one_line_before_any_training(tiny_dataset, tmp_path, c
     assert ps.main([str(tiny_dataset), "--runs", str(tmp_path), "--minutes", "0"]) == 1
     assert "--minutes" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_a_candidate_of_the_same_step_cost_trains_for_its_twins_epochs(tiny_dataset, tmp_path):
+    twin = tmp_path / "standard-1min"
+    twin.mkdir()
+    (twin / "budget.txt").write_text("3 epochs for 1 min of training\n")
+    cand = ps.Candidate("curriculum", "test", ("--curriculum", "--hidden", "96", "--latent-dim", "8"),
+                        same_cost_as="standard")
+    lines: list[str] = []
+    assert ps.train_candidate(cand, tiny_dataset, tmp_path / "curriculum-1min", 1.0, lines.append) == 3
+    assert len(lines) == 1 and "--epochs 3" in lines[0]  # no probe of its own
+    assert ps.trained_epochs(tmp_path / "curriculum-1min") == 3

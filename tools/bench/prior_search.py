@@ -40,23 +40,27 @@ import tempfile
 from pathlib import Path
 
 from sdfnet.errors import SdfnetError
+from sdfnet.io import read_json
 from tools.bench.provenance import ROOT, header
 
 
 @dataclasses.dataclass(frozen=True)
 class Candidate:
     """One way to spend training compute: ``flags`` for ``sdfnet train``, on ``data`` ("standard":
-    DATA, "x5": ``--x5``)."""
+    DATA, "x5": ``--x5``). ``same_cost_as``: a candidate whose epochs cost the same (same model,
+    data and batch): it trains for that one's epochs, not its own probe's (two probes of one step
+    cost on one day read 2.57 s and 1.99 s an epoch)."""
     name: str
     lever: str
     flags: tuple[str, ...] = ()
     data: str = "standard"
+    same_cost_as: str = ""
 
 
 CANDIDATES = (
     Candidate("standard", "today's settings: the shipped prior's recipe"),
     Candidate("curriculum", "Curriculum DeepSDF's shrinking tolerance and hard-sample weights (--curriculum)",
-              ("--curriculum",)),
+              ("--curriculum",), same_cost_as="standard"),
     Candidate("fourier6-half-samples", "MetaSDF's lever: 6 Fourier bands (2 today), half the samples per shape "
               "per step", ("--fourier", "6", "--samples-per-scene", "256")),
     Candidate("wide", "--preset wide: 512 wide (256 today), about 3x the time per epoch", ("--preset", "wide")),
@@ -88,8 +92,6 @@ def sdfnet_cmd() -> list[str]:
 
 def split_hashes(data: Path, split: str) -> set[str]:
     """The mesh SHA-256 of every ``split`` ("train" or "test") shape of a generated dataset."""
-    from sdfnet.io import read_json
-
     return {s["mesh_sha256"] for s in read_json(data / "dataset.json")["shapes"] if s.get("split") == split}
 
 
@@ -139,10 +141,16 @@ def trained_epochs(run: Path) -> int:
 
 def train_candidate(candidate: Candidate, data: Path, run: Path, minutes: float, log) -> int:
     """Train ``candidate`` into ``run`` for the epochs that fit ``minutes`` (``run/budget.txt`` keeps
-    the number, so a cut run continues to the same end); the epochs."""
+    the number, so a cut run continues to the same end; ``same_cost_as``'s, beside ``run``, where
+    that one has been budgeted); the epochs."""
     budget = run / "budget.txt"
+    twin = run.parent / run.name.replace(candidate.name, candidate.same_cost_as, 1) / "budget.txt"
     if budget.is_file():
         epochs = int(budget.read_text().split()[0])
+    elif candidate.same_cost_as and twin.is_file():
+        epochs = int(twin.read_text().split()[0])
+        run.mkdir(parents=True, exist_ok=True)
+        budget.write_text(f"{epochs} epochs for {minutes:g} min of training, as {candidate.same_cost_as}\n")
     else:
         epochs = max(1, int(minutes * 60 / probe_epoch_seconds(candidate, data, log)))
         run.mkdir(parents=True, exist_ok=True)
@@ -247,7 +255,7 @@ def plot(path: Path, entries: list[dict]) -> None:
     save_figure(fig, path, dpi=110)
 
 
-def write(out: Path, entries: list[dict], command: str, minutes: float) -> None:
+def write(out: Path, entries: list[dict], command: str, minutes: float, heldout: str) -> None:
     """OUT.md, OUT.csv and OUT_pareto.png, each written whole (a temporary file, then renamed)."""
     from sdfnet.io import atomic_path
 
@@ -260,8 +268,8 @@ def write(out: Path, entries: list[dict], command: str, minutes: float) -> None:
     md = ["# The search for the prior: training hours against accuracy", "", header(), "",
           f"`{command}`: each candidate trained for {minutes:g} min on this machine (its epochs from a "
           f"{PROBE_EPOCHS}-epoch probe), no encoder, every run scored from its best training codes "
-          "(`init=best`). Held out: `tools.bench.pose --methods given-depth` on the held-out shapes of "
-          "`standard.toml` (median F@1 %, longest edge; the worst family's median). Real: `tools.bench.real` "
+          "(`init=best`). Held out: `tools.bench.pose --methods given-depth` on the held-out shapes of the "
+          f"`{heldout}` set, which no candidate trained on (median F@1 %, longest edge; the worst family's median). Real: `tools.bench.real` "
           "on 17 real objects (median F@1 %, bbox diagonal). Quiet hours: epochs x the fastest tenth of the "
           "run's epoch seconds.", "", table(entries), "", f"![Pareto]({out.name}_pareto.png)", "",
           "Not run yet:", *[f"- {n}" for n in NOT_BUILT], ""]
@@ -299,6 +307,7 @@ def main(argv: list[str] | None = None) -> int:
             c = BY_NAME[name]
             check_unseen(a.x5 if c.data == "x5" else a.data, heldout, name)
         real_method = "user depth" if a.real_user else "ours depth"
+        recipe = read_json(heldout / "dataset.json").get("recipe", {}).get("name", heldout.name)
         entries = []
         for base in a.baseline:
             print(f"baseline {base}", flush=True)
@@ -311,9 +320,9 @@ def main(argv: list[str] | None = None) -> int:
             train_candidate(c, a.x5 if c.data == "x5" else a.data, run, a.minutes, print)
             entries.append({"name": c.name, "lever": c.lever, "run": str(run), **cost(run),
                             **score(run, heldout, real_method, run / "scores", print)})
-            write(a.out, entries, " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])]), a.minutes)
+            write(a.out, entries, " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])]), a.minutes, recipe)
         if not names:
-            write(a.out, entries, " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])]), a.minutes)
+            write(a.out, entries, " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])]), a.minutes, recipe)
     except SdfnetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
