@@ -235,6 +235,7 @@ def table(entries: list[dict]) -> str:
 def plot(path: Path, entries: list[dict]) -> None:
     """Held-out and real-object F@1 % against quiet training hours, the Pareto front joined."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     from sdfnet.viz import save_figure
 
@@ -249,6 +250,8 @@ def plot(path: Path, entries: list[dict]) -> None:
             ax.annotate(e["name"], (e["quiet_hours"], e[key]), fontsize=7, xytext=(4, 3), textcoords="offset points")
         ax.set(xscale="log", xlabel="training hours on this machine, quiet (2-core CPU)",
                ylabel="median F@1 %", title=title)
+        ax.xaxis.set_major_formatter(ScalarFormatter())  # plain hours; the minor labels overlapped
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
