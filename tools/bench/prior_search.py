@@ -207,13 +207,11 @@ def cost(run: Path) -> dict:
 
 
 def pareto(entries: list[dict], key: str) -> list[dict]:
-    """The entries no other beats on both fewer ``quiet_hours`` and a higher ``key``, by hours."""
-    front, best = [], float("-inf")
-    for e in sorted(entries, key=lambda e: (e["quiet_hours"], -e[key])):
-        if e[key] > best:
-            front.append(e)
-            best = e[key]
-    return front
+    """The entries no other beats on both fewer ``quiet_hours`` and a higher ``key``, by hours
+    (``sdfnet.bench.report.pareto_front`` on the negated ``key``)."""
+    from sdfnet.bench.report import pareto_front
+
+    return pareto_front([{**e, "_neg": -e[key]} for e in entries], x="quiet_hours", y="_neg")
 
 
 COLUMNS = ("name", "lever", "epochs", "quiet_hours", "wall_hours", "heldout_f", "worst_family", "worst_f",
@@ -310,6 +308,7 @@ def main(argv: list[str] | None = None) -> int:
             c = BY_NAME[name]
             check_unseen(a.x5 if c.data == "x5" else a.data, heldout, name)
         real_method = "user depth" if a.real_user else "ours depth"
+        command = " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])])
         recipe = read_json(heldout / "dataset.json").get("recipe", {}).get("name", heldout.name)
         entries = []
         for base in a.baseline:
@@ -323,9 +322,8 @@ def main(argv: list[str] | None = None) -> int:
             train_candidate(c, a.x5 if c.data == "x5" else a.data, run, a.minutes, print)
             entries.append({"name": c.name, "lever": c.lever, "run": str(run), **cost(run),
                             **score(run, heldout, real_method, run / "scores", print)})
-            write(a.out, entries, " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])]), a.minutes, recipe)
-        if not names:
-            write(a.out, entries, " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])]), a.minutes, recipe)
+            write(a.out, entries, command, a.minutes, recipe)  # after each candidate: a cut search keeps its table
+        write(a.out, entries, command, a.minutes, recipe)
     except SdfnetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
