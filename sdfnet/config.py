@@ -430,6 +430,10 @@ class PoseConfig(Checked):
     """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
     height-matched scale: one decoder pass of 12 yaws x codes x these rows (x 200 codes x 256 =
     0.6 M rows, the rows of 150 steps of the joint fit; 90 % of the starts' time)."""
+    pose_start_coarse_rows: int = bounded(0, lo=0, hi=1_000_000)
+    """Score every hypothesis first on this many of the ``pose_start_rows`` rows and rescore on
+    all of them only the coarse ranking's best (``fit.pose.START_REFINE`` per kept start, per
+    yaw and per family); 0 = off: every hypothesis on every row."""
     pose_depth_starts: int = bounded(3, lo=1, hi=16)
     """Guesses of the object's centre along the view, spread evenly from 0.1 to 0.4 model units
     behind the visible points' centroid (one: 0.25; ``pipelines.posed.START_DEPTHS``), each a set

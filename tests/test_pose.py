@@ -9,7 +9,15 @@ from sdfnet.config import InferConfig
 from sdfnet.errors import SdfnetError
 from sdfnet.fit.constraints import Constraints
 from sdfnet.sensing.capture import up_rotation
-from sdfnet.fit.pose import YAW_HYPOTHESES, Pose, fit_pose, pose_starts, yaw_hypotheses, yaw_matrix
+from sdfnet.fit.pose import (
+    YAW_HYPOTHESES,
+    Pose,
+    fit_pose,
+    pose_starts,
+    start_scores,
+    yaw_hypotheses,
+    yaw_matrix,
+)
 from sdfnet.frame import FLOOR_Y
 
 
@@ -106,6 +114,52 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
         fitted = pose.scale * decoder(code.expand(len(back), -1), torch.as_tensor(back, dtype=torch.float32)).numpy()
     assert np.median(np.abs(fitted - target * s)) < 0.005 * s
     assert stats["starts"] == 4 and 0 <= stats["kept_start"] < 4
+
+
+def _moved_two_boxes(truth_code: torch.Tensor, s: float, floor: float, yaw_deg: float):
+    """Rows on and near ``TwoBoxes`` under ``truth_code``, moved by ``yaw_deg``, a shift and scale ``s``."""
+    decoder = TwoBoxes()
+    rng = np.random.default_rng(0)
+    m_pts = rng.uniform(-0.9, 0.9, (20000, 3))
+    with torch.no_grad():
+        d = decoder(truth_code.expand(len(m_pts), -1), torch.as_tensor(m_pts, dtype=torch.float32)).numpy()
+    m_pts, target = m_pts[np.abs(d) < 0.05], d[np.abs(d) < 0.05].astype(np.float64)
+    true = Pose(np.deg2rad(yaw_deg), np.array([1.2, floor - FLOOR_Y * s, -0.6]), s)
+    c_pts = true.to_capture(m_pts)
+    return decoder, true, c_pts, Constraints(c_pts, target * s, np.full(len(c_pts), np.inf), np.zeros(len(c_pts), bool))
+
+
+def test_coarse_start_scoring_rescores_the_coarse_best_exactly_and_keeps_the_same_best_start():
+    """With ``pose_start_coarse_rows``, the rescored hypotheses carry exactly their loss on all
+    ``pose_start_rows`` rows (the coarse rows are a prefix of the same seeded draw), the rest rank
+    after them, and the best start is the full scoring's: the true code at the yaw hypothesis
+    nearest the true yaw. Coarse rows at or above ``pose_start_rows`` are the full scoring."""
+    truth = torch.tensor([0.1, -0.2])
+    s, floor = 1.6, 0.25
+    decoder, true, c_pts, cons = _moved_two_boxes(truth, s, floor, 35.0)
+    g = torch.Generator().manual_seed(3)
+    codes = torch.cat([truth[None], 0.4 * torch.randn(29, 2, generator=g)])
+    families = ["a", "b", "c"] * 10
+    yaws = yaw_hypotheses(c_pts)
+    centres = true.shift[[0, 2]][None] + np.array([[0.0, 0.0], [0.2, 0.1], [0.4, 0.2]])  # the true one first
+    full_cfg = InferConfig(pose_start_rows=256, starts=4)
+    coarse_cfg = InferConfig(pose_start_rows=256, pose_start_coarse_rows=32, starts=4)
+    args = (decoder, codes, cons, floor, yaws, centres, s)
+    full = start_scores(*args, full_cfg, families, 8)
+    mixed = start_scores(*args, coarse_cfg, families, 8)
+    assert full.shape == mixed.shape == (len(yaws) * len(centres), len(codes))
+    same = torch.isclose(mixed, full, rtol=1e-5, atol=1e-7)
+    # the rescored set: 4 x 8 overall, 4 x ceil(8 / 12) per yaw, 4 per family, overlapping
+    assert 4 * 8 <= int(same.sum()) <= 4 * 8 + 4 * len(yaws) + 4 * 3
+    assert float(mixed[~same].min()) > float(mixed[same].max())  # the rest rank after every rescored one
+    assert int(full.argmin()) == int(mixed.argmin())
+    best_yaw = yaws[int(full.argmin()) // (len(centres) * len(codes))]
+    assert abs((best_yaw - true.yaw + np.pi) % (2 * np.pi) - np.pi) < np.pi / len(yaws) + 1e-9
+    assert int(full.argmin()) % len(codes) == 0  # the true code
+    for a, b in zip(pose_starts(*args, full_cfg, families, 8), pose_starts(*args, coarse_cfg, families, 8)):
+        assert torch.equal(a[0], b[0])  # the same first start
+    at_full = InferConfig(pose_start_rows=256, pose_start_coarse_rows=256, starts=4)
+    assert torch.equal(start_scores(*args, at_full, families, 8), full)
 
 
 @pytest.mark.parametrize("s", [2.5, 1000.0])

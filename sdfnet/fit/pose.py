@@ -130,11 +130,13 @@ def _same_rows(P, T, U, F, idx: torch.Tensor, k: int) -> tuple:
     return P[idx].expand(k, -1, -1), T[idx].expand(k, -1), U[idx].expand(k, -1), F[idx].expand(k, -1)
 
 
-def _start_rows(constraints: Constraints, cfg: InferConfig, k: int, device: torch.device) -> tuple:
-    """The ``cfg.pose_start_rows`` seeded rows every hypothesis is scored on, for ``k`` of them
-    (``_same_rows``)."""
+def _start_rows(constraints: Constraints, cfg: InferConfig, k: int, device: torch.device,
+                rows: int | None = None) -> tuple:
+    """The first ``rows`` (default ``cfg.pose_start_rows``) of the seeded rows every hypothesis is
+    scored on, for ``k`` of them (``_same_rows``): fewer rows are a prefix of the same draw."""
     P, T, U, F = constraint_tensors(constraints, device)
-    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:cfg.pose_start_rows].to(device)
+    n = cfg.pose_start_rows if rows is None else min(rows, cfg.pose_start_rows)
+    idx = torch.randperm(len(P), generator=torch.Generator().manual_seed(cfg.seed))[:n].to(device)
     return _same_rows(P, T, U, F, idx, k)
 
 
@@ -160,22 +162,79 @@ def capture_cfg(cfg: InferConfig, scale0: float) -> InferConfig:
     return dataclasses.replace(cfg, clamp=cfg.clamp * scale0)
 
 
+START_REFINE = 4
+"""With ``cfg.pose_start_coarse_rows``, the hypotheses rescored on every row: per start kept, this
+many of the coarse ranking's best, as many again within each yaw (``pose_starts`` keeps at most
+its share per yaw) and this many within each family (it keeps the best of each): what a coarse
+ranking must keep for the kept starts to be the fine ranking's. Not measured."""
+
+
+def _placement_scores(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
+                      yaws: np.ndarray, centres: np.ndarray, base: np.ndarray, cfg: InferConfig,
+                      rows: int | None = None) -> torch.Tensor:
+    """``(len(yaws) * m, c)`` loss of every code at every yaw and centre (``start_scores``'s rows)
+    on the first ``rows`` seeded rows (``_start_rows``); ``base (c,)``: each code's log scale."""
+    device = codes.device
+    k = len(codes)
+    sel = _start_rows(constraints, cfg, k, device, rows)
+    lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
+    ccfg = capture_cfg(cfg, float(np.exp(np.median(base))))
+    xz = [torch.as_tensor(np.tile(c, (k, 1)), dtype=torch.float32, device=device) for c in centres]
+    return torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *sel,
+                                   floor_y, ccfg).cpu() for y in yaws for sxz in xz])
+
+
+def _refine_set(coarse: torch.Tensor, per_placement: int, count: int, families: list | None) -> np.ndarray:
+    """Flat indices into ``coarse (p, c)`` (``p = yaws x per_placement`` placements) to rescore:
+    the best ``START_REFINE * count`` overall, the best ``START_REFINE * ceil(count / yaws)`` of
+    each yaw and the best ``START_REFINE`` of each family."""
+    p, c = coarse.shape
+    flat = coarse.flatten().numpy()
+    n_yaws = p // per_placement
+    keep = [np.argsort(flat)[:START_REFINE * count]]
+    per_yaw = START_REFINE * -(-count // n_yaws)
+    by_yaw = coarse.view(n_yaws, per_placement * c).numpy()
+    for y in range(n_yaws):
+        keep.append(y * per_placement * c + np.argsort(by_yaw[y])[:per_yaw])
+    fam = np.asarray(families if families is not None else [None] * c, dtype=object)
+    for f in set(fam.tolist()):
+        cols = np.flatnonzero(fam == f)
+        sub = coarse[:, cols].numpy()
+        best = np.argsort(sub.ravel())[:START_REFINE]
+        keep.append((best // len(cols)) * c + cols[best % len(cols)])
+    return np.unique(np.concatenate(keep))
+
+
 @torch.no_grad()
 def start_scores(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float,
-                 yaws: np.ndarray, centres: np.ndarray, scales, cfg: InferConfig) -> torch.Tensor:
+                 yaws: np.ndarray, centres: np.ndarray, scales, cfg: InferConfig,
+                 families: list[str] | None = None, count: int | None = None) -> torch.Tensor:
     """``(len(yaws) * m, c)`` loss of every training code ``codes (c, d)`` at every yaw and every
     centre of ``centres (m, 2)`` (or one, ``(2,)``; row ``i * m + j``: yaw ``i``, centre ``j``), at
     its scale in ``scales`` (one, or ``(c,)``), on ``cfg.pose_start_rows`` seeded rows: what
-    ``pose_starts`` ranks."""
-    device = codes.device
+    ``pose_starts`` ranks. With ``cfg.pose_start_coarse_rows`` (under ``pose_start_rows``), every
+    hypothesis is scored on that many rows first and only ``_refine_set``'s (for ``count`` kept
+    starts, ``families`` one per code) on all of them; the rest rank after those, by their coarse
+    loss (their entries are that loss shifted above every rescored one)."""
     k = len(codes)
+    centres = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
-    rows = _start_rows(constraints, cfg, k, device)
-    lsc = torch.as_tensor(base, dtype=torch.float32, device=device)
-    ccfg = capture_cfg(cfg, float(np.exp(np.median(base))))
-    xz = [torch.as_tensor(np.tile(c, (k, 1)), dtype=torch.float32, device=device) for c in np.atleast_2d(centres)]
-    return torch.stack([_pose_rows(decoder, codes, torch.full((k,), float(y), device=device), sxz, lsc, *rows,
-                                   floor_y, ccfg).cpu() for y in yaws for sxz in xz])
+    coarse_rows = cfg.pose_start_coarse_rows
+    if not 0 < coarse_rows < cfg.pose_start_rows:
+        return _placement_scores(decoder, codes, constraints, floor_y, yaws, centres, base, cfg)
+    coarse = _placement_scores(decoder, codes, constraints, floor_y, yaws, centres, base, cfg, coarse_rows)
+    flat = _refine_set(coarse, len(centres), count or cfg.starts, families)
+    pl, ci = np.divmod(flat, k)
+    device = codes.device
+    yaw = torch.as_tensor(np.asarray(yaws, dtype=np.float64)[pl // len(centres)], dtype=torch.float32, device=device)
+    sxz = torch.as_tensor(centres[pl % len(centres)], dtype=torch.float32, device=device)
+    lsc = torch.as_tensor(base[ci], dtype=torch.float32, device=device)
+    fine = _pose_rows(decoder, codes[torch.as_tensor(ci, device=device)], yaw, sxz, lsc,
+                      *_start_rows(constraints, cfg, len(flat), device), floor_y,
+                      capture_cfg(cfg, float(np.exp(np.median(base))))).cpu()
+    ranked = coarse - coarse.min() + fine.max() + 1.0
+    ranked.view(-1)[torch.as_tensor(flat)] = fine
+    return ranked
 
 
 @torch.no_grad()
@@ -196,9 +255,9 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     k = len(codes)
     centres = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     base = np.log(np.broadcast_to(np.asarray(scales, dtype=np.float64), (k,)))
-    scores = start_scores(decoder, codes, constraints, floor_y, yaws, centres, scales, cfg)
+    n = min(count or cfg.starts, len(yaws) * len(centres) * k)
+    scores = start_scores(decoder, codes, constraints, floor_y, yaws, centres, scales, cfg, families, n)
     order = [divmod(int(i), k) for i in scores.flatten().argsort()]  # (placement = yaw * m + centre, code)
-    n = min(count or cfg.starts, len(order))
     per_yaw = -(-n // len(yaws))
     fam = families or [None] * k
     chosen, per = [], {}

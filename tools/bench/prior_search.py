@@ -63,6 +63,9 @@ CANDIDATES = (
               ("--curriculum",), same_cost_as="standard"),
     Candidate("fourier6-half-samples", "MetaSDF's lever: 6 Fourier bands (2 today), half the samples per shape "
               "per step", ("--fourier", "6", "--samples-per-scene", "256")),
+    Candidate("curriculum-fourier6", "the two leads together: --curriculum with 6 Fourier bands and half the "
+              "samples", ("--curriculum", "--fourier", "6", "--samples-per-scene", "256"),
+              same_cost_as="fourier6-half-samples"),
     Candidate("wide", "--preset wide: 512 wide (256 today), about 3x the time per epoch", ("--preset", "wide")),
     Candidate("x5-shapes", "5x the shapes (datasets/standard_x5.toml), so 1/5 of the epochs", data="x5"),
 )
