@@ -70,3 +70,16 @@ def test_a_candidate_of_the_same_step_cost_trains_for_its_twins_epochs(tiny_data
     assert ps.train_candidate(cand, tiny_dataset, tmp_path / "curriculum-1min", 1.0, lines.append) == 3
     assert len(lines) == 1 and "--epochs 3" in lines[0]  # no probe of its own
     assert ps.trained_epochs(tmp_path / "curriculum-1min") == 3
+
+
+def test_a_second_training_seed_trains_for_seed_zeros_epochs_at_its_own_seed(tiny_dataset, tmp_path):
+    first = tmp_path / "curriculum-1min"
+    first.mkdir()
+    (first / "budget.txt").write_text("2 epochs for 1 min of training\n")
+    cand = ps.Candidate("curriculum", "test", ("--curriculum", "--hidden", "96", "--latent-dim", "8"))
+    lines: list[str] = []
+    run = tmp_path / "curriculum-1min-seed1"
+    assert ps.train_candidate(cand, tiny_dataset, run, 1.0, lines.append, seed=1) == 2
+    assert len(lines) == 1 and "--epochs 2" in lines[0] and "--seed 1" in lines[0]  # no probe of its own
+    assert "as seed 0" in (run / "budget.txt").read_text()
+    assert json.loads((run / "config.json").read_text())["train"]["seed"] == 1

@@ -3,6 +3,7 @@
     python -m tools.bench.prior_search DATA --runs RUNS --minutes 12 --out tools/results/prior_search/latest
     python -m tools.bench.prior_search DATA --runs RUNS --candidates standard,curriculum --x5 DATA5 ...
     python -m tools.bench.prior_search DATA --runs RUNS --baseline tools/baselines/standard-canonical-3000
+    python -m tools.bench.prior_search DATA --runs RUNS --candidates curriculum --seed 1   # a second training seed
 
 DATA is the sampled ``datasets/standard.toml`` set (``--x5``: the sampled ``standard_x5.toml`` set, for
 the candidate that trains on it; both hold the same held-out shapes). Each candidate (``CANDIDATES``)
@@ -142,18 +143,22 @@ def trained_epochs(run: Path) -> int:
     return len(epoch_seconds(log_csv)) if (run / "checkpoints" / "latest.pt").is_file() and log_csv.is_file() else 0
 
 
-def train_candidate(candidate: Candidate, data: Path, run: Path, minutes: float, log) -> int:
-    """Train ``candidate`` into ``run`` for the epochs that fit ``minutes`` (``run/budget.txt`` keeps
-    the number, so a cut run continues to the same end; ``same_cost_as``'s, beside ``run``, where
-    that one has been budgeted); the epochs."""
+def train_candidate(candidate: Candidate, data: Path, run: Path, minutes: float, log, seed: int = 0) -> int:
+    """Train ``candidate`` into ``run`` (at training ``seed``) for the epochs that fit ``minutes``
+    (``run/budget.txt`` keeps the number, so a cut run continues to the same end; another seed
+    takes seed 0's, and ``same_cost_as`` that one's, from beside ``run``, where budgeted); the epochs."""
     budget = run / "budget.txt"
-    twin = run.parent / run.name.replace(candidate.name, candidate.same_cost_as, 1) / "budget.txt"
+    seed0 = run.parent / run.name.removesuffix(f"-seed{seed}") if seed else run
+    twin = run.parent / seed0.name.replace(candidate.name, candidate.same_cost_as, 1)
+    known = [(seed0 / "budget.txt", "as seed 0")] if seed else []
+    known += [(twin / "budget.txt", f"as {candidate.same_cost_as}")] if candidate.same_cost_as else []
     if budget.is_file():
         epochs = int(budget.read_text().split()[0])
-    elif candidate.same_cost_as and twin.is_file():
-        epochs = int(twin.read_text().split()[0])
+    elif any(path.is_file() for path, _ in known):
+        path, why = next((path, why) for path, why in known if path.is_file())
+        epochs = int(path.read_text().split()[0])
         run.mkdir(parents=True, exist_ok=True)
-        budget.write_text(f"{epochs} epochs for {minutes:g} min of training, as {candidate.same_cost_as}\n")
+        budget.write_text(f"{epochs} epochs for {minutes:g} min of training, {why}\n")
     else:
         epochs = max(1, int(minutes * 60 / probe_epoch_seconds(candidate, data, log)))
         run.mkdir(parents=True, exist_ok=True)
@@ -162,7 +167,7 @@ def train_candidate(candidate: Candidate, data: Path, run: Path, minutes: float,
     if done < epochs:
         resume = ["--resume"] if done else ["--force"]
         run_cmd([*sdfnet_cmd(), "train", str(data), "--out", str(run), "--no-encoder", "--epochs", str(epochs),
-                 *resume, *candidate.flags], log)
+                 "--seed", str(seed), *resume, *candidate.flags], log)
     return epochs
 
 
@@ -290,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--x5", type=Path, help="the sampled standard_x5.toml dataset (for x5-shapes)")
     ap.add_argument("--heldout", type=Path, help="the sampled dataset whose test split is scored (default: DATA)")
     ap.add_argument("--baseline", type=Path, action="append", default=[], help="a trained run scored as it is")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="training seed (0: RUNS/<name>-<minutes>min; else ...-seed<N>, at seed 0's epochs where known)")
     ap.add_argument("--real-user", action="store_true", help="score real objects through the user path (slow)")
     ap.add_argument("--out", type=Path, default=Path("tools/results/prior_search/latest"))
     a = ap.parse_args(argv)
@@ -298,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
         unknown = sorted(set(names) - set(BY_NAME))
         if unknown:
             raise SdfnetError(f"--candidates: unknown {', '.join(unknown)} (known: {', '.join(BY_NAME)})")
+        if a.seed < 0:
+            raise SdfnetError(f"--seed must be >= 0, got {a.seed}")
         if not 0 < a.minutes <= 24 * 60:
             raise SdfnetError(f"--minutes must be in (0, 1440], got {a.minutes:g}")
         for name in names:
@@ -320,9 +329,9 @@ def main(argv: list[str] | None = None) -> int:
                             **cost(base), **score(base, heldout, real_method, a.runs / f"baseline-{base.name}", print)})
         for name in names:
             c = BY_NAME[name]
-            run = a.runs / f"{c.name}-{a.minutes:g}min"
+            run = a.runs / (f"{c.name}-{a.minutes:g}min" + (f"-seed{a.seed}" if a.seed else ""))
             print(f"candidate {c.name}: {c.lever}", flush=True)
-            train_candidate(c, a.x5 if c.data == "x5" else a.data, run, a.minutes, print)
+            train_candidate(c, a.x5 if c.data == "x5" else a.data, run, a.minutes, print, a.seed)
             entries.append({"name": c.name, "lever": c.lever, "run": str(run), **cost(run),
                             **score(run, heldout, real_method, run / "scores", print)})
             write(a.out, entries, command, a.minutes, recipe)  # after each candidate: a cut search keeps its table
