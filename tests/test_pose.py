@@ -142,7 +142,7 @@ def test_coarse_start_scoring_rescores_the_coarse_best_exactly_and_keeps_the_sam
     families = ["a", "b", "c"] * 10
     yaws = yaw_hypotheses(c_pts)
     centres = true.shift[[0, 2]][None] + np.array([[0.0, 0.0], [0.2, 0.1], [0.4, 0.2]])  # the true one first
-    full_cfg = InferConfig(pose_start_rows=256, starts=4)
+    full_cfg = InferConfig(pose_start_rows=256, pose_start_coarse_rows=0, starts=4)
     coarse_cfg = InferConfig(pose_start_rows=256, pose_start_coarse_rows=32, starts=4)
     args = (decoder, codes, cons, floor, yaws, centres, s)
     full = start_scores(*args, full_cfg, families, 8)
