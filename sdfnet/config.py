@@ -433,7 +433,10 @@ class PoseConfig(Checked):
     pose_start_coarse_rows: int = bounded(0, lo=0, hi=1_000_000)
     """Score every hypothesis first on this many of the ``pose_start_rows`` rows and rescore on
     all of them only the coarse ranking's best (``fit.pose.START_REFINE`` per kept start, per
-    yaw and per family); 0 = off: every hypothesis on every row."""
+    yaw and per family); 0 = off: every hypothesis on every row. 16 of 128 with three centre
+    guesses on 46 held-out captures: the starts 1.38 s against 8.41 s and the same medians
+    (paired -0.000, se 0.008; tools/results/pose/archive/2026-12-23_fast-coarse-starts.md). Off
+    until measured at the default rows."""
     pose_depth_starts: int = bounded(3, lo=1, hi=16)
     """Guesses of the object's centre along the view, spread evenly from 0.1 to 0.4 model units
     behind the visible points' centroid (one: 0.25; ``pipelines.posed.START_DEPTHS``), each a set
