@@ -83,3 +83,17 @@ def test_a_second_training_seed_trains_for_seed_zeros_epochs_at_its_own_seed(tin
     assert len(lines) == 1 and "--epochs 2" in lines[0] and "--seed 1" in lines[0]  # no probe of its own
     assert "as seed 0" in (run / "budget.txt").read_text()
     assert json.loads((run / "config.json").read_text())["train"]["seed"] == 1
+
+
+def test_a_baseline_is_described_by_the_settings_it_changed(tmp_path):
+    import dataclasses
+
+    from sdfnet.config import PRESETS, TrainConfig
+
+    model = {**dataclasses.asdict(PRESETS["small"]), "fourier": 6}
+    train = {**dataclasses.asdict(TrainConfig()), "curriculum": True, "epochs": 3000, "seed": 4}
+    (tmp_path / "config.json").write_text(json.dumps({"model": model, "train": train}))
+    assert ps.baseline_lever(tmp_path) == "as trained: fourier 6, curriculum"  # length and seed are columns
+    plain = {"model": dataclasses.asdict(PRESETS["small"]), "train": dataclasses.asdict(TrainConfig())}
+    (tmp_path / "config.json").write_text(json.dumps(plain))
+    assert ps.baseline_lever(tmp_path) == "as trained: the standard settings"

@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import json
 import shlex
 import statistics
 import subprocess
@@ -207,6 +208,25 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+IGNORED_SETTINGS = {"epochs", "seed", "device", "checkpoint_every", "threads", "precision"}
+"""Training settings that do not say what a baseline's recipe was (its length is its epochs column)."""
+
+
+def baseline_lever(run: Path) -> str:
+    """What a ``--baseline`` run was trained with: its recorded model and training settings that
+    differ from the small preset's and ``TrainConfig``'s defaults (``config.json``), e.g.
+    ``"as trained: fourier 6, samples_per_scene 256, curriculum"``."""
+    from sdfnet.config import PRESETS, TrainConfig
+
+    recorded = read_json(run / "config.json")
+    # through JSON, as config.json holds them: tuples compare as lists
+    defaults = json.loads(json.dumps({**dataclasses.asdict(PRESETS["small"]), **dataclasses.asdict(TrainConfig())}))
+    given = {**recorded.get("model", {}), **recorded.get("train", {})}
+    changed = [k if v is True else f"{k} {v}" for k, v in given.items()
+               if k not in IGNORED_SETTINGS and k in defaults and v != defaults[k]]
+    return "as trained: " + (", ".join(changed) if changed else "the standard settings")
+
+
 def cost(run: Path) -> dict:
     """``epochs``, ``quiet_hours`` and ``wall_hours`` of a run's training (its ``log.csv``)."""
     seconds = epoch_seconds(run / "log.csv")
@@ -325,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         entries = []
         for base in a.baseline:
             print(f"baseline {base}", flush=True)
-            entries.append({"name": base.name, "lever": "baseline (as trained)", "run": str(base),
+            entries.append({"name": base.name, "lever": baseline_lever(base), "run": str(base),
                             **cost(base), **score(base, heldout, real_method, a.runs / f"baseline-{base.name}", print)})
         for name in names:
             c = BY_NAME[name]
