@@ -241,12 +241,29 @@ class ModelConfig(Checked):
     output: str = bounded("none", choices=("none", "tanh"))
     """Output activation: none | tanh. (DeepSDF's release always applies tanh, whatever its
     use_tanh flag says; here it is an explicit choice.)"""
+    local_grid: int = bounded(0, lo=0, hi=16)
+    """Global + local codes (a hybrid decoder, after DeepLS and LIG, on one coarse grid): the last
+    ``local_features * local_grid**3`` entries of each code are a ``local_grid**3`` grid of local
+    codes over the cube [-1, 1]^3, read by trilinear interpolation at each point and fed to the MLP
+    beside the global part (the rest of the code). 0: a global code only, as DeepSDF."""
+    local_features: int = bounded(8, lo=1, hi=64)
+    """Size of each local code of ``local_grid``."""
+
+    @property
+    def local_dim(self) -> int:
+        """The entries of a code that are the local grid (0 without one)."""
+        return self.local_features * self.local_grid ** 3 if self.local_grid else 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
         bad = [k for k in self.skip if k >= self.layers]
         if bad:
             raise SdfnetError(f"--skip {bad[0]} must name a hidden layer below --layers {self.layers}")
+        if self.local_grid == 1:
+            raise SdfnetError("--local-grid must be 0 (none) or at least 2 (trilinear reads need two cells an axis)")
+        if self.latent_dim - self.local_dim < 1:
+            raise SdfnetError(f"--latent-dim {self.latent_dim} leaves no global code beside the local grid's "
+                              f"{self.local_dim} entries ({self.local_grid}^3 x {self.local_features}): raise it")
         params = self.layers * self.hidden * (self.hidden + self.latent_dim + 3 + 6 * self.fourier)
         check_memory(f"a {self.layers} x {self.hidden} decoder", params * 4 * 4)  # weights, grads, Adam's moments
 
@@ -756,6 +773,9 @@ class SceneRecipe(Checked):
 PRESETS: dict[str, ModelConfig] = {
     "small": ModelConfig(),
     "wide": ModelConfig(hidden=512),
+    # 64 global entries and a 4^3 grid of 8-D local codes (issue 30's hybrid candidate; unmeasured
+    # as a default): 4^3 cells of 0.67 units over the frame's cube, the coarsest grid with inner cells
+    "hybrid": ModelConfig(latent_dim=64 + 8 * 4 ** 3, local_grid=4, local_features=8),
     "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), fourier=0, weight_norm=True,
                            dropout=0.2, output="tanh"),
 }

@@ -382,3 +382,41 @@ def test_curriculum_training_is_finite_logs_the_plain_error_and_changes_the_fit(
     import json
 
     assert json.loads((tmp_path / "cur" / "config.json").read_text())["train"]["curriculum"] is True
+
+
+def test_local_codes_are_read_by_exact_trilinear_interpolation():
+    """A grid holding a linear function of its cell centres reads back that function anywhere in
+    the cube (trilinear interpolation is exact on linear functions), and the nearest border value
+    outside it; the gradient reaches both the local codes and the points."""
+    cfg = ModelConfig(latent_dim=8 + 4 * 3 ** 3, hidden=32, layers=2, skip=(1,), local_grid=3, local_features=4)
+    dec = Decoder(cfg)
+    ax = torch.linspace(-1, 1, 3, dtype=torch.float64)
+    x, y, z = torch.meshgrid(ax, ax, ax, indexing="ij")
+    grid = torch.stack([x, y, z, 2 * x - y + 0.5 * z], -1).reshape(-1)
+    p = torch.rand(500, 3, dtype=torch.float64) * 2 - 1
+    want = torch.stack([p[:, 0], p[:, 1], p[:, 2], 2 * p[:, 0] - p[:, 1] + 0.5 * p[:, 2]], -1)
+    assert torch.allclose(dec.read_local(grid.expand(500, -1), p), want, atol=1e-12)
+    outside = torch.tensor([[3.0, -2.0, 0.25]], dtype=torch.float64)
+    assert torch.allclose(dec.read_local(grid[None], outside), torch.tensor([[1.0, -1.0, 0.25, 3.125]],
+                                                                             dtype=torch.float64), atol=1e-12)
+    code = torch.zeros(1, cfg.latent_dim, requires_grad=True)
+    q = torch.zeros(1, 3, requires_grad=True)
+    dec(code, q).sum().backward()
+    assert code.grad[0, 8:].abs().sum() > 0 and q.grad is not None
+
+
+def test_a_hybrid_decoder_trains_reloads_and_keeps_its_global_part_first(tiny_dataset, tmp_path):
+    cfg = ModelConfig(latent_dim=8 + 2 * 2 ** 3, hidden=64, layers=3, skip=(2,), local_grid=2, local_features=2)
+    r = train(load_samples(tiny_dataset), tmp_path, cfg,
+              TrainConfig(epochs=30, scenes_per_batch=4, samples_per_scene=256, device="cpu"), progress=False)
+    rows = list(csv.DictReader((tmp_path / "log.csv").open()))
+    assert np.isfinite(r["final_loss"]) and float(rows[-1]["loss"]) < 0.7 * float(rows[0]["loss"])
+    model = TrainedModel.load(tmp_path / "checkpoints" / "latest.pt", "cpu")
+    assert model.model_cfg.local_grid == 2 and model.codes.shape[1] == 24
+    assert model.decoder.global_dim == 8 and model.decoder.in_dim == 8 + 3 + 6 * cfg.fourier + 2
+
+
+@pytest.mark.parametrize("grid, latent, message", [(1, 72, "at least 2"), (4, 512, "no global code")])
+def test_a_local_grid_that_cannot_work_is_refused_in_one_line(grid, latent, message):
+    with pytest.raises(SdfnetError, match=message):
+        ModelConfig(latent_dim=latent, local_grid=grid, local_features=8)

@@ -36,7 +36,8 @@ class Decoder(nn.Module):
             raise SdfnetError(f"bad model config: activation={cfg.activation!r}, output={cfg.output!r}")
         self.cfg = cfg
         xyz_dim = 3 + 6 * cfg.fourier
-        self.in_dim = cfg.latent_dim + xyz_dim
+        self.global_dim = cfg.latent_dim - cfg.local_dim
+        self.in_dim = self.global_dim + xyz_dim + (cfg.local_features if cfg.local_grid else 0)
         self.register_buffer("freqs", (2.0 ** torch.arange(cfg.fourier)) * math.pi, persistent=False)
         self.linears = nn.ModuleList()
         d_in = self.in_dim
@@ -59,6 +60,27 @@ class Decoder(nn.Module):
         a = xyz[..., None] * self.freqs  # (b, 3, k)
         return torch.cat([xyz, torch.sin(a).flatten(-2), torch.cos(a).flatten(-2)], dim=-1)
 
+    def read_local(self, grid: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        """The local codes ``grid (..., local_dim)`` (each row a ``local_grid**3 x local_features``
+        grid over [-1, 1]^3, x slowest) read at ``xyz (..., 3)`` by trilinear interpolation:
+        ``(..., local_features)``. Outside the cube the nearest border value. Written out as eight
+        gathers, not ``grid_sample``, because every row has a grid of its own (and most share one:
+        an expanded code costs no copy here)."""
+        lead, r, c = xyz.shape[:-1], self.cfg.local_grid, self.cfg.local_features
+        xyz = xyz.reshape(-1, 3)
+        b = xyz.shape[0]
+        cells = grid.reshape(b, r ** 3, c)
+        t = (xyz.clamp(-1.0, 1.0) + 1.0) * (0.5 * (r - 1))  # (b, 3) in cell units, [0, r - 1]
+        lo = t.detach().floor().clamp(max=r - 2)
+        frac, lo = t - lo, lo.long()
+        out = torch.zeros(b, c, dtype=grid.dtype, device=grid.device)
+        for corner in range(8):
+            bit = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1], device=xyz.device)
+            w = torch.where(bit.bool(), frac, 1.0 - frac).prod(-1)  # (b,)
+            idx = ((lo + bit) * torch.tensor([r * r, r, 1], device=xyz.device)).sum(-1)
+            out = out + w[:, None].to(grid.dtype) * cells.gather(1, idx[:, None, None].expand(b, 1, c)).squeeze(1)
+        return out.reshape(*lead, c)
+
     def forward(self, latent: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
         return self.head(*self.trunk(latent, xyz, 0), 0)
 
@@ -66,7 +88,10 @@ class Decoder(nn.Module):
         """The network below hidden layer ``first``: ``(h (b, w), inp (b, in_dim))``, the output of
         layer ``first - 1`` (``inp`` itself at 0) and the input features the skips concatenate.
         ``forward(latent, xyz) == head(*trunk(latent, xyz, first), first)`` for every ``first``."""
-        inp = torch.cat([latent, self.encode_xyz(xyz)], dim=-1)
+        parts = [latent[..., :self.global_dim], self.encode_xyz(xyz)]
+        if self.cfg.local_grid:
+            parts.append(self.read_local(latent[..., self.global_dim:], xyz))
+        inp = torch.cat(parts, dim=-1)
         h = inp
         for i in range(first):
             h = self._layer(i, h, inp)

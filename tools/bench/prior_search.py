@@ -70,12 +70,13 @@ CANDIDATES = (
               same_cost_as="fourier6-half-samples"),
     Candidate("wide", "--preset wide: 512 wide (256 today), about 3x the time per epoch", ("--preset", "wide")),
     Candidate("x5-shapes", "5x the shapes (datasets/standard_x5.toml), so 1/5 of the epochs", data="x5"),
+    Candidate("hybrid", "global + local codes (DeepLS, LIG): a 4^3 grid of 8-D local codes beside the 64-D "
+              "global one (--preset hybrid)", ("--preset", "hybrid")),
 )
 BY_NAME = {c.name: c for c in CANDIDATES}
 
 NOT_BUILT = (
     "wider procedural geometry (boolean cuts, thin parts, height fields): no such generator yet",
-    "a hybrid decoder (a coarse feature grid or global + local codes): no such model yet",
 )
 """The issue's levers this bench does not run yet, named in every report so the table is not read
 as the whole search."""
