@@ -73,12 +73,11 @@ class Decoder(nn.Module):
         t = (xyz.clamp(-1.0, 1.0) + 1.0) * (0.5 * (r - 1))  # (b, 3) in cell units, [0, r - 1]
         lo = t.detach().floor().clamp(max=r - 2)
         frac, lo = t - lo, lo.long()
-        out = torch.zeros(b, c, dtype=grid.dtype, device=grid.device)
-        for corner in range(8):
-            bit = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1], device=xyz.device)
-            w = torch.where(bit.bool(), frac, 1.0 - frac).prod(-1)  # (b,)
-            idx = ((lo + bit) * torch.tensor([r * r, r, 1], device=xyz.device)).sum(-1)
-            out = out + w[:, None].to(grid.dtype) * cells.gather(1, idx[:, None, None].expand(b, 1, c)).squeeze(1)
+        corners = torch.tensor([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)], device=xyz.device)  # (8, 3)
+        idx = ((lo[:, None, :] + corners) * torch.tensor([r * r, r, 1], device=xyz.device)).sum(-1)  # (b, 8)
+        w = torch.where(corners.bool(), frac[:, None, :], 1.0 - frac[:, None, :]).prod(-1)  # (b, 8)
+        values = cells.gather(1, idx[..., None].expand(b, 8, c))  # (b, 8, c)
+        out = (w[..., None].to(values.dtype) * values).sum(1)
         return out.reshape(*lead, c)
 
     def forward(self, latent: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
