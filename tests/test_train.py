@@ -420,3 +420,21 @@ def test_a_hybrid_decoder_trains_reloads_and_keeps_its_global_part_first(tiny_da
 def test_a_local_grid_that_cannot_work_is_refused_in_one_line(grid, latent, message):
     with pytest.raises(SdfnetError, match=message):
         ModelConfig(latent_dim=latent, local_grid=grid, local_features=8)
+
+
+def test_resume_of_a_checkpoint_older_than_a_model_field_takes_that_fields_default(tiny_dataset, tmp_path):
+    """A run written before ``local_grid`` existed resumes: the field's default (no local grid) is
+    what that code did."""
+    import json
+
+    samples = load_samples(tiny_dataset)
+    cfg = TrainConfig(epochs=2, scenes_per_batch=2, samples_per_scene=256, device="cpu", checkpoint_every=1)
+    train(samples, tmp_path, TINY, cfg, progress=False)
+    ckpt = tmp_path / "checkpoints" / "latest.pt"
+    state = torch.load(ckpt, weights_only=True)
+    old = {k: v for k, v in json.loads(state["model_config"]).items() if k not in ("local_grid", "local_features")}
+    torch.save({**state, "model_config": json.dumps(old)}, ckpt)
+    assert train(samples, tmp_path, TINY, dataclasses.replace(cfg, epochs=3), resume=True, progress=False)["epochs"] == 3
+    with pytest.raises(SdfnetError, match="local_grid=0, given .*local_grid=2"):
+        train(samples, tmp_path, dataclasses.replace(TINY, latent_dim=8 + 8 * 8, local_grid=2),
+              dataclasses.replace(cfg, epochs=4), resume=True, progress=False)

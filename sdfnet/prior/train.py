@@ -330,6 +330,8 @@ def _restore(ckpt: Path, samples: SampleSet, model_cfg: ModelConfig, run: _Run) 
     except (TypeError, ValueError):
         raise SdfnetError(f"{ckpt}: unreadable model config") from None
     given = json.loads(json.dumps(dataclasses.asdict(model_cfg)))  # tuples as lists, as recorded
+    # a field added since the checkpoint was written has its default there: what the code then did
+    recorded = {**json.loads(json.dumps(dataclasses.asdict(ModelConfig()))), **recorded}
     differ = [k for k in sorted({*recorded, *given}) if recorded.get(k) != given.get(k)]
     if differ:
         raise SdfnetError(f"{ckpt}: cannot resume with another model config: the checkpoint has "
