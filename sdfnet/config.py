@@ -774,7 +774,7 @@ PRESETS: dict[str, ModelConfig] = {
     "small": ModelConfig(),
     "wide": ModelConfig(hidden=512),
     # 64 global entries and a 4^3 grid of 8-D local codes (issue 30's hybrid candidate; at 10 min of
-    # training it lost 0.06 held out to small, docs/results.md): 4^3 is the coarsest grid with inner cells
+    # training it lost 0.096 held out to small, docs/results.md): 4^3 is the coarsest grid with inner cells
     "hybrid": ModelConfig(latent_dim=64 + 8 * 4 ** 3, local_grid=4, local_features=8),
     "deepsdf": ModelConfig(latent_dim=256, hidden=512, layers=8, skip=(4,), fourier=0, weight_norm=True,
                            dropout=0.2, output="tanh"),
