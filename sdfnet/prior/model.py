@@ -39,6 +39,11 @@ class Decoder(nn.Module):
         self.global_dim = cfg.latent_dim - cfg.local_dim
         self.in_dim = self.global_dim + xyz_dim + (cfg.local_features if cfg.local_grid else 0)
         self.register_buffer("freqs", (2.0 ** torch.arange(cfg.fourier)) * math.pi, persistent=False)
+        # read_local's eight cell corners (8, 3) and the flat index's strides (3,), made once
+        r = cfg.local_grid
+        self.register_buffer("corners", torch.tensor([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)]),
+                             persistent=False)
+        self.register_buffer("strides", torch.tensor([r * r, r, 1]), persistent=False)
         self.linears = nn.ModuleList()
         d_in = self.in_dim
         for i in range(cfg.layers):
@@ -73,9 +78,8 @@ class Decoder(nn.Module):
         t = (xyz.clamp(-1.0, 1.0) + 1.0) * (0.5 * (r - 1))  # (b, 3) in cell units, [0, r - 1]
         lo = t.detach().floor().clamp(max=r - 2)
         frac, lo = t - lo, lo.long()
-        corners = torch.tensor([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)], device=xyz.device)  # (8, 3)
-        idx = ((lo[:, None, :] + corners) * torch.tensor([r * r, r, 1], device=xyz.device)).sum(-1)  # (b, 8)
-        w = torch.where(corners.bool(), frac[:, None, :], 1.0 - frac[:, None, :]).prod(-1)  # (b, 8)
+        idx = ((lo[:, None, :] + self.corners) * self.strides).sum(-1)  # (b, 8)
+        w = torch.where(self.corners.bool(), frac[:, None, :], 1.0 - frac[:, None, :]).prod(-1)  # (b, 8)
         values = cells.gather(1, idx[..., None].expand(b, 8, c))  # (b, 8, c)
         out = (w[..., None].to(values.dtype) * values).sum(1)
         return out.reshape(*lead, c)

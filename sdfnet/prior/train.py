@@ -22,7 +22,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from sdfnet.config import ModelConfig, TrainConfig
+from sdfnet.config import ModelConfig, TrainConfig, config_from_dict
 from sdfnet.data.dataset import SampleSet
 from sdfnet.errors import SdfnetError
 from sdfnet.io import atomic_path, read_json, versions, write_json
@@ -325,13 +325,11 @@ def _restore(ckpt: Path, samples: SampleSet, model_cfg: ModelConfig, run: _Run) 
     if old_id and old_id != samples.dataset_id:
         raise SdfnetError(f"{ckpt}: cannot resume on other samples: trained on dataset {old_id[:12]} "
                           f"({len(codes)} shapes), given dataset {samples.dataset_id[:12]} ({len(samples.ids)} shapes)")
-    try:
-        recorded = json.loads(state["model_config"])
+    try:  # parsed as every load parses it: a field the checkpoint predates takes its default
+        recorded_cfg = config_from_dict(ModelConfig, json.loads(state["model_config"]), f"{ckpt} model_config")
     except (TypeError, ValueError):
         raise SdfnetError(f"{ckpt}: unreadable model config") from None
-    given = json.loads(json.dumps(dataclasses.asdict(model_cfg)))  # tuples as lists, as recorded
-    # a field added since the checkpoint was written has its default there: what the code then did
-    recorded = {**json.loads(json.dumps(dataclasses.asdict(ModelConfig()))), **recorded}
+    recorded, given = (json.loads(json.dumps(dataclasses.asdict(c))) for c in (recorded_cfg, model_cfg))  # tuples as lists
     differ = [k for k in sorted({*recorded, *given}) if recorded.get(k) != given.get(k)]
     if differ:
         raise SdfnetError(f"{ckpt}: cannot resume with another model config: the checkpoint has "
@@ -361,7 +359,7 @@ def _first_detail(e: Exception) -> str:
 
 
 def _fields(d: dict, keys: list[str]) -> str:
-    return ", ".join(f"{k}={d.get(k, 'absent')}" for k in keys)
+    return ", ".join(f"{k}={d[k]}" for k in keys)
 
 
 @contextlib.contextmanager
