@@ -55,6 +55,9 @@ def test_bad_requests_are_one_line_before_any_training(tiny_dataset, tmp_path, c
     assert "unknown nope" in capsys.readouterr().err
     assert ps.main([str(tiny_dataset), "--runs", str(tmp_path), "--candidates", "x5-shapes"]) == 1
     assert "give --x5" in capsys.readouterr().err
+    assert ps.main([str(tiny_dataset), "--runs", str(tmp_path), "--candidates", "primitives",
+                    "--primitives", str(tmp_path / "nowhere")]) == 1
+    assert "primitives trains on the standard_primitives.toml set: give --primitives" in capsys.readouterr().err
     assert ps.main([str(tiny_dataset), "--runs", str(tmp_path), "--minutes", "0"]) == 1
     assert "--minutes" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())

@@ -5,11 +5,12 @@ from __future__ import annotations
 import zlib
 
 from sdfnet.errors import SdfnetError
-from sdfnet.shapes import bottle, cabinet, chair, lamp, mug, shelf, stool, table
+from sdfnet.shapes import bottle, cabinet, chair, lamp, mug, primitives, shelf, stool, table
 from sdfnet.shapes.spec import Family
 
 FAMILIES: dict[str, Family] = {f.name: f for f in [
     chair.FAMILY, table.FAMILY, mug.FAMILY, lamp.FAMILY, bottle.FAMILY, shelf.FAMILY, stool.FAMILY, cabinet.FAMILY,
+    primitives.FAMILY,
 ]}
 """Every family by name, in the order ``sdfnet families`` lists them."""
 

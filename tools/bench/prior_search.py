@@ -5,8 +5,9 @@
     python -m tools.bench.prior_search DATA --runs RUNS --baseline tools/baselines/standard-canonical-3000
     python -m tools.bench.prior_search DATA --runs RUNS --candidates curriculum --seed 1   # a second training seed
 
-DATA is the sampled ``datasets/standard.toml`` set (``--x5``: the sampled ``standard_x5.toml`` set, for
-the candidate that trains on it; both hold the same held-out shapes). Each candidate (``CANDIDATES``)
+DATA is the sampled ``datasets/standard.toml`` set (``--x5``: the sampled ``standard_x5.toml`` set,
+``--primitives``: the sampled ``standard_primitives.toml`` set, for the candidates that train on them;
+all hold the same held-out shapes). Each candidate (``CANDIDATES``)
 is one lever of the field on the cost of a prior, as ``sdfnet train`` flags; it is trained into
 ``RUNS/<name>-<minutes>min`` for the epochs that fit ``--minutes`` of training on this machine (its
 seconds per epoch measured first by a short probe training), unless that folder already holds a
@@ -49,7 +50,7 @@ from tools.bench.provenance import ROOT, header
 @dataclasses.dataclass(frozen=True)
 class Candidate:
     """One way to spend training compute: ``flags`` for ``sdfnet train``, on ``data`` ("standard":
-    DATA, "x5": ``--x5``). ``same_cost_as``: a candidate whose epochs cost the same (same model,
+    DATA; else the dataset of ``OTHER_DATA``'s flag). ``same_cost_as``: a candidate whose epochs cost the same (same model,
     data and batch): it trains for that one's epochs, not its own probe's (two probes of one step
     cost on one day read 2.57 s and 1.99 s an epoch)."""
     name: str
@@ -70,14 +71,18 @@ CANDIDATES = (
               same_cost_as="fourier6-half-samples"),
     Candidate("wide", "--preset wide: 512 wide (256 today), about 3x the time per epoch", ("--preset", "wide")),
     Candidate("x5-shapes", "5x the shapes (datasets/standard_x5.toml), so 1/5 of the epochs", data="x5"),
+    Candidate("primitives", "wider procedural geometry: standard.toml and 60 shapes of random primitives with "
+              "boolean cuts, thin bars and height fields (datasets/standard_primitives.toml; LRM-Zero's Zeroverse)",
+              data="primitives"),
     Candidate("hybrid", "global + local codes (DeepLS, LIG): a 4^3 grid of 8-D local codes beside the 64-D "
               "global one (--preset hybrid)", ("--preset", "hybrid")),
 )
 BY_NAME = {c.name: c for c in CANDIDATES}
 
-NOT_BUILT = (
-    "wider procedural geometry (boolean cuts, thin parts, height fields): no such generator yet",
-)
+OTHER_DATA = {"x5": ("--x5", "standard_x5.toml"), "primitives": ("--primitives", "standard_primitives.toml")}
+"""A candidate's ``data`` other than DATA: the flag that gives it and the recipe it is sampled from."""
+
+NOT_BUILT = ()
 """The issue's levers this bench does not run yet, named in every report so the table is not read
 as the whole search."""
 
@@ -302,9 +307,21 @@ def write(out: Path, entries: list[dict], command: str, minutes: float, heldout:
           f"`{heldout}` set, which no candidate trained on (median F@1 %, longest edge; the worst family's median). Real: `tools.bench.real` "
           "on 17 real objects (median F@1 %, bbox diagonal). Quiet hours: epochs x the fastest tenth of the "
           "run's epoch seconds.", "", table(entries), "", f"![Pareto]({out.name}_pareto.png)", "",
-          "Not run yet:", *[f"- {n}" for n in NOT_BUILT], ""]
+          *(["Not run yet:", *[f"- {n}" for n in NOT_BUILT], ""] if NOT_BUILT else [])]
     with atomic_path(out.with_suffix(".md")) as tmp:
         tmp.write_text("\n".join(md))
+
+
+def training_data(candidate: Candidate, args: argparse.Namespace) -> Path:
+    """The sampled dataset ``candidate`` trains on: DATA, or the one its ``OTHER_DATA`` flag gives
+    (a one-line error where that flag is missing or names no sampled dataset)."""
+    if candidate.data == "standard":
+        return args.data
+    flag, recipe = OTHER_DATA[candidate.data]
+    path = getattr(args, flag.lstrip("-"))
+    if path is None or not (path / "dataset.json").is_file():
+        raise SdfnetError(f"{candidate.name} trains on the {recipe} set: give {flag} DATA (a sampled dataset)")
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -314,6 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=12.0, help="training minutes per candidate on this machine")
     ap.add_argument("--candidates", default=",".join(BY_NAME), help="comma-separated: " + ", ".join(BY_NAME))
     ap.add_argument("--x5", type=Path, help="the sampled standard_x5.toml dataset (for x5-shapes)")
+    ap.add_argument("--primitives", type=Path, help="the sampled standard_primitives.toml dataset (for primitives)")
     ap.add_argument("--heldout", type=Path, help="the sampled dataset whose test split is scored (default: DATA)")
     ap.add_argument("--baseline", type=Path, action="append", default=[], help="a trained run scored as it is")
     ap.add_argument("--seed", type=int, default=0,
@@ -330,16 +348,14 @@ def main(argv: list[str] | None = None) -> int:
             raise SdfnetError(f"--seed must be >= 0, got {a.seed}")
         if not 0 < a.minutes <= 24 * 60:
             raise SdfnetError(f"--minutes must be in (0, 1440], got {a.minutes:g}")
-        for name in names:
-            if BY_NAME[name].data == "x5" and (a.x5 is None or not (a.x5 / "dataset.json").is_file()):
-                raise SdfnetError(f"{name} trains on the standard_x5.toml set: give --x5 DATA5 (a sampled dataset)")
+        data_of = {name: training_data(BY_NAME[name], a) for name in names}
         heldout = a.heldout or a.data
         for d in (a.data, heldout):
             if not (d / "dataset.json").is_file():
                 raise SdfnetError(f"{d}: not a sampled dataset (no dataset.json)")
         for name in names:
             c = BY_NAME[name]
-            check_unseen(a.x5 if c.data == "x5" else a.data, heldout, name)
+            check_unseen(data_of[name], heldout, name)
         real_method = "user depth" if a.real_user else "ours depth"
         command = " ".join(["python -m tools.bench.prior_search", *(argv or sys.argv[1:])])
         recipe = read_json(heldout / "dataset.json").get("recipe", {}).get("name", heldout.name)
@@ -352,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
             c = BY_NAME[name]
             run = a.runs / (f"{c.name}-{a.minutes:g}min" + (f"-seed{a.seed}" if a.seed else ""))
             print(f"candidate {c.name}: {c.lever}", flush=True)
-            train_candidate(c, a.x5 if c.data == "x5" else a.data, run, a.minutes, print, a.seed)
+            train_candidate(c, data_of[name], run, a.minutes, print, a.seed)
             entries.append({"name": c.name, "lever": c.lever, "run": str(run), **cost(run),
                             **score(run, heldout, real_method, run / "scores", print)})
             write(a.out, entries, command, a.minutes, recipe)  # after each candidate: a cut search keeps its table
