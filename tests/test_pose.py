@@ -348,3 +348,16 @@ def test_scale_interval_is_narrow_with_the_whole_object_in_view_and_wide_with_on
                          & (m[:, 1] > FLOOR_Y + 0.05))
     lo, hi = scale_interval(TwoBoxes(), code, truth, face, FLOOR_Y, cfg)
     assert lo <= 1.0 and hi >= 0.9 * SCALE_PROFILE[-1] and hi / lo > 1.8, (lo, hi)
+
+
+def test_the_second_round_scores_a_grid_of_places_around_the_fitted_one():
+    """``refit_places``: the fitted place first, then the 8 others of a 3 x 3 grid whose step is
+    ``REFIT_PLACE_STEP`` model units times the fitted scale (exact: sums of float64 offsets)."""
+    from sdfnet.fit.pose import REFIT_PLACE_STEP, refit_places
+
+    pose = Pose(0.3, np.array([1.0, -0.5, -2.0]), 1.7)
+    places = refit_places(pose)
+    assert places.shape == (9, 2) and np.array_equal(places[0], [1.0, -2.0])
+    steps = (places - places[0]) / (REFIT_PLACE_STEP * 1.7)
+    assert np.allclose(np.sort(np.abs(steps).max(1)), [0] + [1] * 8, atol=1e-12)
+    assert len({tuple(np.round(s).astype(int)) for s in steps}) == 9

@@ -429,16 +429,32 @@ def shared_losses(decoder: Decoder, params: list, P, T, U, F, rows: int, floor_y
             + cfg.code_reg * code.pow(2).mean(1)).cpu()
 
 
+REFIT_PLACE_STEP = 0.05
+"""``second_round`` scores the codes at the fitted place and at the 8 places around it this far
+apart on the floor (model units, times the fitted scale): with the size right, the joint fit's
+place was 1-6 % of the object off on held-out captures where the true pose had the lower loss
+(``tools.experiments.diag_pose``, 6 of 8 of the worst shapes), a basin its own code did not
+leave."""
+
+
+def refit_places(pose: Pose) -> np.ndarray:
+    """``(9, 2)`` xz places for ``second_round``: ``pose``'s and a 3 x 3 grid ``REFIT_PLACE_STEP``
+    apart (scaled by ``pose.scale``) around it, the fitted place first."""
+    offsets = np.array([(i, j) for i in (0, -1, 1) for j in (0, -1, 1)], dtype=np.float64)
+    return pose.shift[[0, 2]][None] + REFIT_PLACE_STEP * pose.scale * offsets
+
+
 def second_round(decoder: Decoder, codes: torch.Tensor, constraints: Constraints, floor_y: float, code: torch.Tensor,
                  pose: Pose, scales: np.ndarray, cfg: InferConfig, iters: int,
                  families: list[str] | None = None, prior_of: SizePriorOf | None = None) -> tuple[torch.Tensor, Pose, dict]:
     """A second search from the first round's ``pose`` (up = identity) and ``code``: every
-    training code scored again at the fitted place and yaw (and its half turn), each at its own
+    training code scored again at the fitted yaw (and its half turn) and at the fitted place and
+    the places around it (``refit_places``), each at its own
     height-matched scale (``scales (c,)``), now that the position is about right (scored at the
     guessed centre, short tables scaled up 1.4x outranked tables of the right height); the best
     ``cfg.starts`` and the first round's winner are fitted for ``iters`` steps and the best kept."""
     yaws = np.array([pose.yaw, pose.yaw + np.pi])
-    fresh = pose_starts(decoder, codes, constraints, floor_y, yaws, pose.shift[[0, 2]], scales, cfg, families)
+    fresh = pose_starts(decoder, codes, constraints, floor_y, yaws, refit_places(pose), scales, cfg, families)
     device = code.device
     winner = (code[None], torch.tensor([pose.yaw], dtype=torch.float32, device=device),
               torch.as_tensor(pose.shift[[0, 2]][None], dtype=torch.float32, device=device),

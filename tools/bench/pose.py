@@ -127,13 +127,16 @@ def run_shape(model, shape, root: Path, heights, rng, infer_cfg, extract_cfg, me
                "chamfer_l1": m["chamfer_l1"], "seconds": seconds, "yaw_true_deg": np.degrees(true.yaw),
                "scale_true": true.scale, "rotation_error_deg": "", "scale_error": "", "size_error": "",
                "yaw_identifiable": "", "surface_residual": "", "kept_first_round": "", "height_m": "",
-               "height_interval": "", "prior_z": "",
+               "height_interval": "", "prior_z": "", "place_error": "",
                "stages": " ".join(f"{k}={v:.2f}" for k, v in info.get("seconds", {}).items() if isinstance(v, float))}
         if posed:
             p = info["pose"]
             row.update(scale_error=abs(p["scale"] / true.scale - 1), yaw_identifiable=p["yaw_identifiable"],
                        surface_residual=p["surface_residual"], kept_first_round=p.get("refit", {}).get("kept_first_round", ""),
                        size_error=abs(bbox_scales(pred)[1] / bbox_scales(truth)[1] - 1) if len(res.vertices) else 1.0)
+            fitted = np.array(p["transform"])
+            # where the model's origin (the footprint's centre on the floor) lands, off the truth's, in model units
+            row.update(place_error=float(np.linalg.norm(fitted[:3, 3] - truth_pose[:3, 3])) / true.scale)
             size = p["size"]
             row.update(height_m=size["height_m"], prior_z=size.get("prior_z", ""),
                        height_interval=size["height_interval_m"][1] / max(size["height_interval_m"][0], 1e-12))
@@ -177,7 +180,7 @@ def summarise(rows: list[dict]) -> str:
     methods = list(dict.fromkeys(r["method"] for r in rows))
     base = {"auto-cloud": "given-cloud", "auto-depth": "given-depth", "auto-camera": "given-depth"}
     out = ["| family | row | F@1 % | F vs given | s | time vs given | rotation error, identifiable (n) | "
-           "scale error | size error | height interval hi/lo |", "|---|" + "---|" * 9]
+           "scale error | size error | place error | height interval hi/lo |", "|---|" + "---|" * 10]
     for f in fams + [None]:
         for meth in methods:
             fb, tb = _med(rows, meth, "fscore@0.01", f), _med(rows, meth, "seconds", f)
@@ -191,9 +194,10 @@ def summarise(rows: list[dict]) -> str:
                            and r["rotation_error_deg"] != "")
                 errs = (f"{_med(rows, meth, 'rotation_error_deg', f):.1f} deg ({n_id}) | "
                         f"{100 * _med(rows, meth, 'scale_error', f):.1f} % | {100 * _med(rows, meth, 'size_error', f):.1f} % | "
+                        f"{_med(rows, meth, 'place_error', f):.3f} | "
                         f"{_med(rows, meth, 'height_interval', f):.2f}")
             else:
-                errs = " | | |"
+                errs = " | | | |"
             out.append(f"| {f or '**all**'} | {meth} | {fb:.3f} | {ratio} | {tb:.1f} | {tratio} | {errs} |")
     return "\n".join(out)
 
@@ -215,6 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gallery", default="", help="shape id whose posed meshes make OUT_gallery.png ('': none)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override an InferConfig field (extract.KEY: ExtractConfig), as tools.bench.real")
+    ap.add_argument("--only", default="", help="comma-separated shape ids of the picked shapes to run, each with "
+                    "the move it has in the full bench ('': all)")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--drawn-scale", action="store_true",
                     help="move each object by a scale drawn from [0.5, 2] instead of its real size (metres)")
@@ -239,7 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    only = set(filter(None, a.only.split(",")))
     for s in shapes:
+        if only and s["id"] not in only:
+            moved(rng)  # the same moves for the shapes that run as in the full bench
+            continue
         r, meshes = run_shape(model, s, root, heights, rng, infer_cfg, extract_cfg, methods, not a.drawn_scale)
         rows += r
         if s["id"] == a.gallery and "auto-camera" in meshes:
@@ -260,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
         f"and a floor height in {list(FLOOR_RANGE)}: auto-cloud is told up = +y and the floor height; auto-depth has the room's "
         f"extrinsic (+y up) and finds the floor; auto-camera has an intrinsic-only camera and finds up and floor. "
         f"Medians; F@1 % is ConvONet's (longest edge, scale-free); 'F vs given' and 'time vs given' divide by the "
-        f"pose-given row of the same input (auto-camera by given-depth); settings: "
+        f"pose-given row of the same input (auto-camera by given-depth); place error: how far the model's origin (the "
+        f"footprint's centre on the floor) lands from the truth's, in model units; settings: "
         f"{'defaults' if not a.set else 'defaults but ' + ', '.join(a.set)}; run `{a.run}` (epoch "
         f"{model.epoch}); the training shapes' heights: {heights_from}.\n\n{table}\n"))
     print(table)

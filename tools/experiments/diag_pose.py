@@ -4,11 +4,14 @@ run with its encoder) the searched pose scores median F@1 % 0.573, against 0.844
 then the unposed fit (oracle-refit) and 0.791 for the joint fit started at the true pose
 (oracle-joint); the search's loss is below the true pose's on 9 of 18 (there the objective is at
 fault), and a perfect search alone would reach a median of 0.712 at most (the search ceiling,
-commit 994bb93: 0.87x of the pose-given row). Results: tools/results/diag_pose/latest.md.
+commit 994bb93: 0.87x of the pose-given row; tools/results/diag_pose/archive/2026-12-16_drawn-scale.md).
+At real sizes (2026-12-24, the 8 worst captures of the pose bench, ``--only``): the size is found
+(scale error 0.0 %) but the place is 1-6 % of the object off, and the true pose has the lower
+loss on 6 of 8: the search's fault. Results: tools/results/diag_pose/latest.md.
 
 Where `--pose auto` loses accuracy: its own fit against fits that are handed the true pose.
 
-    python -m tools.experiments.diag_pose RUN_DIR DATASET [--shapes 18] [--seed 0]
+    python -m tools.experiments.diag_pose RUN_DIR DATASET [--shapes 18] [--seed 0] [--only ID,ID] [--drawn-scale]
 
 The same held-out shapes and moves as ``tools/bench/pose.py``'s auto-depth row (room extrinsic,
 the floor in view), each reconstructed three ways from the same constraints (up-turned capture
@@ -90,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = heldout_parser("python -m tools.experiments.diag_pose", "Where `--pose auto` loses accuracy: its own fit "
                         "against fits that are handed the true pose.")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random moves (tools.bench.pose's)")
+    ap.add_argument("--only", default="", help="comma-separated shape ids of the picked shapes to run ('': all)")
+    ap.add_argument("--drawn-scale", action="store_true", help="as tools.bench.pose: a drawn scale, not the real size")
     a = ap.parse_args(argv)
     import trimesh
 
@@ -112,7 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     rows = {v: [] for v in VARIANTS}
     print(header(), flush=True)
     for shape in shapes:
-        true, _ = moved(rng)  # drawn in tools.bench.pose's order, so the moves are its moves
+        # drawn in tools.bench.pose's order, so the moves are its moves
+        true, _ = moved(rng, None if a.drawn_scale else shape.get("metres_per_unit"))
+        if a.only and shape["id"] not in a.only.split(","):
+            continue
         gt = load_mesh(root / shape["mesh"])
         moved_gt = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
         depth, cam = scan_depth(moved_gt, true.to_capture(viewpoints(1)[0][None])[0],
