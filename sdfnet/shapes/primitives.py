@@ -57,8 +57,8 @@ about the origin to fit (the family frame's ``frame.SHAPE_FIT`` of 0.92 with the
 
 def _fit_frame(solid):
     """``solid`` scaled down uniformly, about the origin, to fit ``FIT_HALF_WIDTH`` and ``FIT_HEIGHT``."""
-    lo = np.asarray(solid.bounding_box()[:3])
-    hi = np.asarray(solid.bounding_box()[3:])
+    box = np.asarray(solid.bounding_box())
+    lo, hi = box[:3], box[3:]
     half = max(np.abs(lo[:2]).max(), np.abs(hi[:2]).max())
     s = min(1.0, FIT_HALF_WIDTH / half, FIT_HEIGHT / hi[2])
     return solid.scale((s, s, s)) if s < 1.0 else solid
@@ -125,7 +125,8 @@ def _bar(a, b, r, seg):
 def _surface_point(solid, rng) -> np.ndarray:
     """A vertex of ``solid`` above the floor, drawn from ``rng``: where the next part attaches."""
     v = np.asarray(solid.to_mesh().vert_properties)[:, :3]
-    v = v[v[:, 2] > 0.05] if (v[:, 2] > 0.05).any() else v
+    above = v[:, 2] > 0.05
+    v = v[above] if above.any() else v
     return v[int(rng.integers(len(v)))].astype(np.float64)
 
 

@@ -82,10 +82,6 @@ BY_NAME = {c.name: c for c in CANDIDATES}
 OTHER_DATA = {"x5": ("--x5", "standard_x5.toml"), "primitives": ("--primitives", "standard_primitives.toml")}
 """A candidate's ``data`` other than DATA: the flag that gives it and the recipe it is sampled from."""
 
-NOT_BUILT = ()
-"""The issue's levers this bench does not run yet, named in every report so the table is not read
-as the whole search."""
-
 PROBE_EPOCHS = 6
 """Epochs of the probe training that times a candidate's epoch (the first pays the start-up)."""
 
@@ -306,8 +302,7 @@ def write(out: Path, entries: list[dict], command: str, minutes: float, heldout:
           "(`init=best`). Held out: `tools.bench.pose --methods given-depth` on the held-out shapes of the "
           f"`{heldout}` set, which no candidate trained on (median F@1 %, longest edge; the worst family's median). Real: `tools.bench.real` "
           "on 17 real objects (median F@1 %, bbox diagonal). Quiet hours: epochs x the fastest tenth of the "
-          "run's epoch seconds.", "", table(entries), "", f"![Pareto]({out.name}_pareto.png)", "",
-          *(["Not run yet:", *[f"- {n}" for n in NOT_BUILT], ""] if NOT_BUILT else [])]
+          "run's epoch seconds.", "", table(entries), "", f"![Pareto]({out.name}_pareto.png)", ""]
     with atomic_path(out.with_suffix(".md")) as tmp:
         tmp.write_text("\n".join(md))
 

@@ -116,10 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     heights, rng = start_heights(model), np.random.default_rng(a.seed)
     rows = {v: [] for v in VARIANTS}
     print(header(), flush=True)
+    only = set(filter(None, a.only.split(",")))
     for shape in shapes:
         # drawn in tools.bench.pose's order, so the moves are its moves
         true, _ = moved(rng, None if a.drawn_scale else shape.get("metres_per_unit"))
-        if a.only and shape["id"] not in a.only.split(","):
+        if only and shape["id"] not in only:
             continue
         gt = load_mesh(root / shape["mesh"])
         moved_gt = trimesh.Trimesh(true.to_capture(gt.vertices), gt.faces, process=False)
