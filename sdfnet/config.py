@@ -463,13 +463,15 @@ class PoseConfig(Checked):
     two seeds of moves: median F@1 % 0.616 against 0.537 (paired +0.068, se 0.022) and 0.571
     against 0.535 (+0.058, se 0.021), 54.4 s against 39.6 s alone
     (tools/results/pose/archive/2026-12-23_depth-starts.md, ..._seed1-three-guesses.md)."""
-    pose_refit_iters: int = bounded(0, lo=0, hi=1_000_000)
+    pose_refit_iters: int = bounded(300, lo=0, hi=1_000_000)
     """A second round of this many iterations after the joint fit: every training code scored
-    again at the fitted yaw, on a 3 x 3 grid of places around the fitted one
+    again at the fitted yaw and its half turn, on a 3 x 3 grid of places around the fitted one
     (``fit.pose.refit_places``), at its own height-matched scale, and the best ``starts`` fitted
-    beside the first round's winner (``fit.pose.second_round``); 0 = off. 300 on 46 held-out
-    captures, one seed of moves: median F@1 % 0.670 against 0.616 (paired +0.034, se 0.013), at
-    1.43x the time (tools/results/pose/archive/2026-12-24_place-grid.md). Off until a second seed."""
+    beside the first round's winner (``fit.pose.second_round``); 0 = off. With the size found, the
+    first round's place was 1-6 % of the object off where the true pose had the lower loss. 300
+    against off on 46 held-out captures, two seeds of moves: median F@1 % 0.670 against 0.616
+    (paired +0.034, se 0.013) and 0.627 against 0.571 (+0.028, se 0.015), for 1.46x the time
+    (94.9 s against 65 s; tools/results/pose/archive/2026-12-24_place-grid.md, ..._seed1-place-grid.md)."""
     size_prior: float = bounded(1e-6, lo=0.0, hi=1.0)
     """Weight of the family size prior on each start's log scale (DSP-SLAM damps its Sim(3)
     scale alike): weight x ((log size - mu) / sigma)^2 is added to the start's mean constraint

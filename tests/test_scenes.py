@@ -426,7 +426,7 @@ def test_a_mug_beside_a_chair_comes_back_at_both_real_sizes():
     mug = _place("mug", 8, [0.6, 0.3], yaw=1.0, scale=0.1)
     scene = _scene([chair, mug], [1.3, 1.4, 1.6])
     depth, cam = _capture(scene, 480, 360)
-    infer = InferConfig(pose_iters=60, pose_batch=512, adapt_iters=0, starts=2)
+    infer = InferConfig(pose_iters=60, pose_batch=512, adapt_iters=0, starts=2, pose_refit_iters=30)
     results, info = reconstruct_scene(TrainedModel.shipped(device="cpu"), depth, cam, CaptureConfig(), infer,
                                       ExtractConfig(resolution=40))
     assert [o["family"] for o in info["objects"]] == ["chair", "mug"] and not info["failed"], info["warnings"]

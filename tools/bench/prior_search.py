@@ -71,6 +71,9 @@ CANDIDATES = (
               same_cost_as="fourier6-half-samples"),
     Candidate("wide", "--preset wide: 512 wide (256 today), about 3x the time per epoch", ("--preset", "wide")),
     Candidate("x5-shapes", "5x the shapes (datasets/standard_x5.toml), so 1/5 of the epochs", data="x5"),
+    Candidate("x5-curriculum-fourier6", "5x the shapes with the step's two leads (--curriculum, 6 Fourier bands, "
+              "half the samples): the data lever on the cheaper step", ("--curriculum", "--fourier", "6",
+              "--samples-per-scene", "256"), data="x5"),
     Candidate("primitives", "wider procedural geometry: standard.toml and 60 shapes of random primitives with "
               "boolean cuts, thin bars and height fields (datasets/standard_primitives.toml; LRM-Zero's Zeroverse)",
               data="primitives"),
@@ -325,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=Path, required=True, help="folder of the candidates' runs (kept: reruns resume)")
     ap.add_argument("--minutes", type=float, default=12.0, help="training minutes per candidate on this machine")
     ap.add_argument("--candidates", default=",".join(BY_NAME), help="comma-separated: " + ", ".join(BY_NAME))
-    ap.add_argument("--x5", type=Path, help="the sampled standard_x5.toml dataset (for x5-shapes)")
+    ap.add_argument("--x5", type=Path, help="the sampled standard_x5.toml dataset (for the x5 candidates)")
     ap.add_argument("--primitives", type=Path, help="the sampled standard_primitives.toml dataset (for primitives)")
     ap.add_argument("--heldout", type=Path, help="the sampled dataset whose test split is scored (default: DATA)")
     ap.add_argument("--baseline", type=Path, action="append", default=[], help="a trained run scored as it is")
