@@ -19,7 +19,8 @@ frame, ``pipelines.posed.posed_frame``):
 
   auto          the posed search and joint fit (``pipelines.posed.pose_search_starts``,
                 ``fit.pose.fit_pose`` with the family size prior), as ``reconstruct --pose auto``
-                runs them at the defaults
+                runs its first round (the second, ``fit.pose.second_round``, is not run: what is
+                diagnosed is the search it mends)
   oracle-refit  the true pose, then the unposed default fit in the model's frame
                 (``fit.latent.initial_code`` and ``fit.latent.fit_latent``: what the pose-given row runs)
   oracle-joint  the true pose, with oracle-refit's code, as the single start of ``fit_pose``
@@ -71,7 +72,8 @@ def _fit(model, obs, heights, true, variant: str):
     if variant == "auto":
         starts = posed.pose_search_starts(model, cons, frame, cfg)
         prior_of = posed.size_prior_of(model, frame.unit * posed.INPUT_METRES[cfg.units])
-        code, pose, _ = po.fit_pose(decoder, cons, frame.floor, starts, 1.0, po.posed_fit_config(cfg), None, prior_of)
+        code, pose, _ = po.fit_pose(decoder, cons, frame.floor, starts, 1.0, po.posed_fit_config(cfg),
+                                    prior_of=prior_of)
     else:
         m = true.matrix()  # model -> room; the up-turned frame is turn @ room / unit
         pose = po.Pose(true.yaw, frame.turn @ m[:3, 3] / frame.unit, true.scale / frame.unit)
