@@ -361,19 +361,3 @@ def test_the_second_round_scores_a_grid_of_places_around_the_fitted_one():
     steps = (places - places[0]) / (REFIT_PLACE_STEP * 1.7)
     assert np.allclose(np.sort(np.abs(steps).max(1)), [0] + [1] * 8, atol=1e-12)
     assert len({tuple(np.round(s).astype(int)) for s in steps}) == 9
-
-
-def test_the_cut_after_alignment_keeps_the_best_of_each_quarter_turn_before_the_rest():
-    """``aligned_keep``: of 8 starts crowded near one yaw and 2 a half turn off (their losses
-    near-tied, as on chair_030), a cut to 4 keeps the best half-turn start over the 4th-best of
-    the crowd; sectors are taken around the leader's yaw, modulo a full turn."""
-    from sdfnet.fit.pose import aligned_keep
-
-    lead = 6.2  # the crowd straddles 0 = 2 pi: a sector must not split it
-    yaw = np.array([lead + d for d in (0.0, 0.1, -0.1, 0.2, -0.2, 0.05, 0.15, -0.15)] + [lead + np.pi, lead - np.pi + 0.1])
-    losses = np.array([1.0, 1.01, 1.02, 1.03, 1.04, 1.05, 1.06, 1.07, 1.08, 1.09])
-    kept = aligned_keep(losses, yaw, 4)
-    assert list(kept) == [0, 1, 2, 8]  # best first; the half turn's best replaces the crowd's 4th
-    assert list(aligned_keep(losses, np.full(10, lead), 4)) == [0, 1, 2, 3]  # one sector: by loss alone
-    assert list(aligned_keep(losses[:3], yaw[:3], 4)) == [0, 1, 2]  # fewer starts than places: all
-    assert list(aligned_keep(losses, yaw, 1)) == [0]  # one place: the best, whatever the sectors

@@ -365,33 +365,6 @@ class _Starts:
             self.prior = tuple(t[idx] for t in self.prior)
 
 
-ALIGNED_YAW_BINS = 4
-"""After the pose-only share, ``aligned_keep`` keeps the best aligned start of each quarter turn
-around the leader's yaw before the rest by loss: on a held-out chair (chair_030) the starts at
-the right yaw lost that cut to near-tied ones a half turn off (2.54e-3 against 1.47e-3 at the
-right yaw once the codes were free), and no later step turned them back
-(``tools.experiments.diag_pose``). Quarter turns: a box-like object's other plausible yaws."""
-
-
-def aligned_keep(losses: np.ndarray, yaw: np.ndarray, count: int, bins: int = ALIGNED_YAW_BINS) -> np.ndarray:
-    """Indices of the ``count`` aligned starts that go on with their codes free, from their
-    ``losses (k,)`` and ``yaw (k,)`` (radians): the best start of each of ``bins`` equal yaw
-    sectors centred on the best start's yaw (at most ``count`` sectors), then the rest by loss.
-    Returns ``(count,)`` int indices (all ``k`` where ``k <= count``), the best first."""
-    order = np.argsort(losses, kind="stable")
-    if len(order) <= count:
-        return order
-    turn = 2 * np.pi / bins
-    sector = np.round((np.asarray(yaw, dtype=np.float64) - yaw[order[0]]) / turn).astype(int) % bins
-    chosen, seen = [], set()
-    for i in order:
-        if sector[i] not in seen and len(seen) < count:
-            chosen.append(int(i))
-            seen.add(sector[i])
-    rest = [int(i) for i in order if int(i) not in chosen]
-    return np.array(sorted(chosen + rest[:count - len(chosen)], key=lambda i: losses[i]), dtype=np.int64)
-
-
 def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts: tuple,
              scale0: float, cfg: InferConfig = InferConfig(),
              progress: Callable[[int, int, float], None] | None = None,
@@ -399,9 +372,8 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     """Optimise code, yaw, shift on the floor and log scale of each start in ``starts``
     (``pose_starts``'s tuple) on ``constraints`` (up-turned capture frame and units), all starts
     sharing each step's ``cfg.batch`` rows: the pose alone for the first ``POSE_ONLY`` of the
-    iterations, after which ``cfg.starts`` of them (``aligned_keep`` of their losses on
-    ``SEARCH_SELECT_ROWS`` shared rows: the best of each quarter turn, then the best) go on with
-    their codes free; keep the one with the lowest loss on ``SELECT_ROWS``
+    iterations, after which the best ``cfg.starts`` of them (on ``SEARCH_SELECT_ROWS`` shared
+    rows) go on with their codes free; keep the one with the lowest loss on ``SELECT_ROWS``
     shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
     capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. ``progress(iteration,
     iters, loss)`` is called after every step with the best start's loss, as ``fit.latent.fit_latent``
@@ -419,10 +391,8 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     with frozen(decoder):
         for it in range(cfg.iters):
             if it == pose_only and len(run.params[0]) > cfg.starts:
-                aligned = (shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg, cfg.seed + 2)
-                           + run.prior_term(run.params[3].detach()).cpu())
-                run.keep(torch.as_tensor(aligned_keep(aligned.numpy(), run.params[1].detach().cpu().numpy(), cfg.starts),
-                                         device=device))
+                run.keep((shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg, cfg.seed + 2)
+                          + run.prior_term(run.params[3].detach()).cpu()).argsort()[:cfg.starts])
             # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
             # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
             run.opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
