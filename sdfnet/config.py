@@ -454,6 +454,11 @@ class PoseConfig(Checked):
     guesses on 46 held-out captures: the starts 1.38 s against 8.41 s and the same medians
     (paired -0.000, se 0.008; tools/results/pose/archive/2026-12-23_fast-coarse-starts.md). Off
     until measured at the default rows."""
+    pose_start_codes: int = bounded(0, lo=0, hi=1_000_000)
+    """Score at most this many of the training codes as the posed fit's starts and in its second
+    round: each family its share, the codes nearest k-means centres of its codes
+    (``fit.pose.representative_codes``); 0 = every training code. The starts' cost grows with
+    the codes, and a prior trained on 960 shapes has 5x the codes of one trained on 194."""
     pose_depth_starts: int = bounded(3, lo=1, hi=16)
     """Guesses of the object's centre along the view, spread evenly from 0.1 to 0.4 model units
     behind the visible points' centroid (one: 0.25; ``pipelines.posed.START_DEPTHS``), each a set

@@ -14,6 +14,7 @@ from sdfnet.fit.pose import (
     Pose,
     fit_pose,
     pose_starts,
+    representative_codes,
     start_scores,
     yaw_hypotheses,
     yaw_matrix,
@@ -283,6 +284,43 @@ def test_training_stores_each_shapes_height_and_posed_starts_use_it(tiny_run, ti
     state["heights"] = torch.ones(len(model.codes) + 1)
     with pytest.raises(SdfnetError, match="heights do not match"):
         TrainedModel.from_state(state)
+
+
+
+def test_representative_codes_take_one_code_of_each_cluster_in_each_familys_share():
+    """Two families of 60 and 30 codes, each in tight clusters (3 and 2, spread 1e-3 about
+    centres 10 apart): asked for 5 codes, each family gets its share (60/90 and 30/90 of 5,
+    rounded: 3 and 2), one code of each of its clusters (k-means++ seeds far apart, and Lloyd's
+    step keeps them there), the same indices for the same seed; 0, or more than there are, gives
+    every code."""
+    rng = np.random.default_rng(0)
+    centres = rng.normal(size=(5, 8)) * 10
+    cluster = np.r_[np.repeat([0, 1, 2], 20), np.repeat([3, 4], 15)]
+    codes = torch.as_tensor(centres[cluster] + 1e-3 * rng.normal(size=(90, 8)), dtype=torch.float32)
+    families = ["chair"] * 60 + ["mug"] * 30
+    keep = representative_codes(codes, families, 5, seed=3)
+    assert sorted(cluster[keep]) == [0, 1, 2, 3, 4]
+    assert np.array_equal(keep, representative_codes(codes, families, 5, seed=3))
+    assert np.array_equal(representative_codes(codes, families, 0), np.arange(90))
+    assert np.array_equal(representative_codes(codes, families, 90), np.arange(90))
+    assert len(representative_codes(codes, families, 1)) == 2  # at least one code a family
+
+
+def test_the_pose_search_scores_a_subset_of_codes_with_their_own_heights(tiny_run):
+    """``--pose-start-codes N``: ``search_codes`` keeps N of the training codes and the heights
+    of those very codes, so the scale each start is scored at is its own shape's."""
+    from sdfnet.pipelines.posed import search_codes
+    from sdfnet.prior.model import TrainedModel
+
+    model = TrainedModel.load(tiny_run, "cpu")
+    n = len(model.codes)
+    codes, families, heights = search_codes(model, InferConfig(pose_start_codes=n - 2))
+    assert len(codes) == len(families) == len(heights) < n
+    for z, f, h in zip(codes, families, heights):
+        i = int((model.codes - z).norm(dim=1).argmin())
+        assert model.families[i] == f and h == model.heights[i]
+    every = search_codes(model, InferConfig())
+    assert len(every[0]) == n and np.array_equal(every[2], model.heights)
 
 
 def _two_boxes_model():

@@ -276,6 +276,41 @@ def pose_starts(decoder: Decoder, codes: torch.Tensor, constraints: Constraints,
     return codes[torch.as_tensor(cs, device=device)].clone(), yaw, chosen_xz, log_scale
 
 
+
+def representative_codes(codes: torch.Tensor, families: list[str], count: int, seed: int = 0) -> np.ndarray:
+    """Sorted indices of at most ``count`` of the training ``codes (c, d)`` that stand for all of
+    them as pose-search starts: each family (``families``, one per code) gets its share of
+    ``count`` (at least one code), the code nearest each centre of a seeded k-means++ clustering
+    of that family's codes (``scipy.cluster.vq.kmeans2``; two centres may share a nearest code,
+    so a family can get fewer). ``count`` 0, or at least ``c``: every index. The starts' scoring
+    grows with the codes scored, and a prior trained on 960 shapes scores 5x the hypotheses of one
+    trained on 194."""
+    import warnings
+
+    from scipy.cluster.vq import kmeans2
+
+    k = len(codes)
+    if count <= 0 or count >= k:
+        return np.arange(k)
+    z = codes.detach().float().cpu().numpy().astype(np.float64)
+    fam = np.asarray(families)
+    names = list(dict.fromkeys(families))
+    rng = np.random.default_rng(seed)
+    keep = []
+    for name in names:
+        idx = np.flatnonzero(fam == name)
+        share = min(len(idx), max(1, round(count * len(idx) / k)))
+        if share == len(idx):
+            keep.extend(idx)
+            continue
+        with warnings.catch_warnings():  # an empty cluster keeps its centre: its nearest code is still a code
+            warnings.simplefilter("ignore", UserWarning)
+            centres, _ = kmeans2(z[idx], share, minit="++", seed=rng)
+        nearest = ((z[idx][None] - centres[:, None]) ** 2).sum(-1).argmin(1)
+        keep.extend(idx[np.unique(nearest)])
+    return np.sort(np.asarray(keep, dtype=np.int64))
+
+
 PROPOSAL_SCALE_QUANTILES = (0.1, 0.3, 0.5, 0.7, 0.9)
 """The encoder proposes a code for every yaw hypothesis at each of these quantiles of the
 training codes' height-matched scales: the scale is what the training codes' scoring got wrong

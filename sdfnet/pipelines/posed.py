@@ -23,6 +23,7 @@ from sdfnet.fit.pose import (
     pose_starts,
     posed_fit_config,
     proposal_starts,
+    representative_codes,
     scale_interval,
     second_round,
     to_model_constraints,
@@ -207,12 +208,28 @@ def start_centres(frame: PosedFrame, count: int = 1) -> np.ndarray:
     return centre[None] + depths[:, None] * away[None]
 
 
-def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame, cfg: InferConfig) -> tuple:
-    """The posed fit's starts on ``cons`` (``frame``'s units): every start code scored at the
-    footprint's yaws and the guessed centres (``start_centres``; ``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an
-    encoder init, the encoder's proposals (``pose.proposal_starts``)."""
-
+def search_codes(model: TrainedModel, cfg: InferConfig, heights: np.ndarray | None = None) -> tuple:
+    """``(codes (c, d), families, heights (c,))``: the training codes the pose search scores
+    (``model.start_codes(cfg.family)``, at most ``cfg.pose_start_codes`` of them:
+    ``pose.representative_codes``) and their heights (``heights``, aligned with all of
+    ``start_codes``; default ``start_heights``)."""
     codes, families = model.start_codes(cfg.family)
+    heights = start_heights(model, cfg.family) if heights is None else np.asarray(heights)
+    keep = representative_codes(codes, families, cfg.pose_start_codes, cfg.seed)
+    if len(keep) == len(codes):
+        return codes, families, heights
+    return codes[torch.as_tensor(keep, device=codes.device)], [families[i] for i in keep], heights[keep]
+
+
+def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame, cfg: InferConfig,
+                       codes: tuple | None = None) -> tuple:
+    """The posed fit's starts on ``cons`` (``frame``'s units): every start code (``codes``, a
+    ``(codes, families)`` pair, default ``model.start_codes(cfg.family)``; their heights made
+    ``frame.scales``) scored at the footprint's yaws and the guessed centres (``start_centres``;
+    ``pose.pose_starts``, ``SEARCH_STARTS x cfg.starts`` kept) and, with an encoder init, the
+    encoder's proposals (``pose.proposal_starts``)."""
+
+    codes, families = model.start_codes(cfg.family) if codes is None else codes
     yaws, centres = yaw_hypotheses(frame.points), start_centres(frame, cfg.pose_depth_starts)
     starts = pose_starts(model.decoder, codes, cons, frame.floor, yaws, centres, frame.scales, cfg, families,
                          SEARCH_STARTS * cfg.starts)
@@ -246,7 +263,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     ``pose.code_heights`` probes them, a second or more per call)."""
 
     t0 = time.perf_counter()
-    decoder, (codes, families) = model.decoder, model.start_codes(infer_cfg.family)
+    decoder = model.decoder
     infer_cfg = resolve_init(dataclasses.replace(infer_cfg, clamp=model.clamp), model)
     n_in = len(cloud)
     cloud, _ = prepare_cloud(cloud, infer_cfg, name)
@@ -254,10 +271,10 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     if split_objects:
         keep, others = object_mask(cloud)
         warnings, cloud = other_objects_warning(int(keep.sum()), others), cloud[keep]
-    heights = start_heights(model, infer_cfg.family) if heights is None else heights
+    codes, families, heights = search_codes(model, infer_cfg, heights)
     frame = posed_frame(cloud, viewpoint, up, floor, heights, empty, name)
     cons = build_constraints(frame.points, frame.viewpoint, infer_cfg, empty=frame.empty)
-    starts = pose_search_starts(model, cons, frame, infer_cfg)
+    starts = pose_search_starts(model, cons, frame, infer_cfg, (codes, families))
     metres = INPUT_METRES[infer_cfg.units]
     prior_of = size_prior_of(model, frame.unit * metres)
     t_start = time.perf_counter() - t0
