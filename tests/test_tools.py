@@ -28,3 +28,25 @@ def test_help(name, capsys):
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith(f"usage: python -m {name}"), out[:200]
+
+
+def test_paired_differences_match_shapes_by_key_and_leave_unmatched_ones_out(tmp_path, capsys):
+    from tools.bench import paired
+    header = "shape,family,method,fscore@0.01\n"
+    (tmp_path / "a.csv").write_text(header + "s1,chair,auto-depth,0.9\ns2,chair,auto-depth,0.5\n"
+                                    "s3,mug,auto-depth,0.7\ns1,chair,given-depth,0.1\ns4,mug,auto-depth,0.2\n")
+    (tmp_path / "b.csv").write_text(header + "s2,chair,auto-depth,0.6\ns1,chair,auto-depth,0.6\n"
+                                    "s3,mug,auto-depth,0.7\n")
+    assert paired.main([str(tmp_path / "a.csv"), str(tmp_path / "b.csv")]) == 0
+    out = capsys.readouterr().out
+    # differences +0.3, -0.1, 0: mean +0.0667, sd 0.2082, se 0.2082 / sqrt(3) = 0.120
+    assert "3 shapes paired (1 on one side only)" in out
+    assert "A - B +0.067 (se 0.120), 1 better / 1 worse of 3" in out
+    assert "chair      +0.100 (se 0.200), 1 better / 1 worse of 2" in out
+
+
+def test_paired_refuses_a_csv_without_the_metric_in_one_line(tmp_path, capsys):
+    from tools.bench import paired
+    (tmp_path / "a.csv").write_text("shape,family,method,f\ns1,chair,auto-depth,0.9\n")
+    assert paired.main([str(tmp_path / "a.csv"), str(tmp_path / "a.csv")]) == 2
+    assert "no column 'fscore@0.01'" in capsys.readouterr().err
