@@ -459,9 +459,10 @@ class PoseConfig(Checked):
     round: each family its share, the codes nearest k-means centres of its codes
     (``fit.pose.representative_codes``); 0 = every training code. The starts' cost grows with
     the codes, and a prior trained on 960 shapes has 5x the codes of one trained on 194. 194 of
-    960 on 48 held-out captures (fast settings, one seed of moves): paired -0.025 (se 0.025), the
-    starts 2.1 s against 7.9 s, 0.83x the time; off until a second seed says it costs nothing
-    (tools/results/pose/archive/2026-12-25_x5-split-fast-x5-194codes.md)."""
+    960 on 48 held-out captures (fast settings, two seeds of moves): paired -0.025 (se 0.025) and
+    -0.004 (0.024), medians 0.03-0.04 lower, the starts 2.1 s against 7.9 s and 0.83x the time:
+    a point on the speed-accuracy curve, so off by default
+    (tools/results/pose/archive/2026-12-25_x5-split-fast-x5-194codes.md, ..._seed1.md)."""
     pose_depth_starts: int = bounded(3, lo=1, hi=16)
     """Guesses of the object's centre along the view, spread evenly from 0.1 to 0.4 model units
     behind the visible points' centroid (one: 0.25; ``pipelines.posed.START_DEPTHS``), each a set
