@@ -240,6 +240,30 @@ def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame
     return starts
 
 
+def fit_posed(decoder: Decoder, cons: Constraints, frame: PosedFrame, starts: tuple, codes: torch.Tensor, families: list | None,
+              infer_cfg: InferConfig, prior_of=None, progress: Callable[[int, int, float], None] | None = None):
+    """Pose, size and code fitted to the constraints ``cons`` of an upright ``frame``
+    (``posed_frame``) from the scored ``starts``: the joint fit (``pose.fit_pose``), the second
+    round on a grid of places when ``infer_cfg.pose_refit_iters`` > 0 (``pose.second_round``,
+    over ``codes`` of ``families``), then the fitted scale's interval (``pose.scale_interval``).
+    ``prior_of``: the family size prior (``size_prior_of``; None: none). Returns ``(code (d,),
+    Pose, fit report, interval, seconds per stage)``."""
+    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, posed_fit_config(infer_cfg), progress,
+                               prior_of)
+    seconds = {"optimise": fit["seconds"]}
+    if infer_cfg.pose_refit_iters > 0:
+        t1 = time.perf_counter()
+        code, pose, refit = second_round(decoder, codes, cons, frame.floor, code, pose, frame.scales, infer_cfg,
+                                         infer_cfg.pose_refit_iters, families, prior_of)
+        fit["refit"] = {"kept_first_round": refit["kept_first_round"], "final_loss": refit["final_loss"]}
+        fit["final_loss"] = refit["final_loss"]
+        seconds["refit"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    interval = scale_interval(decoder, code, pose, cons, frame.floor, infer_cfg)
+    seconds["scale_interval"] = time.perf_counter() - t1
+    return code, pose, fit, interval, seconds
+
+
 def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndarray | None, up: np.ndarray,
                       infer_cfg: InferConfig = InferConfig(), extract_cfg: ExtractConfig = ExtractConfig(),
                       floor: float | None = None, name: str = "cloud", heights: np.ndarray | None = None,
@@ -249,7 +273,7 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     object stands on a floor whose normal is ``up (3,)``, at any yaw, place and size. Turns the
     cloud so up is +y, takes the floor height ``floor`` (along ``up``; None: the lowest point),
     scores every training code at the footprint's yaws and at the scale that makes it as tall as
-    the cloud (``pose.pose_starts``), fits pose and code together (``pose.fit_pose``), adapts the
+    the cloud (``pose.pose_starts``), fits pose and code together (``fit_posed``), adapts the
     decoder in the model's frame, and extracts the mesh, written back in the cloud's frame.
     ``empty``: a depth capture's empty rays, in the cloud's frame. ``split_objects``: keep only
     the largest object in view (``evidence.object_mask``, with a warning naming the others);
@@ -278,21 +302,10 @@ def reconstruct_posed(model: TrainedModel, cloud: np.ndarray, viewpoint: np.ndar
     metres = INPUT_METRES[infer_cfg.units]
     prior_of = size_prior_of(model, frame.unit * metres)
     t_start = time.perf_counter() - t0
-    code, pose, fit = fit_pose(decoder, cons, frame.floor, starts, 1.0, posed_fit_config(infer_cfg), progress,
-                               prior_of)
+    code, pose, fit, interval, fit_seconds = fit_posed(decoder, cons, frame, starts, codes, families, infer_cfg,
+                                                       prior_of, progress)
+    seconds = {"constraints_and_starts": t_start, **fit_seconds}
     model_cons = to_model_constraints(cons, pose)
-    seconds = {"constraints_and_starts": t_start, "optimise": fit["seconds"]}
-    if infer_cfg.pose_refit_iters > 0:
-        t1 = time.perf_counter()
-        code, pose, refit = second_round(decoder, codes, cons, frame.floor, code, pose, frame.scales, infer_cfg,
-                                         infer_cfg.pose_refit_iters, families, prior_of)
-        fit["refit"] = {"kept_first_round": refit["kept_first_round"], "final_loss": refit["final_loss"]}
-        fit["final_loss"] = refit["final_loss"]
-        model_cons = to_model_constraints(cons, pose)
-        seconds["refit"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    interval = scale_interval(decoder, code, pose, cons, frame.floor, infer_cfg)
-    seconds["scale_interval"] = time.perf_counter() - t1
     res, adapted = adapted_mesh(decoder, code, model_cons, infer_cfg, extract_cfg, seconds)
     placed = frame.place(pose)
     res = dataclasses.replace(res, vertices=placed.to_capture(res.vertices))

@@ -65,15 +65,7 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
     notes: list[str] = []
     check_pose(pose)
     kind, obs, extra = load_input(cloud_path, Path(camera) if camera else None, capture_cfg, column_normals, notes)
-    posed = pose == "auto" or (kind == "capture" and extra.extrinsic is None)
-    if pose == "auto" and kind == "cloud" and up is None:
-        up = WORLD_UP
-    if not posed and (up is not None or floor is not None):
-        raise SdfnetError("--up and --floor only apply with --pose auto (or a camera file without an extrinsic)")
-    if kind == "capture" and floor is not None:
-        raise SdfnetError(f"{cloud_path}: a depth capture's floor is the support plane found in it; drop --floor")
-    if kind == "capture" and viewpoint is not None:
-        raise SdfnetError(f"{cloud_path}: a depth capture's viewpoint is its camera's position; drop --viewpoint")
+    posed, up = _frame_flags(cloud_path, kind, extra, pose, up, floor, viewpoint)
     threads = adapt_cpu_threads(infer_cfg.threads)
     if kind == "cloud" and viewpoint is None:
         viewpoint = read_viewpoint(cloud_path)
@@ -103,15 +95,38 @@ def reconstruct(run_dir: str | Path, cloud_path: str | Path, out: str | Path,
               "extract": dataclasses.asdict(extract_cfg), **_fit_report(info, res), "seconds": seconds,
               "device": str(model.device), "threads": threads, "budget_plan": plan, "versions": versions()}
     report["warnings"] = notes + report["warnings"]
-    if "pose" in info:
-        report["pose"] = info["pose"]
-    if kind == "capture":
-        report.update(camera=str(camera or sidecar_path(cloud_path)), capture=dataclasses.asdict(capture_cfg),
-                      plane=info["plane"], pixels=info["pixels"], empty_rays=info["empty_rays"])
+    report.update(_input_report(info, kind, camera or sidecar_path(cloud_path), capture_cfg))
     for w in report["warnings"] if (warn or log) else ():
         (warn or log)(f"warning: {w}")
     if log:
         log("  ".join(f"{k} {v:.2f}s" for k, v in seconds.items()))
+    return report
+
+
+def _frame_flags(cloud_path: Path, kind: str, extra, pose: str, up: np.ndarray | None, floor: float | None,
+                 viewpoint: np.ndarray | None) -> tuple[bool, np.ndarray | None]:
+    """Whether ``reconstruct`` fits a pose (``--pose auto``, or a capture whose camera file has no
+    extrinsic) and the up it fits it under (a cloud's default: +y); refuses the flags that do not
+    apply to the input, naming it."""
+    posed = pose == "auto" or (kind == "capture" and extra.extrinsic is None)
+    if pose == "auto" and kind == "cloud" and up is None:
+        up = WORLD_UP
+    if not posed and (up is not None or floor is not None):
+        raise SdfnetError("--up and --floor only apply with --pose auto (or a camera file without an extrinsic)")
+    if kind == "capture" and floor is not None:
+        raise SdfnetError(f"{cloud_path}: a depth capture's floor is the support plane found in it; drop --floor")
+    if kind == "capture" and viewpoint is not None:
+        raise SdfnetError(f"{cloud_path}: a depth capture's viewpoint is its camera's position; drop --viewpoint")
+    return posed, up
+
+
+def _input_report(info: dict, kind: str, camera: str | Path, capture_cfg: CaptureConfig) -> dict:
+    """The report's entries of a posed input (``pose``) and of a capture (its camera file, the
+    capture settings, the support plane, the pixel counts and the empty rays)."""
+    report = {"pose": info["pose"]} if "pose" in info else {}
+    if kind == "capture":
+        report.update(camera=str(camera), capture=dataclasses.asdict(capture_cfg), plane=info["plane"],
+                      pixels=info["pixels"], empty_rays=info["empty_rays"])
     return report
 
 
