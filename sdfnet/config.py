@@ -447,13 +447,14 @@ class PoseConfig(Checked):
     """Rows on which every (yaw, training code) hypothesis is scored before the fit, at the code's
     height-matched scale: one decoder pass of 12 yaws x codes x these rows (x 200 codes x 256 =
     0.6 M rows, the rows of 150 steps of the joint fit; 90 % of the starts' time)."""
-    pose_start_coarse_rows: int = bounded(0, lo=0, hi=1_000_000)
+    pose_start_coarse_rows: int = bounded(32, lo=0, hi=1_000_000)
     """Score every hypothesis first on this many of the ``pose_start_rows`` rows and rescore on
     all of them only the coarse ranking's best (``fit.pose.START_REFINE`` per kept start, per
-    yaw and per family); 0 = off: every hypothesis on every row. 16 of 128 with three centre
-    guesses on 46 held-out captures: the starts 1.38 s against 8.41 s and the same medians
-    (paired -0.000, se 0.008; tools/results/pose/archive/2026-12-23_fast-coarse-starts.md). Off
-    until measured at the default rows."""
+    yaw and per family); 0 = every hypothesis on every row. 32 of 256 on 46 held-out captures,
+    two seeds of moves: the starts 3.7-3.9 s against 20-23 s, paired -0.008 (se 0.006) and
+    -0.004 (0.005), 36-37 of 46 shapes unchanged
+    (tools/results/pose/archive/2026-12-25_coarse-starts.md, ..._seed1.md); 16 of 128 on the
+    fast settings: -0.000 (0.008), 1.38 s against 8.41 s."""
     pose_start_codes: int = bounded(0, lo=0, hi=1_000_000)
     """Score at most this many of the training codes as the posed fit's starts and in its second
     round: each family its share, the codes nearest k-means centres of its codes
