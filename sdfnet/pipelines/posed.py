@@ -16,6 +16,7 @@ from sdfnet.errors import SdfnetError
 from sdfnet.fit.constraints import Constraints, build_constraints, check_viewpoint, prepare_cloud
 from sdfnet.fit.pose import (
     SEARCH_STARTS,
+    Pose,
     SizePriorOf,
     code_heights,
     fit_pose,
@@ -241,7 +242,9 @@ def pose_search_starts(model: TrainedModel, cons: Constraints, frame: PosedFrame
 
 
 def fit_posed(decoder: Decoder, cons: Constraints, frame: PosedFrame, starts: tuple, codes: torch.Tensor, families: list | None,
-              infer_cfg: InferConfig, prior_of=None, progress: Callable[[int, int, float], None] | None = None):
+              infer_cfg: InferConfig, prior_of: SizePriorOf | None = None,
+              progress: Callable[[int, int, float], None] | None = None
+              ) -> tuple[torch.Tensor, Pose, dict, tuple[float, float], dict]:
     """Pose, size and code fitted to the constraints ``cons`` of an upright ``frame``
     (``posed_frame``) from the scored ``starts``: the joint fit (``pose.fit_pose``), the second
     round on a grid of places when ``infer_cfg.pose_refit_iters`` > 0 (``pose.second_round``,
