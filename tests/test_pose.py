@@ -114,7 +114,48 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
     with torch.no_grad():
         fitted = pose.scale * decoder(code.expand(len(back), -1), torch.as_tensor(back, dtype=torch.float32)).numpy()
     assert np.median(np.abs(fitted - target * s)) < 0.005 * s
-    assert stats["starts"] == 4 and 0 <= stats["kept_start"] < 4
+    assert stats["starts"] == 4 and stats["kept"] == 4 and 0 <= stats["kept_start"] < stats["searched"]
+
+
+class CountedTwoBoxes(TwoBoxes):
+    """``TwoBoxes`` that records the rows of every forward taken with gradients (a fit's steps)."""
+
+    def __init__(self):
+        super().__init__()
+        self.step_rows = []
+
+    def forward(self, latent, xyz):
+        if torch.is_grad_enabled():
+            self.step_rows.append(len(xyz))
+        return super().forward(latent, xyz)
+
+
+def test_fit_pose_keeps_its_best_starts_after_pose_keep_at_each_with_its_rows():
+    """With ``pose_keep_at`` 0.5 and ``pose_keep`` 1 the same moved copy is found as closely as
+    with every start to the end, while the steps after the half cost a quarter of the ones
+    before (4 starts sharing 1024 rows: 256 each, and the one kept keeps its 256)."""
+    decoder = CountedTwoBoxes()
+    truth_code = torch.tensor([0.1, -0.2])
+    m_pts = np.random.default_rng(0).uniform(-0.9, 0.9, (20000, 3))
+    with torch.no_grad():
+        d = decoder(truth_code.expand(len(m_pts), -1), torch.as_tensor(m_pts, dtype=torch.float32)).numpy()
+    m_pts, target = m_pts[np.abs(d) < 0.05], d[np.abs(d) < 0.05].astype(np.float64)
+    s, floor = 1.6, 0.25
+    true = Pose(np.deg2rad(35), np.array([1.2, floor - FLOOR_Y * s, -0.6]), s)
+    c_pts = true.to_capture(m_pts)
+    cons = Constraints(c_pts, target * s, np.full(len(c_pts), np.inf), np.zeros(len(c_pts), bool))
+    cfg = InferConfig(iters=200, batch=1024, starts=4, code_reg=0.0, pose_keep_at=0.5, pose_keep=1)
+    on = np.abs(target) < 0.01
+    starts = pose_starts(decoder, torch.tensor([[0.0, 0.0], [0.3, 0.3], [-0.3, 0.2]]), cons, floor,
+                         yaw_hypotheses(c_pts[on]), c_pts[on][:, [0, 2]].mean(0), 1.2 * s, cfg)
+    decoder.step_rows.clear()
+    code, pose, stats = fit_pose(decoder, cons, floor, starts, 1.2 * s, cfg)
+    assert len(decoder.step_rows) == cfg.iters
+    assert decoder.step_rows[cfg.iters // 2 - 1] == 1024 and set(decoder.step_rows[cfg.iters // 2:]) == {256}
+    assert stats["kept"] == 1 and len(stats["losses"]) == 1 and 0 <= stats["kept_start"] < stats["searched"]
+    yaw_err = abs((pose.yaw - true.yaw + np.pi) % (2 * np.pi) - np.pi)
+    assert yaw_err < np.deg2rad(2) and abs(pose.scale / s - 1) < 0.02, pose
+    assert np.linalg.norm(pose.shift - true.shift) < 0.02 * s, pose
 
 
 def _moved_two_boxes(truth_code: torch.Tensor, s: float, floor: float, yaw_deg: float):

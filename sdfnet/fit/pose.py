@@ -383,6 +383,8 @@ class _Starts:
         self.scale_bounds = (self.params[3].detach() - slack, self.params[3].detach() + slack)
         self.prior = None if prior_of is None or cfg.size_prior == 0 else prior_of(self.params[0].detach())
         self.weight = cfg.size_prior
+        self.origin = torch.arange(len(starts[0]))
+        """Each start's index in ``starts``."""
 
     def prior_term(self, log_scale: torch.Tensor) -> torch.Tensor:
         return size_prior_term(log_scale, self.prior, self.weight)
@@ -396,6 +398,7 @@ class _Starts:
         """Continue with the starts ``idx`` alone, each with its Adam moments."""
         self.params = [keep_rows(self.opt, grp, p, idx) for grp, p in zip(self.opt.param_groups, self.params)]
         self.scale_bounds = tuple(b[idx] for b in self.scale_bounds)
+        self.origin = self.origin[idx.cpu()]
         if self.prior is not None:
             self.prior = tuple(t[idx] for t in self.prior)
 
@@ -408,13 +411,15 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     (``pose_starts``'s tuple) on ``constraints`` (up-turned capture frame and units), all starts
     sharing each step's ``cfg.batch`` rows: the pose alone for the first ``POSE_ONLY`` of the
     iterations, after which the best ``cfg.starts`` of them (on ``SEARCH_SELECT_ROWS`` shared
-    rows) go on with their codes free; keep the one with the lowest loss on ``SELECT_ROWS``
-    shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
+    rows) go on with their codes free, and after ``cfg.pose_keep_at`` of them the best
+    ``cfg.pose_keep`` alone, each with its rows per step; keep the one with the lowest loss on
+    ``SELECT_ROWS`` shared rows. ``scale0``, the typical scale, sets the shift's step size and the clamp in
     capture units; each scale stays within ``POSE_SCALE_SLACK`` of its start. ``progress(iteration,
     iters, loss)`` is called after every step with the best start's loss, as ``fit.latent.fit_latent``
     does. ``prior_of``: each start's size prior from its start code, damping its log scale
     (``cfg.size_prior``; None: undamped). Returns ``(code (d,), Pose (up = identity: the caller
-    composes its up rotation), stats)``."""
+    composes its up rotation), stats)``: ``kept_start`` its index in ``starts``, ``losses`` the
+    final losses of the ``kept`` starts run to the end."""
     device = starts[0].device
     P, T, U, F = constraint_tensors(constraints, device)
     run = _Starts(starts, cfg, scale0, prior_of)
@@ -423,11 +428,16 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     searched = len(starts[0])
     t0 = time.perf_counter()
     pose_only, drop = int(cfg.iters * POSE_ONLY), int(cfg.iters * cfg.lr_drop_at)
+    keep_at = max(pose_only + 1, int(cfg.iters * cfg.pose_keep_at)) if cfg.pose_keep_at < 1 else cfg.iters
+    per = 0
     with frozen(decoder):
         for it in range(cfg.iters):
             if it == pose_only and len(run.params[0]) > cfg.starts:
-                run.keep((shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, ccfg, cfg.seed + 2)
-                          + run.prior_term(run.params[3].detach()).cpu()).argsort()[:cfg.starts])
+                run.keep(_ranked(decoder, run, P, T, U, F, floor_y, ccfg, cfg.seed + 2)[:cfg.starts])
+            if it == keep_at and len(run.params[0]) > cfg.pose_keep:
+                # each kept start keeps its rows per step: the steps after this cost kept / starts
+                per = max(1, min(cfg.batch, len(P)) // len(run.params[0]))
+                run.keep(_ranked(decoder, run, P, T, U, F, floor_y, ccfg, cfg.seed + 3)[:cfg.pose_keep])
             # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
             # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
             run.opt.param_groups[0]["lr"] = 0.0 if it < pose_only else cfg.lr / (LR_DROP_FACTOR if it >= drop else 1)
@@ -436,7 +446,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
                     grp["lr"] /= LR_DROP_FACTOR
             code, yaw, sxz, log_scale = run.params
             k = len(code)
-            idx = torch.randint(len(P), (k, max(1, min(cfg.batch, len(P)) // k)), generator=g).to(device)
+            idx = torch.randint(len(P), (k, per or max(1, min(cfg.batch, len(P)) // k)), generator=g).to(device)
             per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
                                    ccfg) + cfg.code_reg * code.pow(2).mean(1) + run.prior_term(log_scale)
             run.step(per_start.sum(), it)
@@ -448,9 +458,17 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     j = int(final.argmin())
     s = float(log_scale[j].exp())
     pose = Pose(float(yaw[j]) % (2 * np.pi), np.array([float(sxz[j, 0]), floor_y - FLOOR_Y * s, float(sxz[j, 1])]), s)
-    stats = {"iters": cfg.iters, "final_loss": float(final[j]), "losses": final.tolist(), "kept_start": j,
-             "starts": len(code), "searched": searched, "seconds": time.perf_counter() - t0}
+    stats = {"iters": cfg.iters, "final_loss": float(final[j]), "losses": final.tolist(),
+             "kept_start": int(run.origin[j]), "starts": min(searched, cfg.starts), "kept": len(code),
+             "searched": searched, "seconds": time.perf_counter() - t0}
     return code[j], pose, stats
+
+
+def _ranked(decoder: Decoder, run: _Starts, P, T, U, F, floor_y: float, cfg: InferConfig, seed: int) -> torch.Tensor:
+    """The starts of ``run`` best first, by loss on ``SEARCH_SELECT_ROWS`` shared rows plus each
+    one's size prior term."""
+    return (shared_losses(decoder, run.params, P, T, U, F, SEARCH_SELECT_ROWS, floor_y, cfg, seed)
+            + run.prior_term(run.params[3].detach()).cpu()).argsort()
 
 
 @torch.no_grad()
