@@ -482,13 +482,15 @@ class PoseConfig(Checked):
     against off on 46 held-out captures, two seeds of moves: median F@1 % 0.670 against 0.616
     (paired +0.034, se 0.013) and 0.627 against 0.571 (+0.028, se 0.015), for 1.46x the time
     (94.9 s against 65 s; tools/results/pose/archive/2026-12-24_place-grid.md, ..._seed1-place-grid.md)."""
-    pose_keep_at: float = bounded(1.0, lo=0.0, hi=1.0)
+    pose_keep_at: float = bounded(0.5, lo=0.0, hi=1.0)
     """Fraction of the posed fit's iterations (the joint fit's and the second round's) after
     which only its best ``pose_keep`` starts go on (ranked on shared rows, as after the pose-only
     share), each with its rows per step as before: the steps after it cost ``pose_keep /
-    starts`` of the ones before. 1 = every start to the end."""
+    starts`` of the ones before. 1 = every start to the end. 0.5: the path 0.62x the time of
+    1 for -0.006 F@1 % (se 0.005) on 46 held-out captures, two seeds of moves (docs/results.md,
+    unknown pose)."""
     pose_keep: int = bounded(2, lo=1, hi=64)
-    """Starts the posed fit keeps after ``pose_keep_at``."""
+    """Starts the posed fit keeps after ``pose_keep_at`` (the final pick is among them)."""
     size_prior: float = bounded(1e-6, lo=0.0, hi=1.0)
     """Weight of the family size prior on each start's log scale (DSP-SLAM damps its Sim(3)
     scale alike): weight x ((log size - mu) / sigma)^2 is added to the start's mean constraint

@@ -114,7 +114,7 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
     with torch.no_grad():
         fitted = pose.scale * decoder(code.expand(len(back), -1), torch.as_tensor(back, dtype=torch.float32)).numpy()
     assert np.median(np.abs(fitted - target * s)) < 0.005 * s
-    assert stats["starts"] == 4 and stats["kept"] == 4 and 0 <= stats["kept_start"] < stats["searched"]
+    assert stats["starts"] == 4 and stats["kept"] == cfg.pose_keep and 0 <= stats["kept_start"] < stats["searched"]
 
 
 class CountedTwoBoxes(TwoBoxes):
@@ -131,9 +131,9 @@ class CountedTwoBoxes(TwoBoxes):
 
 
 def test_fit_pose_keeps_its_best_starts_after_pose_keep_at_each_with_its_rows():
-    """With ``pose_keep_at`` 0.5 and ``pose_keep`` 1 the same moved copy is found as closely as
-    with every start to the end, while the steps after the half cost a quarter of the ones
-    before (4 starts sharing 1024 rows: 256 each, and the one kept keeps its 256)."""
+    """With ``pose_keep_at`` 0.5 and ``pose_keep`` 1 the moved copy is found within the same
+    tolerances, while the steps after the half cost a quarter of the ones before (4 starts
+    sharing 1024 rows: 256 each, and the one kept keeps its 256)."""
     decoder = CountedTwoBoxes()
     truth_code = torch.tensor([0.1, -0.2])
     m_pts = np.random.default_rng(0).uniform(-0.9, 0.9, (20000, 3))
