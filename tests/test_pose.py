@@ -79,18 +79,21 @@ class TwoBoxes(torch.nn.Module):
         return torch.minimum(seat, back)
 
 
-def _moved_copy(decoder: TwoBoxes) -> tuple:
-    """``(true Pose, floor, capture points (n, 3), model-unit targets (n,), Constraints)``: rows on
-    and near ``decoder``'s field under the code (0.1, -0.2), moved by yaw 35 degrees, a shift of
-    (1.2, *, -0.6) and scale 1.6 onto a floor at 0.25, the constraints' targets in capture units."""
-    m_pts = np.random.default_rng(0).uniform(-0.9, 0.9, (20000, 3))
+def _moved_two_boxes(truth_code: torch.Tensor, s: float, floor: float, yaw_deg: float,
+                     decoder: TwoBoxes | None = None):
+    """Rows on and near ``decoder``'s field (default a ``TwoBoxes``) under ``truth_code``, moved by
+    ``yaw_deg``, a shift of (1.2, *, -0.6) and scale ``s`` onto a floor at ``floor``, the
+    constraints' targets in capture units: ``(decoder, true Pose, capture points (n, 3),
+    Constraints)``."""
+    decoder = TwoBoxes() if decoder is None else decoder
+    rng = np.random.default_rng(0)
+    m_pts = rng.uniform(-0.9, 0.9, (20000, 3))
     with torch.no_grad():
-        d = decoder(torch.tensor([0.1, -0.2]).expand(len(m_pts), -1), torch.as_tensor(m_pts, dtype=torch.float32)).numpy()
+        d = decoder(truth_code.expand(len(m_pts), -1), torch.as_tensor(m_pts, dtype=torch.float32)).numpy()
     m_pts, target = m_pts[np.abs(d) < 0.05], d[np.abs(d) < 0.05].astype(np.float64)
-    s, floor = 1.6, 0.25
-    true = Pose(np.deg2rad(35), np.array([1.2, floor - FLOOR_Y * s, -0.6]), s)
+    true = Pose(np.deg2rad(yaw_deg), np.array([1.2, floor - FLOOR_Y * s, -0.6]), s)
     c_pts = true.to_capture(m_pts)
-    return true, floor, c_pts, target, Constraints(c_pts, target * s, np.full(len(c_pts), np.inf), np.zeros(len(c_pts), bool))
+    return decoder, true, c_pts, Constraints(c_pts, target * s, np.full(len(c_pts), np.inf), np.zeros(len(c_pts), bool))
 
 
 def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
@@ -99,9 +102,9 @@ def test_fit_pose_recovers_a_moved_scaled_copy_of_a_known_field():
     units. From a scale guess 20 % off, the footprint's yaw starts and three candidate codes, the
     fit finds the pose: yaw within 2 degrees, scale within 2 %, shift within 2 % of the size, and
     the field it fits agrees with the moved truth; ``progress`` hears every step."""
-    decoder = TwoBoxes()
-    true, floor, c_pts, target, cons = _moved_copy(decoder)
-    s = true.scale
+    s, floor = 1.6, 0.25
+    decoder, true, c_pts, cons = _moved_two_boxes(torch.tensor([0.1, -0.2]), s, floor, 35.0)
+    target = cons.target / s
     cfg = InferConfig(iters=200, batch=2048, starts=4, code_reg=0.0)
     codes = torch.tensor([[0.0, 0.0], [0.3, 0.3], [-0.3, 0.2]])
     on = np.abs(target) < 0.01
@@ -140,9 +143,9 @@ def test_fit_pose_keeps_its_best_starts_after_pose_keep_at_each_with_its_rows():
     """With ``pose_keep_at`` 0.5 and ``pose_keep`` 1 the moved copy is found within the same
     tolerances, while the steps after the half cost a quarter of the ones before (4 starts
     sharing 1024 rows: 256 each, and the one kept keeps its 256)."""
-    decoder = CountedTwoBoxes()
-    true, floor, c_pts, target, cons = _moved_copy(decoder)
-    s = true.scale
+    s, floor = 1.6, 0.25
+    decoder, true, c_pts, cons = _moved_two_boxes(torch.tensor([0.1, -0.2]), s, floor, 35.0, CountedTwoBoxes())
+    target = cons.target / s
     cfg = InferConfig(iters=200, batch=1024, starts=4, code_reg=0.0, pose_keep_at=0.5, pose_keep=1)
     on = np.abs(target) < 0.01
     starts = pose_starts(decoder, torch.tensor([[0.0, 0.0], [0.3, 0.3], [-0.3, 0.2]]), cons, floor,
@@ -155,19 +158,6 @@ def test_fit_pose_keeps_its_best_starts_after_pose_keep_at_each_with_its_rows():
     yaw_err = abs((pose.yaw - true.yaw + np.pi) % (2 * np.pi) - np.pi)
     assert yaw_err < np.deg2rad(2) and abs(pose.scale / s - 1) < 0.02, pose
     assert np.linalg.norm(pose.shift - true.shift) < 0.02 * s, pose
-
-
-def _moved_two_boxes(truth_code: torch.Tensor, s: float, floor: float, yaw_deg: float):
-    """Rows on and near ``TwoBoxes`` under ``truth_code``, moved by ``yaw_deg``, a shift and scale ``s``."""
-    decoder = TwoBoxes()
-    rng = np.random.default_rng(0)
-    m_pts = rng.uniform(-0.9, 0.9, (20000, 3))
-    with torch.no_grad():
-        d = decoder(truth_code.expand(len(m_pts), -1), torch.as_tensor(m_pts, dtype=torch.float32)).numpy()
-    m_pts, target = m_pts[np.abs(d) < 0.05], d[np.abs(d) < 0.05].astype(np.float64)
-    true = Pose(np.deg2rad(yaw_deg), np.array([1.2, floor - FLOOR_Y * s, -0.6]), s)
-    c_pts = true.to_capture(m_pts)
-    return decoder, true, c_pts, Constraints(c_pts, target * s, np.full(len(c_pts), np.inf), np.zeros(len(c_pts), bool))
 
 
 def test_coarse_start_scoring_rescores_the_coarse_best_exactly_and_keeps_the_same_best_start():

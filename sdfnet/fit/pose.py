@@ -428,15 +428,19 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
     searched = len(starts[0])
     t0 = time.perf_counter()
     pose_only, drop = int(cfg.iters * POSE_ONLY), int(cfg.iters * cfg.lr_drop_at)
-    keep_at = max(pose_only + 1, int(cfg.iters * cfg.pose_keep_at)) if cfg.pose_keep_at < 1 else cfg.iters
-    per = 0
+    keep_at = max(pose_only + 1, int(cfg.iters * cfg.pose_keep_at))  # pose_keep_at 1: never
+
+    def rows_each() -> int:
+        return max(1, min(cfg.batch, len(P)) // len(run.params[0]))
+
+    per = rows_each()
     with frozen(decoder):
         for it in range(cfg.iters):
             if it == pose_only and len(run.params[0]) > cfg.starts:
                 run.keep(_ranked(decoder, run, P, T, U, F, floor_y, ccfg, cfg.seed + 2)[:cfg.starts])
+                per = rows_each()
             if it == keep_at and len(run.params[0]) > cfg.pose_keep:
                 # each kept start keeps its rows per step: the steps after this cost kept / starts
-                per = max(1, min(cfg.batch, len(P)) // len(run.params[0]))
                 run.keep(_ranked(decoder, run, P, T, U, F, floor_y, ccfg, cfg.seed + 3)[:cfg.pose_keep])
             # the first POSE_ONLY share moves the pose alone: with the code free from the start, a
             # smaller shape of the family scaled up (or a turned one) fitted as well and stuck
@@ -445,8 +449,7 @@ def fit_pose(decoder: Decoder, constraints: Constraints, floor_y: float, starts:
                 for grp in run.opt.param_groups[1:]:
                     grp["lr"] /= LR_DROP_FACTOR
             code, yaw, sxz, log_scale = run.params
-            k = len(code)
-            idx = torch.randint(len(P), (k, per or max(1, min(cfg.batch, len(P)) // k)), generator=g).to(device)
+            idx = torch.randint(len(P), (len(code), per), generator=g).to(device)
             per_start = _pose_rows(decoder, code, yaw, sxz, log_scale, P[idx], T[idx], U[idx], F[idx], floor_y,
                                    ccfg) + cfg.code_reg * code.pow(2).mean(1) + run.prior_term(log_scale)
             run.step(per_start.sum(), it)
